@@ -1,0 +1,398 @@
+"""The offline RSCA design: K, P, the tube Z, tightened constraints and terminal sets.
+
+``design_tube_mpc`` works for any linear model with box state/input constraints and named
+terminal references; ``design_rsca`` fills it with the lane-keeping data of the paper (Sec. V-VI)
+and caches the result on disk, keyed by every input.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import math
+import os
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .constraints import LaneConstraints
+from .model import LinearModel
+from .sets import Box, EmptySetError, HPolytope, Zonotope
+from .tube import TubeSet, closed_loop, lqr_gain, terminal_set, tube_set
+
+__all__ = ["DesignEnvelopeError", "RSCADesign", "cache_dir", "design_rsca", "design_tube_mpc"]
+
+DEFAULT_CURVATURE_BOUND = 1.0 / 500.0  # 1/m
+
+
+class DesignEnvelopeError(EmptySetError):
+    """No terminal set exists for the requested (speed, disturbance, curvature) combination."""
+
+
+@dataclass(frozen=True)
+class RSCADesign:
+    """Everything the Supervisor and Controller tube MPCs need (arrays in SI units).
+
+    Shapes for state dimension n, input dimension m: ``K (m, n)``, ``P, Q (n, n)``, ``R (m, m)``.
+    ``X``, ``U`` are the nominal (untightened) box constraints; ``X_tight = X ⊖ Z``,
+    ``U_controller = U ⊖ K Z`` (Controller TMPC), ``U_supervisor = (U ⊖ K Z) ⊖ K D``
+    (Supervisor TMPC), ``X_minus_D = X ⊖ D`` (pre-check). ``Z_box`` is Z's bounding box, used to
+    tighten time-varying box constraints: ``X_t ⊖ Z = [lb_t - Z_box.lb, ub_t - Z_box.ub]``.
+    ``terminal_sets[name]`` are in the original coordinates x; ``safe_references[name]`` is x_sr.
+    ``psi_bound`` is the interval Psi (rad/s) the terminal sets are robust to.
+    """
+
+    model: LinearModel
+    K: np.ndarray
+    P: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    horizon: int
+    D: Box
+    Z: HPolytope
+    X: Box
+    U: Box
+    terminal_sets: dict[str, HPolytope]
+    safe_references: dict[str, np.ndarray]
+    psi_bound: tuple[float, float]
+    diagnostics: dict = field(default_factory=dict)
+
+    # ----------------------------------------------------------- derived sets
+    @property
+    def A_K(self) -> np.ndarray:
+        return self.model.A + self.model.B @ self.K
+
+    @cached_property
+    def Z_box(self) -> Box:
+        lb, ub = self.Z.bounding_box()
+        return Box(lb, ub)
+
+    @cached_property
+    def X_tight(self) -> Box:
+        return self.X.pontryagin_difference(self.Z)
+
+    @cached_property
+    def U_controller(self) -> Box:
+        return self.U.pontryagin_difference(_kz(self))
+
+    @cached_property
+    def U_supervisor(self) -> Box:
+        return self.U_controller.pontryagin_difference(Zonotope.from_box(self.D).linear_map(self.K))
+
+    @cached_property
+    def X_minus_D(self) -> Box:
+        return self.X.pontryagin_difference(self.D)
+
+    def summary(self) -> str:
+        """Human-readable description (degrees only here, in user-facing text)."""
+        zb = self.Z_box
+        lines = [
+            f"RSCA design: vx = {self.model.vx} m/s, ts = {self.model.ts} s, N = {self.horizon}",
+            f"  disturbance box D: lb = {np.array2string(self.D.lb, precision=6)}, ub = {np.array2string(self.D.ub, precision=6)}",
+            f"  K = {np.array2string(self.K, precision=4)}",
+            f"  tube Z: {self.Z.n_constraints} rows, half-widths {np.array2string(0.5 * (zb.ub - zb.lb), precision=5)}"
+            f" (support excess over the mRPI set: {100 * self.diagnostics.get('support_excess', float('nan')):.1f}%)",
+            f"  tightened state box X ⊖ Z: lb = {np.array2string(self.X_tight.lb, precision=4)}, ub = {np.array2string(self.X_tight.ub, precision=4)}",
+            f"  Controller inputs U ⊖ KZ: ±{math.degrees(self.U_controller.ub[0]):.3f} deg;"
+            f" Supervisor inputs (U ⊖ KZ) ⊖ KD: ±{math.degrees(self.U_supervisor.ub[0]):.3f} deg",
+            f"  curvature robustness: psi_dot_des in [{self.psi_bound[0]:.4f}, {self.psi_bound[1]:.4f}] rad/s",
+        ]
+        for name, T in self.terminal_sets.items():
+            lb, ub = T.bounding_box()
+            lines.append(f"  terminal set '{name}': {T.n_constraints} rows, e_y in [{lb[0]:.3f}, {ub[0]:.3f}] m")
+        return "\n".join(lines)
+
+    # ---------------------------------------------------------- persistence
+    def to_bytes(self) -> bytes:
+        arrays = {
+            "A": self.model.A,
+            "B": self.model.B,
+            "E": self.model.E,
+            "K": self.K,
+            "P": self.P,
+            "Q": self.Q,
+            "R": self.R,
+            "D_lb": self.D.lb,
+            "D_ub": self.D.ub,
+            "Z_H": self.Z.H,
+            "Z_h": self.Z.h,
+            "X_lb": self.X.lb,
+            "X_ub": self.X.ub,
+            "U_lb": self.U.lb,
+            "U_ub": self.U.ub,
+        }
+        for name, T in self.terminal_sets.items():
+            arrays[f"T_{name}_H"], arrays[f"T_{name}_h"] = T.H, T.h
+            arrays[f"xsr_{name}"] = self.safe_references[name]
+        meta = {
+            "ts": self.model.ts,
+            "vx": self.model.vx,
+            "horizon": self.horizon,
+            "psi_bound": list(self.psi_bound),
+            "terminal_names": list(self.terminal_sets),
+            "diagnostics": self.diagnostics,
+        }
+        buf = io.BytesIO()
+        np.savez(buf, meta=np.array(json.dumps(meta)), **arrays)
+        return buf.getvalue()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> RSCADesign:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            model = LinearModel(z["A"], z["B"], z["E"], ts=meta["ts"], vx=meta["vx"])
+            names = meta["terminal_names"]
+            return cls(
+                model=model,
+                K=z["K"],
+                P=z["P"],
+                Q=z["Q"],
+                R=z["R"],
+                horizon=int(meta["horizon"]),
+                D=Box(z["D_lb"], z["D_ub"]),
+                Z=HPolytope(z["Z_H"], z["Z_h"], normalize=False),
+                X=Box(z["X_lb"], z["X_ub"]),
+                U=Box(z["U_lb"], z["U_ub"]),
+                terminal_sets={n: HPolytope(z[f"T_{n}_H"], z[f"T_{n}_h"], normalize=False) for n in names},
+                safe_references={n: np.array(z[f"xsr_{n}"]) for n in names},
+                psi_bound=tuple(meta["psi_bound"]),
+                diagnostics=meta["diagnostics"],
+            )
+
+
+def _kz(design: RSCADesign):
+    """K Z as a set with a support function (one LP per direction)."""
+
+    class _Mapped:
+        dim = design.K.shape[0]
+
+        @staticmethod
+        def support(C: np.ndarray) -> np.ndarray:
+            return design.Z.support(np.atleast_2d(C) @ design.K)
+
+    return _Mapped()
+
+
+def _as_box(bound, n: int, what: str) -> Box:
+    if isinstance(bound, Box):
+        box = bound
+    else:
+        arr = np.asarray(bound, dtype=float)
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{what} must be finite, got {bound!r}")
+        if np.any(arr < 0):
+            raise ValueError(f"{what} half-widths must be >= 0 (a box containing 0), got {bound!r}")
+        box = Box.symmetric(arr if arr.ndim else float(arr), n)
+    if box.dim != n:
+        raise ValueError(f"{what} must have dimension {n}, got {box.dim}")
+    if not box.contains_origin():
+        raise ValueError(f"{what} must contain the origin, got lb={box.lb}, ub={box.ub}")
+    return box
+
+
+def design_tube_mpc(
+    model: LinearModel,
+    D: Box,
+    X: Box,
+    U: Box,
+    terminal_regions: Callable[[Box], dict[str, tuple[Box, np.ndarray]]],
+    psi_bound: tuple[float, float],
+    *,
+    Q: np.ndarray | None = None,
+    R: np.ndarray | None = None,
+    K: np.ndarray | None = None,
+    horizon: int = 30,
+    tube_box_margin: float = 0.05,
+) -> RSCADesign:
+    """Design the RSCA tube MPC for any linear model with box constraints.
+
+    ``terminal_regions(Z_box)`` returns, for each terminal set, the state box it must lie in and
+    its safe reference x_sr (for the lane: the epsilon-band at a road edge, placed from the
+    tightened edge). Each terminal set X_N is the maximal set that is robust positively invariant
+    for ``d~ in D ⊕ E Psi ⊕ (A - I) x_sr`` under ``u = K (x - x_sr)``, lies in that box ∩ (X ⊖ Z),
+    and maps into ``(U ⊖ K Z) ⊖ K D``. These are the conditions the recursive-feasibility proof
+    needs: the shifted Controller plan keeps its last state (in X_N) inside X ⊖ Z and its appended
+    input K(x - x_sr) inside U ⊖ KZ.
+    """
+    n, m = model.n, model.m
+    Q = np.eye(n) if Q is None else np.atleast_2d(np.asarray(Q, dtype=float))
+    R = 0.1 * np.eye(m) if R is None else np.atleast_2d(np.asarray(R, dtype=float))
+    if Q.shape != (n, n) or R.shape != (m, m):
+        raise ValueError(f"Q must be ({n}, {n}) and R ({m}, {m}); got {Q.shape} and {R.shape}")
+    K_lqr, P = lqr_gain(model.A, model.B, Q, R)
+    K = K_lqr if K is None else np.atleast_2d(np.asarray(K, dtype=float))
+    if K.shape != (m, n):
+        raise ValueError(f"K must have shape ({m}, {n}), got {K.shape}")
+    if not np.all(np.isfinite(K)):
+        raise ValueError(f"K must be finite, got {K}")
+    A_K = closed_loop(model.A, model.B, K)
+    if not (isinstance(horizon, int) and horizon >= 2):
+        raise ValueError(f"horizon must be an integer >= 2, got {horizon!r}")
+    lo, hi = (float(v) for v in psi_bound)
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+        raise ValueError(f"psi_bound must be a finite interval (lo <= hi), got {psi_bound!r}")
+
+    tube: TubeSet = tube_set(A_K, D, box_margin=tube_box_margin)
+    Z = tube.Z
+    proto = RSCADesign(model, K, P, Q, R, horizon, D, Z, X, U, {}, {}, (lo, hi))
+    U_sup = proto.U_supervisor
+    for name, box in (("X ⊖ Z", proto.X_tight), ("U ⊖ KZ ⊖ KD", U_sup)):
+        if np.any(box.lb > box.ub):
+            raise EmptySetError(f"tightened constraint set {name} is empty: the disturbance box D is too large")
+    Zb = proto.Z_box
+    E = model.E
+    D_tilde = Zonotope.from_box(D).minkowski_sum(Zonotope(E @ np.full(model.p, 0.5 * (lo + hi)), E * (0.5 * (hi - lo))))
+    terminal_sets: dict[str, HPolytope] = {}
+    refs: dict[str, np.ndarray] = {}
+    X_tight = proto.X_tight
+    for name, (band, x_sr) in terminal_regions(Zb).items():
+        x_sr = np.asarray(x_sr, dtype=float)
+        shift = (model.A - np.eye(n)) @ x_sr
+        try:
+            region = Box(np.maximum(band.lb, X_tight.lb), np.minimum(band.ub, X_tight.ub))
+        except EmptySetError as exc:
+            raise DesignEnvelopeError(f"terminal set '{name}': its band lies outside X ⊖ Z ({exc})") from exc
+        terminal_sets[name] = terminal_set(
+            A_K, K, x_sr, region, U_sup, D_tilde.translate(shift), what=f"terminal set '{name}'"
+        )
+        refs[name] = x_sr
+    diagnostics = {
+        "support_excess": tube.support_excess,
+        "tube_rpi_margin": tube.rpi_margin,
+        "mrpi_box_half_widths": (0.5 * (tube.mrpi_box.ub - tube.mrpi_box.lb)).tolist(),
+        "tube_box_margin": tube_box_margin,
+    }
+    return RSCADesign(model, K, P, Q, R, horizon, D, Z, X, U, terminal_sets, refs, (lo, hi), diagnostics)
+
+
+def cache_dir() -> Path:
+    """Design cache folder: ``$RSCA_GYM_CACHE`` or ``~/.cache/rsca_gym/designs``."""
+    root = os.environ.get("RSCA_GYM_CACHE")
+    return Path(root) if root else Path.home() / ".cache" / "rsca_gym" / "designs"
+
+
+def _cache_key(parts: dict) -> str:
+    h = hashlib.sha256()
+    for k in sorted(parts):
+        v = parts[k]
+        h.update(k.encode())
+        if isinstance(v, np.ndarray):
+            h.update(np.ascontiguousarray(v, dtype=float).tobytes())
+        else:
+            h.update(repr(v).encode())
+    return h.hexdigest()[:32]
+
+
+def _edge_margin(Z_box: Box, side: str) -> float:
+    """How far the tube reaches towards the ``side`` road edge in e_y (m)."""
+    return float(Z_box.ub[0]) if side == "upper" else float(-Z_box.lb[0])
+
+
+def design_rsca(
+    model: LinearModel,
+    disturbance_bound: float | np.ndarray | Box = 1e-2,
+    *,
+    curvature_bound: float = DEFAULT_CURVATURE_BOUND,
+    psi_bound: tuple[float, float] | None = None,
+    constraints: LaneConstraints = LaneConstraints(),
+    Q: np.ndarray | None = None,
+    R: np.ndarray | None = None,
+    K: np.ndarray | None = None,
+    horizon: int = 30,
+    tube_box_margin: float = 0.05,
+    cache: bool = True,
+) -> RSCADesign:
+    """The paper's RSCA design for the lane-keeping model (Sec. V-VI).
+
+    ``disturbance_bound``: D as a scalar ``d`` (|d_i| <= d), a vector of half-widths, or any
+    ``Box`` containing 0. ``curvature_bound`` |kappa| (1/m) gives Psi = vx [-kappa, kappa]
+    (override with ``psi_bound`` in rad/s). Defaults: Q = I, R = 0.1, LQR K, N = 30,
+    epsilon = 0.5 m, R/2 = 8 m. Terminal sets "upper" and "lower" sit at the safe references
+    e_y = ±(R/2 - w/2 - epsilon/2). Raises ``DesignEnvelopeError`` naming speed, disturbance and
+    curvature if a terminal set does not exist. The epsilon-band is measured from the road edge
+    tightened by Z (``R/2 - w/2 - max_{z in Z} z_ey``), so every terminal set lies in X ⊖ Z; with
+    D = {0} this is exactly the paper's band. Cached in ``cache_dir()`` when ``cache``.
+    """
+    if not isinstance(model, LinearModel):
+        raise TypeError(f"model must be a LinearModel, got {type(model).__name__}")
+    if model.n != 4 or model.m != 1 or model.p != 1:
+        raise ValueError("design_rsca is the lane-keeping design (n=4, m=1, p=1); use design_tube_mpc for other models")
+    D = _as_box(disturbance_bound, model.n, "disturbance_bound")
+    if psi_bound is None:
+        if model.vx is None:
+            raise ValueError("the model has no speed vx: give psi_bound (rad/s) explicitly")
+        if not (math.isfinite(curvature_bound) and curvature_bound >= 0):
+            raise ValueError(f"curvature_bound must be >= 0 and finite (1/m), got {curvature_bound!r}")
+        psi_bound = (-model.vx * curvature_bound, model.vx * curvature_bound)
+    key = None
+    if cache:
+        key = _cache_key(
+            {
+                "version": __version__,
+                "A": model.A,
+                "B": model.B,
+                "E": model.E,
+                "ts": model.ts,
+                "vx": model.vx,
+                "D_lb": D.lb,
+                "D_ub": D.ub,
+                "psi": tuple(psi_bound),
+                "constraints": constraints,
+                "Q": np.eye(4) if Q is None else np.asarray(Q, float),
+                "R": np.array(0.1) if R is None else np.asarray(R, float),
+                "K": np.zeros(1) if K is None else np.asarray(K, float),
+                "K_given": K is not None,
+                "N": horizon,
+                "margin": tube_box_margin,
+            }
+        )
+        path = cache_dir() / f"{key}.npz"
+        if path.exists():
+            try:
+                return RSCADesign.from_bytes(path.read_bytes())
+            except (OSError, ValueError, KeyError):
+                pass  # a damaged cache entry is rebuilt below
+    ts = model.ts
+    X = constraints.state_box(ts)
+    U = constraints.input_box()
+    sides = ("upper", "lower")
+    try:
+        design = design_tube_mpc(
+            model,
+            D,
+            X,
+            U,
+            terminal_regions=lambda zb: {
+                s: (
+                    constraints.safe_band(ts, s, _edge_margin(zb, s)),
+                    constraints.safe_reference(s, _edge_margin(zb, s)),
+                )
+                for s in sides
+            },
+            psi_bound=psi_bound,
+            Q=Q,
+            R=R,
+            K=K,
+            horizon=horizon,
+            tube_box_margin=tube_box_margin,
+        )
+    except EmptySetError as exc:
+        kappa = max(abs(psi_bound[0]), abs(psi_bound[1])) / model.vx if model.vx else float("nan")
+        raise DesignEnvelopeError(
+            f"no RSCA design at vx = {model.vx} m/s, disturbance box ±{np.max(np.abs(D.ub)):.3g}, "
+            f"curvature |kappa| <= {kappa:.4g} 1/m (psi_dot_des in [{psi_bound[0]:.4g}, {psi_bound[1]:.4g}] rad/s): {exc}"
+        ) from exc
+    if cache and key is not None:
+        folder = cache_dir()
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
+        with os.fdopen(fd, "wb") as f:
+            f.write(design.to_bytes())
+        os.replace(tmp, folder / f"{key}.npz")
+    return design
