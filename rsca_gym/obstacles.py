@@ -1,0 +1,132 @@
+"""Obstacles on the road and the per-step e_y bounds (the time-varying X_k) they induce.
+
+The car is a rectangle of width ``w`` (``LaneConstraints.vehicle_width``) and length
+``car_length`` centred at its CoG, aligned with the road (the paper's model constrains e_y only).
+At step t the CoG is at ``s_t = s_0 + vx t ts``. While the car's longitudinal extent overlaps an
+obstacle, the e_y constraint passes the obstacle on one side:
+``e_y >= y_max + w/2`` (upper side) or ``e_y <= y_min - w/2`` (lower side). Constraints hold at the
+sampling instants; ``car_length >= vx ts`` guarantees that every obstacle is seen by at least one
+sample (the default 4.5 m covers speeds up to 45 m/s).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .constraints import LaneConstraints
+
+__all__ = ["DEFAULT_CAR_LENGTH", "Obstacle", "choose_side", "collides", "ey_bounds", "lane_schedule"]
+
+DEFAULT_CAR_LENGTH = 4.5  # m
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A box obstacle: longitudinal start ``s`` (m along the road), ``length`` (m), lateral extent
+    ``[y_min, y_max]`` (m from the centre line, positive to the left)."""
+
+    s: float
+    length: float
+    y_min: float
+    y_max: float
+
+    def __post_init__(self) -> None:
+        for name in ("s", "length", "y_min", "y_max"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"Obstacle.{name} must be finite, got {getattr(self, name)!r}")
+        if self.length <= 0:
+            raise ValueError(f"Obstacle.length must be > 0, got {self.length}")
+        if self.y_min > self.y_max:
+            raise ValueError(f"Obstacle y_min={self.y_min} > y_max={self.y_max}")
+
+    @classmethod
+    def centered(cls, s: float, length: float, width: float, offset: float = 0.0) -> Obstacle:
+        """An obstacle of ``width`` (m) centred ``offset`` m from the centre line."""
+        return cls(s, length, offset - width / 2, offset + width / 2)
+
+    @property
+    def width(self) -> float:
+        return self.y_max - self.y_min
+
+    def overlaps(self, s_car: np.ndarray | float, car_length: float) -> np.ndarray | bool:
+        """Longitudinal overlap of the car (CoG at ``s_car``) with the obstacle."""
+        return (s_car + car_length / 2 > self.s) & (s_car - car_length / 2 < self.s + self.length)
+
+
+def choose_side(obstacles: Sequence[Obstacle], constraints: LaneConstraints) -> str:
+    """The overtaking side ("upper" or "lower") with the larger free corridor past the obstacles.
+
+    Sec. V-A: "based on the size and the placement of the obstacle". Ties go to "upper".
+    """
+    if not obstacles:
+        return "upper"
+    edge, half_w = constraints.edge_limit, constraints.vehicle_width / 2
+    gap_upper = min(edge - (o.y_max + half_w) for o in obstacles)
+    gap_lower = min((o.y_min - half_w) + edge for o in obstacles)
+    return "upper" if gap_upper >= gap_lower else "lower"
+
+
+def ey_bounds(
+    obstacles: Sequence[Obstacle],
+    s0: float,
+    vx: float,
+    ts: float,
+    n_steps: int,
+    constraints: LaneConstraints,
+    side: str,
+    car_length: float = DEFAULT_CAR_LENGTH,
+) -> tuple[np.ndarray, np.ndarray]:
+    """e_y bounds ``(lb, ub)``, each ``(n_steps,)``, for steps ``t = 0..n_steps-1`` (m)."""
+    if side not in ("upper", "lower"):
+        raise ValueError(f"side must be 'upper' or 'lower', got {side!r}")
+    edge, half_w = constraints.edge_limit, constraints.vehicle_width / 2
+    s = s0 + vx * ts * np.arange(n_steps)
+    lb = np.full(n_steps, -edge)
+    ub = np.full(n_steps, edge)
+    for o in obstacles:
+        on = o.overlaps(s, car_length)
+        if side == "upper":
+            lb[on] = np.maximum(lb[on], o.y_max + half_w)
+        else:
+            ub[on] = np.minimum(ub[on], o.y_min - half_w)
+    return lb, ub
+
+
+def collides(e_y: float, s_car: float, obstacles: Sequence[Obstacle], vehicle_width: float, car_length: float) -> bool:
+    """True if the car's footprint overlaps any obstacle (either side, the true non-convex test)."""
+    half_w = vehicle_width / 2
+    return any(
+        o.overlaps(s_car, car_length) and (e_y + half_w > o.y_min) and (e_y - half_w < o.y_max) for o in obstacles
+    )
+
+
+def lane_schedule(
+    constraints: LaneConstraints,
+    ts: float,
+    vx: float,
+    n_steps: int,
+    obstacles: Sequence[Obstacle] = (),
+    psi: np.ndarray | None = None,
+    s0: float = 0.0,
+    side: str | None = None,
+    car_length: float = DEFAULT_CAR_LENGTH,
+):
+    """The ``ConstraintSchedule`` (X_t boxes, preview, terminal side) of a lane-keeping episode.
+
+    ``psi``: psi_dot_des per step (rad/s, shape ``(n_steps,)``), zero (straight) by default.
+    ``side``: the overtaking side, chosen by ``choose_side`` when ``None``.
+    """
+    from .rsca import ConstraintSchedule  # local import: rsca depends on nothing here
+
+    side = choose_side(obstacles, constraints) if side is None else side
+    lb_e, ub_e = ey_bounds(obstacles, s0, vx, ts, n_steps, constraints, side, car_length)
+    X = constraints.state_box(ts)
+    lb = np.tile(X.lb, (n_steps, 1))
+    ub = np.tile(X.ub, (n_steps, 1))
+    lb[:, 0], ub[:, 0] = lb_e, ub_e
+    psi = np.zeros(n_steps) if psi is None else np.asarray(psi, dtype=float).reshape(n_steps)
+    return ConstraintSchedule(lb, ub, psi, side)

@@ -1,0 +1,393 @@
+"""The safety filters: the robust RSCA (paper Sec. IV) and the non-robust SCA baseline (Nezami 2021).
+
+Both work on numpy arrays for any state/input dimension. Per episode, ``reset(x0, schedule)``
+takes the state constraints X_t (boxes, one per step), the preview psi_t and the terminal set
+to use; per step, ``certify(x_k, u_o, k)`` returns a ``Decision`` with the input to apply.
+
+RSCA, step k (operating mode):
+1. ``x̂_{k+1} = A x_k + B u_o + E psi_k``; if ``x̂_{k+1} ∉ X_{k+1} ⊖ D``: detection.
+2. Supervisor TMPC from ``x̂_{k+1}``; infeasible (or unverified, or a solver error, or over the time
+   budget): detection. Feasible: apply ``u_o`` and store ``ū*_{0|k}``, ``x̄*_{0|k}``.
+3. On detection: apply the backup ``ū*_{0|k-1} + K (x_k - x̄*_{0|k-1})`` (Corollary: it lies in U
+   and keeps ``x_{k+1} ∈ X_{k+1}``) and switch to Controller mode.
+4. Controller mode: the Controller TMPC (horizon N-1) from ``x_k``; apply
+   ``ũ*_0 + K (x_k - x̃*_0)``. Its feasibility at k+1 and after follows from the Theorem.
+
+Edge cases (each tested):
+- Detection at k = 0 (no previous plan): ``reset`` solves the Controller TMPC from ``x_0`` and
+  raises ``InfeasibleStartError`` if it is infeasible, so a detection at k = 0 applies that
+  Controller input ``ũ*_0 + K (x_0 - x̃*_0)`` (safe by the tube argument).
+- Controller infeasible (impossible in theory for RSCA): counted in ``controller_failures``; the
+  applied input is the shifted previous Controller plan ``ũ*_{1|k-1} + K (x_k - x̃*_{1|k-1})``
+  (the proof's candidate), or the previous step's backup plan, clipped to U. Never the raw input.
+- Solver error / non-finite output: treated as infeasible (a detection in operating mode).
+- Operating input NaN/inf or of the wrong shape: ``ValueError``. Outside U: clipped to U
+  (``input_policy="clip"``, reported in ``Decision.clipped``) or ``ValueError`` ("reject").
+
+Hand-back (``handback``): ``"never"`` (the paper) keeps the Controller until the episode ends.
+``"certified"`` returns control to the operating controller as soon as the Supervisor certifies
+its proposed input from the current state again. This keeps the guarantee: a certified step
+stores a fresh Supervisor plan, which is exactly the situation of normal operation, so the
+Corollary and the Theorem apply again from that step on (the backup at the next detection comes
+from that plan).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .design import RSCADesign
+from .mpc import CondensedMPC, MPCSolution
+from .qp import INF
+from .sets import Box
+
+__all__ = ["MODES", "RSCA", "SCA", "ConstraintSchedule", "Decision", "InfeasibleStartError", "SafetyFilter"]
+
+MODES = ("operating", "backup", "controller")
+
+
+class InfeasibleStartError(ValueError):
+    """The initial state admits no safe continuation (the Controller TMPC is infeasible at k = 0)."""
+
+
+@dataclass
+class ConstraintSchedule:
+    """Per-episode data over steps ``t = 0..T-1``.
+
+    ``lb``, ``ub`` (T, n): the state box X_t; ``psi`` (T, p): the road's psi_dot_des (rad/s);
+    ``terminal``: the name of the terminal set to use ("upper" or "lower" for the lane). Steps
+    past T repeat the last bounds with zero preview (a straight road after the end).
+    """
+
+    lb: np.ndarray
+    ub: np.ndarray
+    psi: np.ndarray
+    terminal: str
+
+    def __post_init__(self) -> None:
+        self.lb = np.atleast_2d(np.asarray(self.lb, dtype=float))
+        self.ub = np.atleast_2d(np.asarray(self.ub, dtype=float))
+        self.psi = np.asarray(self.psi, dtype=float)
+        if self.psi.ndim == 1:
+            self.psi = self.psi[:, None]
+        if self.lb.shape != self.ub.shape or self.lb.shape[0] != self.psi.shape[0]:
+            raise ValueError(f"schedule shapes differ: lb {self.lb.shape}, ub {self.ub.shape}, psi {self.psi.shape}")
+        if np.any(np.isnan(self.lb)) or np.any(np.isnan(self.ub)) or not np.all(np.isfinite(self.psi)):
+            raise ValueError("schedule contains NaN bounds or a non-finite preview")
+
+    @property
+    def T(self) -> int:
+        return self.lb.shape[0]
+
+    def padded(self, extra: int) -> ConstraintSchedule:
+        """The schedule extended by ``extra`` steps (last bounds, zero preview)."""
+        return ConstraintSchedule(
+            np.vstack([self.lb, np.repeat(self.lb[-1:], extra, axis=0)]),
+            np.vstack([self.ub, np.repeat(self.ub[-1:], extra, axis=0)]),
+            np.vstack([self.psi, np.zeros((extra, self.psi.shape[1]))]),
+            self.terminal,
+        )
+
+
+@dataclass
+class Decision:
+    """What the filter decided at one step (inputs in physical units, e.g. rad).
+
+    ``mode``: "operating" (u_o certified and applied), "backup" (detection: the backup input),
+    or "controller" (the Controller MPC drives). ``feasible``: the problem that produced
+    ``u_applied`` was solved and verified. ``plan``: predicted nominal states (L+1, n) behind the
+    applied input (the Supervisor plan if certified, the plan the backup comes from on a
+    detection, the Controller plan in controller mode).
+    """
+
+    mode: str
+    detection: bool
+    u_operating: np.ndarray
+    u_applied: np.ndarray
+    feasible: bool
+    solver_status: str
+    solve_time_s: float
+    solution: MPCSolution | None = None
+    clipped: bool = False
+    controller_failure: bool = False
+
+    @property
+    def intervened(self) -> bool:
+        return self.mode != "operating"
+
+    @property
+    def plan(self) -> np.ndarray | None:
+        """Predicted nominal states ``(L+1, n)`` of the plan behind this decision (or ``None``)."""
+        return None if self.solution is None else self.solution.x_bar
+
+
+@dataclass
+class _Plan:
+    """A verified plan made at step ``k`` (its x_bar/u_bar are computed only if needed)."""
+
+    k: int
+    sol: MPCSolution
+
+    @property
+    def x_bar(self) -> np.ndarray:
+        return self.sol.x_bar
+
+    @property
+    def u_bar(self) -> np.ndarray:
+        return self.sol.u_bar
+
+
+@dataclass
+class FilterStats:
+    """Counters over the current episode."""
+
+    steps: int = 0
+    detections: int = 0
+    controller_failures: int = 0
+    mode_steps: dict = field(default_factory=lambda: {m: 0 for m in MODES})
+    first_detection_step: int | None = None
+
+
+class SafetyFilter:
+    """Supervisor + backup + Controller. Use the ``RSCA`` or ``SCA`` constructors."""
+
+    def __init__(
+        self,
+        design: RSCADesign,
+        *,
+        robust: bool,
+        solver: str = "daqp",
+        handback: str = "never",
+        input_policy: str = "clip",
+        time_budget_s: float | None = None,
+    ) -> None:
+        if handback not in ("never", "certified"):
+            raise ValueError(f"handback must be 'never' or 'certified', got {handback!r}")
+        if input_policy not in ("clip", "reject"):
+            raise ValueError(f"input_policy must be 'clip' or 'reject', got {input_policy!r}")
+        if time_budget_s is not None and not time_budget_s > 0:
+            raise ValueError(f"time_budget_s must be > 0 seconds, got {time_budget_s!r}")
+        self.design, self.robust, self.handback = design, robust, handback
+        self.input_policy, self.time_budget_s = input_policy, time_budget_s
+        self.solver = solver
+        model = design.model
+        self.A, self.B, self.E, self.K = model.A, model.B, model.E, design.K
+        self.n, self.m, self.p = model.n, model.m, model.p
+        self.N = design.horizon
+        self.U: Box = design.U
+        self._U_lb, self._U_ub = design.U.lb, design.U.ub
+        self._sup: dict[str, CondensedMPC] = {}
+        self._ctl: dict[str, CondensedMPC] = {}
+        self.schedule: ConstraintSchedule | None = None
+        self.stats = FilterStats()
+
+    # ------------------------------------------------------------- problems
+    def _problems(self, terminal: str) -> tuple[CondensedMPC, CondensedMPC]:
+        if terminal not in self._sup:
+            d = self.design
+            if self.robust:
+                if terminal not in d.terminal_sets:
+                    raise ValueError(f"unknown terminal set {terminal!r}; the design has {sorted(d.terminal_sets)}")
+                T = d.terminal_sets[terminal]
+                self._sup[terminal] = CondensedMPC(
+                    d.model, self.N, d.Q, d.R, d.P, d.U_supervisor, initial_set=d.Z, terminal_set=T, solver=self.solver
+                )
+                self._ctl[terminal] = CondensedMPC(
+                    d.model,
+                    self.N - 1,
+                    d.Q,
+                    d.R,
+                    d.P,
+                    d.U_controller,
+                    initial_set=d.Z,
+                    terminal_set=T,
+                    solver=self.solver,
+                )
+            else:  # Nezami 2021: nominal model, no tightening, no terminal set
+                self._sup[terminal] = CondensedMPC(
+                    d.model, self.N, d.Q, d.R, d.Q, d.U, initial_set=None, terminal_set=None, solver=self.solver
+                )
+                self._ctl[terminal] = CondensedMPC(
+                    d.model, self.N - 1, d.Q, d.R, d.Q, d.U, initial_set=None, terminal_set=None, solver=self.solver
+                )
+        return self._sup[terminal], self._ctl[terminal]
+
+    # ---------------------------------------------------------------- episode
+    def reset(self, x0: np.ndarray, schedule: ConstraintSchedule) -> None:
+        """Start an episode from ``x0 (n,)`` under ``schedule``.
+
+        Raises ``InfeasibleStartError`` if ``x0 ∉ X_0`` or the Controller MPC is infeasible from
+        ``x0`` (then no safe backup would exist at k = 0).
+        """
+        x0 = self._check_state(x0)
+        if schedule.lb.shape[1] != self.n:
+            raise ValueError(f"schedule has state dimension {schedule.lb.shape[1]}, the model has n = {self.n}")
+        sch = schedule.padded(self.N + 2)
+        self.schedule = sch
+        self._sup_mpc, self._ctl_mpc = self._problems(sch.terminal)
+        d = self.design
+        lb_all = np.clip(sch.lb, -INF, INF)
+        ub_all = np.clip(sch.ub, -INF, INF)
+        sch = ConstraintSchedule(lb_all, ub_all, sch.psi, sch.terminal)
+        self.schedule = sch
+        if self.robust:
+            zb = d.Z_box
+            stage_lb, stage_ub = sch.lb - zb.lb, sch.ub - zb.ub  # X_t ⊖ Z
+            self._pre_lb = sch.lb - d.D.lb  # X_t ⊖ D
+            self._pre_ub = sch.ub - d.D.ub
+        else:
+            stage_lb, stage_ub = sch.lb, sch.ub
+            self._pre_lb, self._pre_ub = sch.lb, sch.ub
+        # both MPCs share the solver margin; shrink the stage bounds once per episode
+        margin = self._sup_mpc.margin
+        self._stage_lb = np.minimum(stage_lb + margin, INF)
+        self._stage_ub = np.maximum(stage_ub - margin, -INF)
+        self._Epsi = sch.psi @ self.E.T  # (T, n): the preview's effect on x̂
+        self.mode = "operating"
+        self._sup_plan: _Plan | None = None
+        self._ctl_plan: _Plan | None = None
+        self.stats = FilterStats()
+        if np.any(x0 < sch.lb[0]) or np.any(x0 > sch.ub[0]):
+            raise InfeasibleStartError(f"initial state {x0} is outside X_0 = [{sch.lb[0]}, {sch.ub[0]}]")
+        sol = self._solve_controller(x0, 0)
+        if not sol.feasible:
+            raise InfeasibleStartError(
+                f"the Controller MPC is infeasible from the initial state {x0} (status {sol.status}): "
+                "no safe backup exists at k = 0"
+            )
+        self._ctl_plan = _Plan(0, sol)
+
+    # ------------------------------------------------------------ sub-steps
+    def _solve_supervisor(self, x_hat: np.ndarray, k: int) -> MPCSolution:
+        N = self.N
+        if self.robust:
+            lb, ub = self._stage_lb[k + 1 : k + 1 + N], self._stage_ub[k + 1 : k + 1 + N]
+        else:
+            lb, ub = self._stage_lb[k + 2 : k + 2 + N], self._stage_ub[k + 2 : k + 2 + N]
+        return self._sup_mpc.solve(x_hat, lb, ub, self.schedule.psi[k + 1 : k + 1 + N], shrunk=True)
+
+    def _solve_controller(self, x: np.ndarray, k: int) -> MPCSolution:
+        L = self.N - 1
+        if self.robust:
+            lb, ub = self._stage_lb[k : k + L], self._stage_ub[k : k + L]
+        else:
+            lb, ub = self._stage_lb[k + 1 : k + 1 + L], self._stage_ub[k + 1 : k + 1 + L]
+        return self._ctl_mpc.solve(x, lb, ub, self.schedule.psi[k : k + L], shrunk=True)
+
+    def _feedback(self, plan_u: np.ndarray, plan_x: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """``ū + K (x - x̄)`` for the tube filter, the open-loop ``ū`` for the SCA."""
+        if self.robust:
+            return plan_u + self.K @ (x - plan_x)
+        return plan_u.copy()
+
+    def _check_state(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        if x.shape != (self.n,):
+            raise ValueError(f"state must have shape ({self.n},), got {x.shape}")
+        if not np.isfinite(x).all():
+            raise ValueError(f"state must be finite, got {x}")
+        return x
+
+    def _check_input(self, u: np.ndarray) -> tuple[np.ndarray, bool]:
+        u = np.asarray(u, dtype=float)
+        if u.ndim == 0 and self.m == 1:
+            u = u.reshape(1)
+        if u.shape != (self.m,):
+            raise ValueError(f"operating input must have shape ({self.m},), got {np.shape(u)}")
+        if not np.isfinite(u).all():
+            raise ValueError(f"operating input must be finite, got {u}")
+        if (u >= self._U_lb).all() and (u <= self._U_ub).all():
+            return u, False
+        if self.input_policy == "reject":
+            raise ValueError(f"operating input {u} is outside U = [{self.U.lb}, {self.U.ub}]")
+        return np.clip(u, self._U_lb, self._U_ub), True
+
+    # ------------------------------------------------------------------ step
+    def certify(self, x_k: np.ndarray, u_o: np.ndarray, k: int) -> Decision:
+        """Decide the input at step ``k`` from the true state ``x_k`` and the operating input ``u_o``."""
+        if self.schedule is None:
+            raise RuntimeError("call reset(x0, schedule) before certify")
+        x_k = self._check_state(x_k)
+        u_o, clipped = self._check_input(u_o)
+        if k < 0 or k + self.N + 2 > self.schedule.T:
+            raise ValueError(f"step k = {k} is outside the schedule (T = {self.schedule.T - self.N - 2})")
+        t_total = 0.0
+        status = "not solved"
+        if self.mode == "operating" or self.handback == "certified":
+            x_hat = self.A @ x_k
+            x_hat += self.B @ u_o
+            x_hat += self._Epsi[k]
+            if (x_hat < self._pre_lb[k + 1]).any() or (x_hat > self._pre_ub[k + 1]).any():
+                sol = MPCSolution("precheck", 0.0)
+            else:
+                sol = self._solve_supervisor(x_hat, k)
+                if sol.feasible and self.time_budget_s is not None and sol.solve_time_s > self.time_budget_s:
+                    sol = MPCSolution("timeout", sol.solve_time_s)
+            t_total += sol.solve_time_s
+            status = sol.status
+            if sol.feasible:
+                self._sup_plan = _Plan(k, sol)
+                self.mode = "operating"
+                return self._record(Decision("operating", False, u_o, u_o.copy(), True, status, t_total, sol, clipped))
+            if self.mode == "operating":
+                return self._record(self._detect(x_k, u_o, k, status, t_total, clipped))
+        sol = self._solve_controller(x_k, k)
+        t_total += sol.solve_time_s
+        if sol.feasible:
+            self._ctl_plan = _Plan(k, sol)
+            u = self._feedback(sol.u0, sol.x0, x_k)
+            return self._record(Decision("controller", False, u_o, u, True, sol.status, t_total, sol, clipped))
+        u = self._fallback(x_k, k)
+        return self._record(
+            Decision("controller", False, u_o, u, False, sol.status, t_total, None, clipped, controller_failure=True)
+        )
+
+    def _detect(self, x_k: np.ndarray, u_o: np.ndarray, k: int, status: str, t: float, clipped: bool) -> Decision:
+        plan = self._sup_plan
+        if plan is not None and plan.k == k - 1:
+            u = self._feedback(plan.sol.u0, plan.sol.x0, x_k)
+            shown = plan.sol
+        else:  # k = 0: the Controller plan computed at reset from x_0
+            cp = self._ctl_plan
+            if cp is None or cp.k != k:
+                raise RuntimeError(f"no backup plan at step {k}: the filter's state is inconsistent")
+            u = self._feedback(cp.sol.u0, cp.sol.x0, x_k)
+            shown = cp.sol
+        self.mode = "controller"
+        self.stats.detections += 1
+        if self.stats.first_detection_step is None:
+            self.stats.first_detection_step = k
+        return Decision("backup", True, u_o, u, True, status, t, shown, clipped)
+
+    def _fallback(self, x_k: np.ndarray, k: int) -> np.ndarray:
+        self.stats.controller_failures += 1
+        # the most recent plan that still covers step k: a Controller plan made at step k_p
+        # predicts step k at index k - k_p, a Supervisor plan at index k - k_p - 1
+        candidates = []
+        if self._ctl_plan is not None:
+            candidates.append((k - self._ctl_plan.k, self._ctl_plan))
+        if self._sup_plan is not None:
+            candidates.append((k - self._sup_plan.k - 1, self._sup_plan))
+        for j, plan in sorted(candidates, key=lambda c: c[0]):
+            if 0 <= j < plan.u_bar.shape[0]:
+                u = self._feedback(plan.u_bar[j], plan.x_bar[j], x_k)
+                return np.clip(u, self.U.lb, self.U.ub)
+        return np.clip(np.zeros(self.m), self.U.lb, self.U.ub)
+
+    def _record(self, dec: Decision) -> Decision:
+        s = self.stats
+        s.steps += 1
+        s.mode_steps[dec.mode] += 1
+        return dec
+
+
+def RSCA(design: RSCADesign, **kwargs) -> SafetyFilter:
+    """The robust safe control architecture: Supervisor TMPC, tube backup, Controller TMPC."""
+    return SafetyFilter(design, robust=True, **kwargs)
+
+
+def SCA(design: RSCADesign, **kwargs) -> SafetyFilter:
+    """The non-robust baseline of Nezami 2021: nominal MPCs, open-loop backup, no tightening."""
+    return SafetyFilter(design, robust=False, **kwargs)
