@@ -68,7 +68,7 @@ def setup():
 
 
 def _instance(setup, rng):
-    des, lbt, ubt = setup
+    des = setup[0]
     k = int(rng.integers(0, 40))
     x_hat = np.array([rng.uniform(-2, 2), rng.uniform(-3, 3), rng.uniform(-0.4, 0.4), rng.uniform(-1, 1)])
     psi = rng.uniform(*des.psi_bound, size=des.horizon) * rng.choice([0, 1])

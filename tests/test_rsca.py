@@ -130,7 +130,7 @@ def test_detection_at_k0_uses_the_controller_plan_from_reset():
 
 def test_infeasible_start_is_a_clear_error():
     des, sch = _straight(obstacles=[Obstacle.centered(3.0, 5.0, 2.5)])
-    with pytest.raises(InfeasibleStartError, match="infeasible|outside"):
+    with pytest.raises(InfeasibleStartError, match=r"infeasible|outside"):
         RSCA(des).reset(np.zeros(4), sch)
     with pytest.raises(InfeasibleStartError, match="outside X_0"):
         RSCA(des).reset(np.array([7.5, 0, 0, 0]), _straight()[1])
