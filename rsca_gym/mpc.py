@@ -40,11 +40,13 @@ class MPCSolution:
     ``solve_time_s``: wall time of the solver call alone.
     """
 
-    __slots__ = ("_mpc", "_p", "_x_bar", "solve_time_s", "status", "z")
+    __slots__ = ("_mpc", "_psi", "_x_bar", "_x_init", "solve_time_s", "status", "z")
 
-    def __init__(self, status: str, solve_time_s: float, z: np.ndarray | None = None, mpc=None, p=None) -> None:
+    def __init__(
+        self, status: str, solve_time_s: float, z: np.ndarray | None = None, mpc=None, x_init=None, psi=None
+    ) -> None:
         self.status, self.solve_time_s, self.z = status, solve_time_s, z
-        self._mpc, self._p, self._x_bar = mpc, p, None
+        self._mpc, self._x_init, self._psi, self._x_bar = mpc, x_init, psi, None
 
     @property
     def feasible(self) -> bool:
@@ -62,7 +64,8 @@ class MPCSolution:
             return None
         if self._x_bar is None:
             mpc = self._mpc
-            self._x_bar = (mpc._S @ self.z + mpc._Sp @ self._p).reshape(mpc.L + 1, mpc.n)
+            off = mpc._Sp[:, : mpc.n] @ self._x_init + mpc._Sp[:, mpc.n :] @ self._psi
+            self._x_bar = (mpc._S @ self.z + off).reshape(mpc.L + 1, mpc.n)
         return self._x_bar
 
     @property
@@ -74,7 +77,7 @@ class MPCSolution:
         mpc = self._mpc
         if mpc.tube:
             return self.z[mpc.nu :]
-        return self._p[: mpc.n]
+        return self._x_init
 
 
 def _prediction_matrices(model: LinearModel, L: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -196,10 +199,11 @@ class CondensedMPC:
         self._lb_raw = np.concatenate([np.tile(input_box.lb, L), *lb_raw]) + self.margin
         self._ub_raw = np.concatenate([np.tile(input_box.ub, L), *ub_raw]) - self.margin
         self._stage_slice = slice(nu + self._rows_init, nu + self._rows_init + self._rows_stage)
-        self._G_ext = np.vstack([np.eye(nu, nz), G])  # for verification of simple bounds and rows
+        # for verification of the simple bounds and the rows (transposed: z @ G_ext^T is faster)
+        self._G_extT = np.ascontiguousarray(np.vstack([np.eye(nu, nz), G]).T)
         self._lo = np.empty(nu + nrow)
         self._up = np.empty(nu + nrow)
-        self._tmp = np.empty(nu + nrow)
+        self._slack = np.empty(2 * (nu + nrow))  # [G z - lo, up - G z]
         self._nb_rows = nu + nrow
         self.backend: QPBackend = make_backend(solver) if isinstance(solver, str) else solver
         self.backend.setup(H, G, nu)
@@ -207,6 +211,121 @@ class CondensedMPC:
     @property
     def n_constraints(self) -> int:
         return self.G.shape[0]
+
+    def bind(
+        self,
+        stage_lb: np.ndarray,
+        stage_ub: np.ndarray,
+        psi: np.ndarray,
+        stage_start: int,
+        psi_start: int,
+        *,
+        shrunk: bool = False,
+        init_map: tuple[np.ndarray, np.ndarray] | None = None,
+        checks: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> None:
+        """Precompute every step's right-hand sides for one episode.
+
+        At step k the stages use ``stage_lb[k + stage_start : k + stage_start + n_stages]`` and the
+        preview ``psi[k + psi_start : k + psi_start + L]``; arrays are ``(T, n)`` and ``(T, p)``.
+        After this, ``solve_step(k, x_init)`` costs one small matrix-vector product and three vector
+        operations besides the solver call and the verification.
+
+        ``init_map = (Gamma (n, q), gamma (T, n))`` additionally prepares ``solve_step_affine(k, w)``
+        for an initial state ``x_init = Gamma w + gamma[k]`` (the Supervisor's x̂ = A x + B u + E psi),
+        and ``checks = (S (r, n), c (T, r))`` a pre-check ``S x_init <= c[k]`` done in the same
+        matrix-vector product (the Supervisor's x̂ ∈ X_{k+1} ⊖ D).
+        """
+        from numpy.lib.stride_tricks import sliding_window_view
+
+        n, L, p = self.n, self.L, self.p
+        ns = self.stage_indices.size
+        K = min(stage_lb.shape[0] - stage_start - ns, psi.shape[0] - psi_start - L) + 1
+        if K <= 0:
+            raise ValueError("the schedule is shorter than the horizon")
+        win_lb = sliding_window_view(stage_lb[stage_start : stage_start + K + ns - 1], ns, axis=0)[:K]
+        win_ub = sliding_window_view(stage_ub[stage_start : stage_start + K + ns - 1], ns, axis=0)[:K]
+        win_psi = sliding_window_view(psi[psi_start : psi_start + K + L - 1], L, axis=0)[:K]
+        # windows come as (K, n, ns): reorder to stage-major (K, ns * n)
+        win_lb = np.ascontiguousarray(win_lb.transpose(0, 2, 1)).reshape(K, ns * n)
+        win_ub = np.ascontiguousarray(win_ub.transpose(0, 2, 1)).reshape(K, ns * n)
+        psi_flat = np.ascontiguousarray(win_psi.transpose(0, 2, 1)).reshape(K, L * p)
+        nr = self._nb_rows
+        st = self._stage_slice
+        lo = np.tile(self._lb_raw, (K, 1))
+        up = np.tile(self._ub_raw, (K, 1))
+        lo[:, st] = win_lb if shrunk else win_lb + self.margin
+        up[:, st] = win_ub if shrunk else win_ub - self.margin
+        Mpsi = self._M[:, n:]
+        off = psi_flat @ Mpsi.T  # (K, nr + nz)
+        self._b_lo = lo - off[:, :nr]
+        self._b_up = up - off[:, :nr]
+        self._b_f = np.ascontiguousarray(off[:, nr:])
+        self._b_psi = psi_flat
+        self._Mx = np.ascontiguousarray(self._M[:, :n])
+        self._K_bound = K
+        self._f = np.empty(self.nz)
+        if init_map is not None:
+            self._bind_affine(init_map, checks, K)
+
+    def _bind_affine(self, init_map, checks, K: int) -> None:
+        Gamma, gamma = (np.asarray(a, dtype=float) for a in init_map)
+        n, nr = self.n, self._nb_rows
+        S, c = (np.zeros((0, n)), np.zeros((gamma.shape[0], 0))) if checks is None else checks
+        S, c = np.asarray(S, dtype=float), np.asarray(c, dtype=float)
+        if gamma.shape[0] < K or c.shape[0] < K:
+            raise ValueError("init_map/checks arrays are shorter than the bound schedule")
+        gamma, c = gamma[:K], c[:K]
+        M_rows, F_x = self._Mx[:nr], self._Mx[nr:]
+        # r = C[k] - Big w = [x_init; c - S x_init; b_lo - M x_init; b_up - M x_init; b_f + F_x x_init]
+        self._Big = np.ascontiguousarray(np.vstack([-Gamma, S @ Gamma, M_rows @ Gamma, M_rows @ Gamma, -F_x @ Gamma]))
+        self._C = np.ascontiguousarray(
+            np.hstack(
+                [
+                    gamma,
+                    c - gamma @ S.T,
+                    self._b_lo - gamma @ M_rows.T,
+                    self._b_up - gamma @ M_rows.T,
+                    self._b_f + gamma @ F_x.T,
+                ]
+            )
+        )
+        r = S.shape[0]
+        self._sl_chk = slice(n, n + r)
+        self._sl_lo = slice(n + r, n + r + nr)
+        self._sl_up = slice(n + r + nr, n + r + 2 * nr)
+        self._sl_f = slice(n + r + 2 * nr, n + r + 2 * nr + self.nz)
+        self._has_checks = r > 0
+        self._BigT = np.ascontiguousarray(self._Big.T)  # w @ Big^T is the faster layout for numpy
+        self._r = np.empty(self._Big.shape[0])
+        self._Bw = np.empty(self._Big.shape[0])
+
+    def solve_step_affine(self, k: int, w: np.ndarray) -> MPCSolution:
+        """``solve_step(k, Gamma w + gamma[k])`` with the pre-check of ``bind(..., checks=...)``.
+
+        Returns status "precheck" (and solves nothing) if ``S x_init <= c[k]`` fails.
+        """
+        if not 0 <= k < self._K_bound:
+            raise ValueError(f"step {k} is outside the bound schedule (0..{self._K_bound - 1})")
+        r = self._r
+        np.matmul(w, self._BigT, out=self._Bw)
+        np.subtract(self._C[k], self._Bw, out=r)
+        if self._has_checks and not r[self._sl_chk].min() >= 0.0:
+            return MPCSolution("precheck", 0.0)
+        return self._finish(r[self._sl_f], r[: self.n].copy(), self._b_psi[k], r[self._sl_lo], r[self._sl_up])
+
+    def solve_step(self, k: int, x_init: np.ndarray) -> MPCSolution:
+        """``solve`` for step ``k`` of the episode given to ``bind``."""
+        if not 0 <= k < self._K_bound:
+            raise ValueError(f"step {k} is outside the bound schedule (0..{self._K_bound - 1})")
+        nr = self._nb_rows
+        mx = self._Mx @ x_init
+        lo, up = self._lo, self._up
+        off = mx[:nr]
+        np.subtract(self._b_lo[k], off, out=lo)
+        np.subtract(self._b_up[k], off, out=up)
+        f = np.add(self._b_f[k], mx[nr:], out=self._f)
+        return self._finish(f, x_init.copy(), self._b_psi[k], lo, up)
 
     def solve(
         self, x_init: np.ndarray, stage_lb: np.ndarray, stage_ub: np.ndarray, psi: np.ndarray, *, shrunk: bool = False
@@ -233,17 +352,20 @@ class CondensedMPC:
         lo, up = self._lo, self._up
         np.subtract(self._lb_raw, off_rows, out=lo)
         np.subtract(self._ub_raw, off_rows, out=up)
+        return self._finish(f, x_init.copy(), p_vec[n:].copy(), lo, up)
+
+    def _finish(self, f, x_init, psi_flat, lo, up) -> MPCSolution:
+        """Solve with the assembled vectors and verify the answer (``x_init`` must be owned)."""
         res = self.backend.solve(f, lo, up)
         if res.status != "optimal":
             return MPCSolution(res.status, res.solve_time_s)
         z = res.z
         # verification against the unshrunk bounds: G z - lo >= -margin and up - G z >= -margin
-        Gz = self._G_ext @ z
-        tmp = self._tmp
-        np.subtract(Gz, lo, out=tmp)
-        ok = tmp.min() >= -self.margin
-        np.subtract(up, Gz, out=tmp)
-        ok = ok and tmp.min() >= -self.margin
-        if not ok:  # also catches NaN/inf in z (comparisons with NaN are False)
+        Gz = z @ self._G_extT
+        nb = self._nb_rows
+        sl = self._slack
+        np.subtract(Gz, lo, out=sl[:nb])
+        np.subtract(up, Gz, out=sl[nb:])
+        if not sl.min() >= -self.margin:  # also catches NaN/inf in z (comparisons with NaN are False)
             return MPCSolution("unverified", res.solve_time_s)
-        return MPCSolution("optimal", res.solve_time_s, z, self, p_vec.copy())
+        return MPCSolution("optimal", res.solve_time_s, z, self, x_init, psi_flat)

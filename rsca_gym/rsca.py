@@ -34,6 +34,7 @@ from that plan).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -91,7 +92,7 @@ class ConstraintSchedule:
         )
 
 
-@dataclass
+@dataclass(slots=True)
 class Decision:
     """What the filter decided at one step (inputs in physical units, e.g. rad).
 
@@ -123,7 +124,7 @@ class Decision:
         return None if self.solution is None else self.solution.x_bar
 
 
-@dataclass
+@dataclass(slots=True)
 class _Plan:
     """A verified plan made at step ``k`` (its x_bar/u_bar are computed only if needed)."""
 
@@ -178,6 +179,7 @@ class SafetyFilter:
         self.N = design.horizon
         self.U: Box = design.U
         self._U_lb, self._U_ub = design.U.lb, design.U.ub
+        self._u1 = (float(design.U.lb[0]), float(design.U.ub[0])) if self.m == 1 else None
         self._sup: dict[str, CondensedMPC] = {}
         self._ctl: dict[str, CondensedMPC] = {}
         self.schedule: ConstraintSchedule | None = None
@@ -245,6 +247,24 @@ class SafetyFilter:
         self._stage_lb = np.minimum(stage_lb + margin, INF)
         self._stage_ub = np.maximum(stage_ub - margin, -INF)
         self._Epsi = sch.psi @ self.E.T  # (T, n): the preview's effect on x̂
+        # Supervisor at step k: stages from X_{k+1} (tube: x̄_0..x̄_{N-1}) or X_{k+2} (SCA: x_1..x_N),
+        # preview from psi_{k+1}; Controller: stages from X_k (tube) or X_{k+1} (SCA), preview psi_k
+        off = 0 if self.robust else 1
+        # the Supervisor gets x̂ = [A B] [x; u] + E psi_k and its pre-check x̂ ∈ X_{k+1} ⊖ D fused in
+        S = np.vstack([np.eye(self.n), -np.eye(self.n)])
+        c = np.hstack([self._pre_ub[1:], -self._pre_lb[1:]])
+        self._sup_mpc.bind(
+            self._stage_lb,
+            self._stage_ub,
+            sch.psi,
+            1 + off,
+            1,
+            shrunk=True,
+            init_map=(np.hstack([self.A, self.B]), self._Epsi),
+            checks=(S, c),
+        )
+        self._w = np.empty(self.n + self.m)
+        self._ctl_mpc.bind(self._stage_lb, self._stage_ub, sch.psi, 0 + off, 0, shrunk=True)
         self.mode = "operating"
         self._sup_plan: _Plan | None = None
         self._ctl_plan: _Plan | None = None
@@ -260,21 +280,8 @@ class SafetyFilter:
         self._ctl_plan = _Plan(0, sol)
 
     # ------------------------------------------------------------ sub-steps
-    def _solve_supervisor(self, x_hat: np.ndarray, k: int) -> MPCSolution:
-        N = self.N
-        if self.robust:
-            lb, ub = self._stage_lb[k + 1 : k + 1 + N], self._stage_ub[k + 1 : k + 1 + N]
-        else:
-            lb, ub = self._stage_lb[k + 2 : k + 2 + N], self._stage_ub[k + 2 : k + 2 + N]
-        return self._sup_mpc.solve(x_hat, lb, ub, self.schedule.psi[k + 1 : k + 1 + N], shrunk=True)
-
     def _solve_controller(self, x: np.ndarray, k: int) -> MPCSolution:
-        L = self.N - 1
-        if self.robust:
-            lb, ub = self._stage_lb[k : k + L], self._stage_ub[k : k + L]
-        else:
-            lb, ub = self._stage_lb[k + 1 : k + 1 + L], self._stage_ub[k + 1 : k + 1 + L]
-        return self._ctl_mpc.solve(x, lb, ub, self.schedule.psi[k : k + L], shrunk=True)
+        return self._ctl_mpc.solve_step(k, x)
 
     def _feedback(self, plan_u: np.ndarray, plan_x: np.ndarray, x: np.ndarray) -> np.ndarray:
         """``ū + K (x - x̄)`` for the tube filter, the open-loop ``ū`` for the SCA."""
@@ -286,12 +293,16 @@ class SafetyFilter:
         x = np.asarray(x, dtype=float)
         if x.shape != (self.n,):
             raise ValueError(f"state must have shape ({self.n},), got {x.shape}")
-        if not np.isfinite(x).all():
+        if not math.isfinite(x @ x) and not np.isfinite(x).all():  # x @ x: one cheap finiteness test
             raise ValueError(f"state must be finite, got {x}")
         return x
 
     def _check_input(self, u: np.ndarray) -> tuple[np.ndarray, bool]:
         u = np.asarray(u, dtype=float)
+        if u.shape == (1,) and self.m == 1:  # fast path for the scalar steering input
+            v = float(u[0])
+            if self._u1 is not None and math.isfinite(v) and self._u1[0] <= v <= self._u1[1]:
+                return u, False
         if u.ndim == 0 and self.m == 1:
             u = u.reshape(1)
         if u.shape != (self.m,):
@@ -316,15 +327,12 @@ class SafetyFilter:
         t_total = 0.0
         status = "not solved"
         if self.mode == "operating" or self.handback == "certified":
-            x_hat = self.A @ x_k
-            x_hat += self.B @ u_o
-            x_hat += self._Epsi[k]
-            if (x_hat < self._pre_lb[k + 1]).any() or (x_hat > self._pre_ub[k + 1]).any():
-                sol = MPCSolution("precheck", 0.0)
-            else:
-                sol = self._solve_supervisor(x_hat, k)
-                if sol.feasible and self.time_budget_s is not None and sol.solve_time_s > self.time_budget_s:
-                    sol = MPCSolution("timeout", sol.solve_time_s)
+            w = self._w  # x̂_{k+1} = A x_k + B u_o + E psi_k and its pre-check run inside the MPC step
+            w[: self.n] = x_k
+            w[self.n :] = u_o
+            sol = self._sup_mpc.solve_step_affine(k, w)
+            if sol.feasible and self.time_budget_s is not None and sol.solve_time_s > self.time_budget_s:
+                sol = MPCSolution("timeout", sol.solve_time_s)
             t_total += sol.solve_time_s
             status = sol.status
             if sol.feasible:

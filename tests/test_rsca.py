@@ -194,21 +194,25 @@ def test_solver_error_is_a_detection_never_the_raw_input():
 
 
 def test_controller_infeasible_is_counted_and_falls_back_to_the_plan():
+    """An empty state set at t = 30 (beyond the Controller's reach at reset) breaks the theory's
+    assumptions on purpose: the Controller becomes infeasible at k = 2 and must fall back."""
     des, sch = _straight()
+    sch.lb[30, 0] = 5.0
+    sch.ub[30, 0] = -5.0  # X_30 is empty
     f = RSCA(des)
     x = np.zeros(4)
     f.reset(x, sch)
-    dec = f.certify(x, np.array([0.0]), 0)
-    x = des.model.A @ x + des.model.B @ dec.u_applied
-    # force a detection, then make the constraints impossible for the Controller
-    f._pre_lb[2:] = 100.0
-    dec = f.certify(x, np.array([0.0]), 1)
-    assert dec.detection
-    x = des.model.A @ x + des.model.B @ dec.u_applied
-    f._stage_lb[2:10, 0] = 50.0
-    dec = f.certify(x, np.array([0.4]), 2)
-    assert dec.controller_failure and not dec.feasible and f.stats.controller_failures == 1
-    assert des.U.contains(dec.u_applied) and dec.u_applied[0] != pytest.approx(0.4)
+    decs = []
+    for k in range(4):
+        dec = f.certify(x, np.array([0.4]), k)
+        decs.append(dec)
+        assert des.U.contains(dec.u_applied)
+        x = des.model.A @ x + des.model.B @ dec.u_applied
+    assert decs[0].detection  # the Supervisor sees X_30 from k = 0
+    assert decs[1].mode == "controller" and decs[1].feasible
+    assert decs[2].controller_failure and not decs[2].feasible
+    assert f.stats.controller_failures >= 1
+    assert decs[2].u_applied[0] != pytest.approx(0.4)  # never the raw input
 
 
 def test_time_budget_exceeded_uses_backup():
