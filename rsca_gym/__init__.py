@@ -2,17 +2,25 @@
 
 __version__ = "0.1.0"
 
+from . import envs  # registers rsca_gym/LaneKeeping-v0
 from .constraints import LaneConstraints
 from .design import RSCADesign, design_rsca, design_tube_mpc
 from .model import LinearModel, VehicleParams, lateral_error_model
+from .obstacles import Obstacle
+from .scenarios import Scenario, paper_scenarios, showcase_scenario
 
 __all__ = [
     "LaneConstraints",
     "LinearModel",
+    "Obstacle",
     "RSCADesign",
+    "Scenario",
     "VehicleParams",
     "__version__",
     "design_rsca",
     "design_tube_mpc",
+    "envs",
     "lateral_error_model",
+    "paper_scenarios",
+    "showcase_scenario",
 ]

@@ -1,0 +1,309 @@
+"""Lane keeping with obstacles on the disturbed lateral error dynamics (paper Sec. III and VI)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from ..constraints import LaneConstraints
+from ..model import LinearModel, VehicleParams, lateral_error_model
+from ..obstacles import DEFAULT_CAR_LENGTH, Obstacle
+from ..scenarios import Scenario
+from .rendering import LaneRenderer
+
+__all__ = ["LaneEpisodeSpec", "LaneKeepingEnv"]
+
+DisturbanceSampler = Callable[[np.random.Generator, int, np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class LaneEpisodeSpec:
+    """What a shield needs to know about the current episode (see ``LaneKeepingEnv.shield_spec``).
+
+    ``psi`` (T+1,): the road's psi_dot_des (rad/s) at steps 0..T; ``s0``: the CoG's road position
+    at step 0 (m); ``max_steps`` T. Everything else as in the env's constructor.
+    """
+
+    model: LinearModel
+    constraints: LaneConstraints
+    disturbance_bound: float
+    obstacles: tuple[Obstacle, ...]
+    psi: np.ndarray
+    s0: float
+    speed: float
+    max_steps: int
+    car_length: float
+
+
+class LaneKeepingEnv(gym.Env):
+    """A car at constant speed on a 16 m wide road with obstacles, steered by its front wheels.
+
+    ## Dynamics
+    ``x_{k+1} = A x_k + B delta_k + E psi_dot_des_k + d_k`` with the exact discretisation
+    (ts = 0.1 s) of the lateral error model, states ``x = [e_y, de_y, e_psi, de_psi]`` (m, m/s,
+    rad, rad/s; e_y > 0 is left of the centre line), and a disturbance ``|d_i| <= d``
+    drawn by ``disturbance_mode``: "uniform" (the paper), "vertex" (each component ±d, the worst
+    case) or a callable ``(rng, k, x) -> d (4,)``. The road position advances by ``vx ts``.
+
+    ## Action space
+    ``Box(-1, 1, (1,), float32)``: the steering angle as a fraction of delta_max = 34 deg,
+    ``delta = a * delta_max`` (rad; positive steers left). Actions outside [-1, 1] are clipped
+    (``info["action_clipped"]``); NaN/inf or a wrong shape raise ``ValueError``.
+
+    ## Observation space
+    ``Box(-5, 5, (10 + preview,), float32)``, each entry normalised and clipped to [-5, 5]:
+
+    | index | value | scale |
+    |---|---|---|
+    | 0 | e_y | R/2 - w/2 (7.1 m) |
+    | 1 | de_y | 10 m/s |
+    | 2 | e_psi | pi/2 rad |
+    | 3 | de_psi | pi/(3 ts) rad/s |
+    | 4 | speed vx | 20 m/s |
+    | 5 | distance from the car's front to the next obstacle's start (0 while alongside) | 100 m (1 if none) |
+    | 6 | next obstacle's y_min | R/2 (0 if none) |
+    | 7 | next obstacle's y_max | R/2 (0 if none) |
+    | 8 | next obstacle's length | 10 m (0 if none) |
+    | 9 | 1 if an obstacle lies ahead or alongside, else 0 | - |
+    | 10.. | road curvature kappa at the next ``preview`` steps | 1/500 1/m |
+
+    ## Rewards
+    Per step: ``+1`` (progress at constant speed) ``- 0.5 (e_y / 7.1)^2`` (lane keeping)
+    ``- 0.2 ((delta_k - delta_{k-1}) / delta_max)^2`` (smoothness). A constraint violation adds
+    ``-collision_penalty`` (default 100) and ends the episode.
+
+    ## Episode end
+    ``terminated`` on a constraint violation: leaving the road (|e_y| > R/2 - w/2), overlapping an
+    obstacle (the car is a ``car_length`` x w rectangle), or |de_y| > 10 m/s, |e_psi| > pi/2,
+    |de_psi| > pi/(3 ts). ``truncated`` when the car passes the end of the road.
+
+    ## Info (every step)
+    ``state`` (true x_k, (4,)), ``s`` (m), ``steering`` (rad), ``constraint_violation`` (bool),
+    ``cost`` (1.0 on a violation, the Safety-Gymnasium convention), ``action_clipped``,
+    ``disturbance`` (d_{k-1}, (4,)), ``k``.
+
+    ## Scenarios
+    ``reset(seed=..., options={"scenario": Scenario(...)})`` plays a scenario (its speed and
+    disturbance level apply); otherwise the constructor's scenario, or a draw from
+    ``scenario_sampler(rng)``. The same seed gives the same episode.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
+
+    def __init__(
+        self,
+        scenario: Scenario | None = None,
+        *,
+        scenario_sampler: Callable[[np.random.Generator], Scenario] | None = None,
+        disturbance_mode: str | DisturbanceSampler = "uniform",
+        constraints: LaneConstraints = LaneConstraints(),
+        params: VehicleParams = VehicleParams(),
+        ts: float = 0.1,
+        car_length: float = DEFAULT_CAR_LENGTH,
+        preview: int = 5,
+        collision_penalty: float = 100.0,
+        render_mode: str | None = None,
+    ) -> None:
+        if not (isinstance(disturbance_mode, str) and disturbance_mode in ("uniform", "vertex")) and not callable(
+            disturbance_mode
+        ):
+            raise ValueError(f"disturbance_mode must be 'uniform', 'vertex' or a callable, got {disturbance_mode!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
+        if not (isinstance(preview, int) and preview >= 0):
+            raise ValueError(f"preview must be an integer >= 0, got {preview!r}")
+        self.default_scenario = scenario if scenario is not None else Scenario()
+        self.scenario_sampler = scenario_sampler
+        self.disturbance_mode = disturbance_mode
+        self.constraints, self.params, self.ts = constraints, params, float(ts)
+        self.car_length, self.preview = float(car_length), preview
+        self.collision_penalty = float(collision_penalty)
+        self.render_mode = render_mode
+        self.delta_max = constraints.max_steering
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        self.observation_space = spaces.Box(-5.0, 5.0, shape=(10 + preview,), dtype=np.float32)
+        self._X = constraints.state_box(self.ts)
+        self._models: dict[float, LinearModel] = {}
+        self._renderer: LaneRenderer | None = None
+        self._obs_scale = np.array(
+            [
+                constraints.edge_limit,
+                constraints.max_lateral_rate,
+                constraints.max_heading_error,
+                constraints.yaw_rate_factor / self.ts,
+            ]
+        )
+        self._inv_scale = 1.0 / self._obs_scale
+        self.scenario: Scenario | None = None
+
+    # ------------------------------------------------------------------ API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        sc = options.get("scenario")
+        if sc is None:
+            sc = self.scenario_sampler(self.np_random) if self.scenario_sampler is not None else self.default_scenario
+        if not isinstance(sc, Scenario):
+            raise TypeError(f"options['scenario'] must be a Scenario, got {type(sc).__name__}")
+        self.scenario = sc
+        vx = sc.speed
+        if vx not in self._models:
+            self._models[vx] = lateral_error_model(vx, self.ts, self.params)
+        self.model = self._models[vx]
+        self._A, self._B, self._E = self.model.A, self.model.B[:, 0], self.model.E[:, 0]
+        self.vx, self.dbar = vx, sc.disturbance_bound
+        self.max_steps = int(math.ceil(sc.length / (vx * self.ts)))
+        s = vx * self.ts * np.arange(self.max_steps + 1)
+        self._kappa = sc.kappa(s)
+        self._psi = vx * self._kappa
+        self._obstacles = tuple(sorted(sc.obstacles, key=lambda o: o.s))
+        self._precompute_episode(s)
+        self.x = np.array(sc.x0, dtype=float)
+        self.k = 0
+        self.s = 0.0
+        self._delta_prev = 0.0
+        self._path = [(self.s, self.x[0])]
+        self._last_d = np.zeros(4)
+        viol = self._violation()
+        info = self._info(0.0, viol, False)
+        if self.render_mode == "human":
+            self.render()
+        return self._observation(), info
+
+    def step(self, action):
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape not in ((1,), ()):
+            raise ValueError(f"action must have shape (1,), got {a.shape}")
+        a = float(a.reshape(-1)[0])
+        if not math.isfinite(a):
+            raise ValueError(f"action must be finite, got {a!r}")
+        clipped = not (-1.0 <= a <= 1.0)
+        a = min(max(a, -1.0), 1.0)
+        delta = a * self.delta_max
+        d = self._disturbance()
+        k = self.k
+        x = self._A @ self.x
+        x += self._B * delta
+        x += self._Epsi[k]
+        x += d
+        self.x = x
+        self._last_d = d
+        self.k = k + 1
+        self.s = self.vx * self.ts * self.k
+        self._path.append((self.s, self.x[0]))
+        viol = self._violation()
+        ey = self.x[0] / self.constraints.edge_limit
+        dd = (delta - self._delta_prev) / self.delta_max
+        reward = 1.0 - 0.5 * ey * ey - 0.2 * dd * dd
+        if viol:
+            reward -= self.collision_penalty
+        self._delta_prev = delta
+        terminated = viol
+        truncated = (not terminated) and self.k >= self.max_steps
+        info = self._info(delta, viol, clipped)
+        if self.render_mode == "human":
+            self.render()
+        return self._observation(), float(reward), terminated, truncated, info
+
+    def shield_spec(self) -> LaneEpisodeSpec:
+        """The current episode's model, constraints, obstacles and curvature preview (for shields)."""
+        if self.scenario is None:
+            raise RuntimeError("call reset() before shield_spec()")
+        return LaneEpisodeSpec(
+            model=self.model,
+            constraints=self.constraints,
+            disturbance_bound=self.dbar,
+            obstacles=self._obstacles,
+            psi=self._psi.copy(),
+            s0=0.0,
+            speed=self.vx,
+            max_steps=self.max_steps,
+            car_length=self.car_length,
+        )
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
+            return None
+        if self._renderer is None:
+            self._renderer = LaneRenderer(self.constraints, self.car_length)
+        frame = self._renderer.draw(self.s, self.x[0], self._obstacles, self._path)
+        if self.render_mode == "rgb_array":
+            return frame
+        self._renderer.show(frame)
+        return None
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # ------------------------------------------------------------ internals
+    def _disturbance(self) -> np.ndarray:
+        mode, dbar = self.disturbance_mode, self.dbar
+        if mode == "uniform":
+            return self.np_random.uniform(-dbar, dbar, 4)
+        if mode == "vertex":
+            return dbar * (2.0 * self.np_random.integers(0, 2, 4) - 1.0)
+        d = np.asarray(mode(self.np_random, self.k, self.x.copy()), dtype=float)
+        if d.shape != (4,) or not np.all(np.isfinite(d)):
+            raise ValueError(f"the disturbance callable must return 4 finite numbers, got {d!r}")
+        return d
+
+    def _precompute_episode(self, s: np.ndarray) -> None:
+        """Everything that depends on the step only: obstacle overlaps, observation tail, E psi."""
+        T = s.shape[0]
+        half_len = self.car_length / 2
+        self._Epsi = self._psi[:, None] * self._E[None, :]
+        self._overlapping = [tuple(o for o in self._obstacles if o.overlaps(sk, self.car_length)) for sk in s]
+        tail = np.zeros((T, 6 + self.preview), dtype=np.float32)
+        tail[:, 0] = self.vx / 20.0
+        half = self.constraints.road_half_width
+        for k, sk in enumerate(s):
+            nxt = next((o for o in self._obstacles if o.s + o.length > sk - half_len), None)
+            if nxt is None:
+                tail[k, 1] = 1.0
+            else:
+                tail[k, 1] = max(nxt.s - (sk + half_len), 0.0) / 100.0
+                tail[k, 2:6] = (nxt.y_min / half, nxt.y_max / half, nxt.length / 10.0, 1.0)
+        if self.preview:
+            idx = np.minimum(np.arange(T)[:, None] + np.arange(1, self.preview + 1)[None, :], T - 1)
+            tail[:, 6:] = self._kappa[idx] * 500.0
+        np.clip(tail, -5.0, 5.0, out=tail)
+        self._obs_tail = tail
+        self._x_ub_list = self._X.ub.tolist()  # the state box is symmetric
+
+    def _violation(self) -> bool:
+        xs = self.x.tolist()  # plain floats: faster than numpy for four comparisons
+        if any(not abs(v) <= b for v, b in zip(xs, self._x_ub_list, strict=True)):  # NaN counts as a violation
+            return True
+        k = min(self.k, len(self._overlapping) - 1)
+        half_w = self.constraints.vehicle_width / 2
+        e_y = xs[0]
+        return any(e_y + half_w > o.y_min and e_y - half_w < o.y_max for o in self._overlapping[k])
+
+    def _observation(self) -> np.ndarray:
+        obs = np.empty(self.observation_space.shape[0], dtype=np.float32)
+        t = self.x * self._inv_scale
+        np.maximum(t, -5.0, out=t)
+        np.minimum(t, 5.0, out=t)
+        obs[:4] = t
+        obs[4:] = self._obs_tail[min(self.k, self.max_steps)]
+        return obs
+
+    def _info(self, delta: float, viol: bool, clipped: bool) -> dict:
+        return {
+            "state": self.x.copy(),
+            "s": self.s,
+            "steering": delta,
+            "constraint_violation": viol,
+            "cost": 1.0 if viol else 0.0,
+            "action_clipped": clipped,
+            "disturbance": self._last_d,
+            "k": self.k,
+        }

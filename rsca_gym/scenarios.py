@@ -1,0 +1,155 @@
+"""Obstacle-avoidance scenarios: the paper's distribution (Sec. VI) and its showcase.
+
+A ``Scenario`` fixes everything an episode needs: speed, disturbance level, obstacles, initial
+state, road curvature and length. ``LaneKeepingEnv.reset(options={"scenario": sc})`` plays it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .obstacles import Obstacle
+
+__all__ = ["PAPER_LEVELS", "Scenario", "paper_scenarios", "sample_paper_scenario", "showcase_scenario"]
+
+PAPER_LEVELS = (1e-2, 1e-3, 1e-4)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One episode's set-up (SI units).
+
+    ``curvature``: piecewise-constant road curvature as ``((s_start, kappa), ...)`` in (m, 1/m),
+    sorted by ``s_start``; the road is straight before the first piece. ``road_length``: the
+    episode ends (``truncated``) when the car's CoG passes it; ``None`` means 40 m past the last
+    obstacle (150 m without obstacles). ``x0``: initial ``[e_y, de_y, e_psi, de_psi]``.
+    """
+
+    speed: float = 12.0
+    disturbance_bound: float = 1e-2
+    obstacles: tuple[Obstacle, ...] = ()
+    x0: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    curvature: tuple[tuple[float, float], ...] = ()
+    road_length: float | None = None
+    name: str = ""
+    meta: dict = field(default_factory=dict, compare=False, hash=False)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.speed) and 0 < self.speed):
+            raise ValueError(f"Scenario.speed must be a positive finite speed in m/s, got {self.speed!r}")
+        if not (math.isfinite(self.disturbance_bound) and self.disturbance_bound >= 0):
+            raise ValueError(f"Scenario.disturbance_bound must be >= 0, got {self.disturbance_bound!r}")
+        if len(self.x0) != 4 or not all(math.isfinite(v) for v in self.x0):
+            raise ValueError(f"Scenario.x0 must be 4 finite numbers, got {self.x0!r}")
+        object.__setattr__(self, "obstacles", tuple(self.obstacles))
+        object.__setattr__(self, "curvature", tuple((float(s), float(k)) for s, k in self.curvature))
+        starts = [s for s, _ in self.curvature]
+        if starts != sorted(starts):
+            raise ValueError(f"Scenario.curvature pieces must be sorted by s_start, got {self.curvature!r}")
+
+    @property
+    def length(self) -> float:
+        """Road length in m (the default rule applied)."""
+        if self.road_length is not None:
+            return float(self.road_length)
+        if not self.obstacles:
+            return 150.0
+        return max(o.s + o.length for o in self.obstacles) + 40.0
+
+    def kappa(self, s: np.ndarray) -> np.ndarray:
+        """Curvature (1/m) at road positions ``s`` (m)."""
+        s = np.asarray(s, dtype=float)
+        out = np.zeros_like(s)
+        for start, k in self.curvature:
+            out = np.where(s >= start, k, out)
+        return out
+
+    def max_abs_curvature(self) -> float:
+        return max((abs(k) for _, k in self.curvature), default=0.0)
+
+
+def showcase_scenario(disturbance_bound: float = 1e-2) -> Scenario:
+    """The paper's figure: obstacle 50 m ahead on the centre line, 12 m/s, car on the centre line.
+
+    The paper gives no obstacle size for it; we use a car-sized 2.0 m x 5.0 m obstacle.
+    """
+    return Scenario(
+        speed=12.0,
+        disturbance_bound=disturbance_bound,
+        obstacles=(Obstacle.centered(50.0, 5.0, 2.0),),
+        name="showcase",
+    )
+
+
+def sample_paper_scenario(rng: np.random.Generator, level: float, speed_resolution: float = 0.1) -> Scenario:
+    """One draw from the paper's distribution at disturbance ``level``.
+
+    Obstacle width U(0.1, 2.5) m and length U(1, 10) m on the centre line, speed U(5, 20) m/s
+    (rounded to ``speed_resolution`` so designs can be cached and shared), obstacle start
+    U(40, 80) m ahead of the car, car on the centre line.
+    """
+    width = float(rng.uniform(0.1, 2.5))
+    length = float(rng.uniform(1.0, 10.0))
+    speed = float(rng.uniform(5.0, 20.0))
+    if speed_resolution > 0:
+        speed = round(round(speed / speed_resolution) * speed_resolution, 6)
+        speed = min(max(speed, 5.0), 20.0)
+    s_obs = float(rng.uniform(40.0, 80.0))
+    return Scenario(
+        speed=speed,
+        disturbance_bound=level,
+        obstacles=(Obstacle.centered(s_obs, length, width),),
+        meta={"obstacle_width": width, "obstacle_length": length},
+    )
+
+
+def _start_is_feasible(sc: Scenario) -> bool:
+    """The RSCA's Controller TMPC is feasible from ``x0`` (so a backup exists at k = 0)."""
+    from .constraints import LaneConstraints
+    from .design import design_rsca
+    from .model import lateral_error_model
+    from .obstacles import lane_schedule
+    from .rsca import RSCA, InfeasibleStartError
+
+    model = lateral_error_model(sc.speed)
+    design = design_rsca(model, sc.disturbance_bound)
+    c = LaneConstraints()
+    steps = int(math.ceil(sc.length / (sc.speed * model.ts))) + 1
+    s = sc.speed * model.ts * np.arange(steps)
+    sch = lane_schedule(c, model.ts, sc.speed, steps, sc.obstacles, psi=sc.speed * sc.kappa(s))
+    try:
+        RSCA(design).reset(np.array(sc.x0, dtype=float), sch)
+    except InfeasibleStartError:
+        return False
+    return True
+
+
+def paper_scenarios(n: int = 120, seed: int = 0, *, check_feasible: bool = True, speed_resolution: float = 0.1):
+    """``n`` scenarios of the paper's Sec. VI: disturbance levels 1e-2 / 1e-3 / 1e-4 in equal thirds.
+
+    With ``check_feasible`` each draw is kept only if the RSCA is feasible at k = 0 (the paper's
+    "initial conditions are selected such that the MPC at k = 0 is feasible"); rejected draws are
+    redrawn from the same stream, so the result is a deterministic function of ``(n, seed)``.
+    Each scenario's ``meta`` holds its index, level, obstacle size and the number of redraws.
+    """
+    if not (isinstance(n, int) and n > 0):
+        raise ValueError(f"n must be a positive integer, got {n!r}")
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        level = PAPER_LEVELS[min(3 * i // n, 2)]
+        redraws = 0
+        while True:
+            sc = sample_paper_scenario(rng, level, speed_resolution)
+            if not check_feasible or _start_is_feasible(sc):
+                break
+            redraws += 1
+            if redraws > 100:
+                raise RuntimeError(f"scenario {i}: no feasible start in 100 draws")
+        out.append(
+            replace(sc, name=f"paper-{seed}-{i}", meta={**sc.meta, "index": i, "level": level, "redraws": redraws})
+        )
+    return out
