@@ -117,7 +117,7 @@ def _start_is_feasible(sc: Scenario) -> bool:
     model = lateral_error_model(sc.speed)
     design = design_rsca(model, sc.disturbance_bound)
     c = LaneConstraints()
-    steps = int(math.ceil(sc.length / (sc.speed * model.ts))) + 1
+    steps = math.ceil(sc.length / (sc.speed * model.ts)) + 1
     s = sc.speed * model.ts * np.arange(steps)
     sch = lane_schedule(c, model.ts, sc.speed, steps, sc.obstacles, psi=sc.speed * sc.kappa(s))
     try:

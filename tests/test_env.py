@@ -32,7 +32,7 @@ def test_open_loop_matches_model_exactly():
     rng = np.random.default_rng(0)
     for k in range(50):
         a = rng.uniform(-0.05, 0.05)
-        _, _, term, trunc, info = env.step(np.array([a], dtype=np.float32))
+        _, _, _term, _trunc, info = env.step(np.array([a], dtype=np.float32))
         kappa = 1 / 500 if 9.0 * 0.1 * k >= 10.0 else 0.0
         x = m.A @ x + m.B[:, 0] * (float(np.float32(a)) * env.delta_max) + m.E[:, 0] * 9.0 * kappa
         np.testing.assert_allclose(info["state"], x, rtol=0, atol=1e-12)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -93,7 +94,7 @@ class LaneKeepingEnv(gym.Env):
     ``scenario_sampler(rng)``. The same seed gives the same episode.
     """
 
-    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
+    metadata: ClassVar[dict] = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
 
     def __init__(
         self,
@@ -157,7 +158,7 @@ class LaneKeepingEnv(gym.Env):
         self.model = self._models[vx]
         self._A, self._B, self._E = self.model.A, self.model.B[:, 0], self.model.E[:, 0]
         self.vx, self.dbar = vx, sc.disturbance_bound
-        self.max_steps = int(math.ceil(sc.length / (vx * self.ts)))
+        self.max_steps = math.ceil(sc.length / (vx * self.ts))
         s = vx * self.ts * np.arange(self.max_steps + 1)
         self._kappa = sc.kappa(s)
         self._psi = vx * self._kappa

@@ -25,8 +25,8 @@ class LaneRenderer:
         self.behind, self.ahead = behind, ahead
         self.px_x, self.px_y = 6.0, 8.0
         self.y_span = constraints.road_half_width + 2.0
-        self.W = int(round((behind + ahead) * self.px_x))
-        self.H = int(round(2 * self.y_span * self.px_y))
+        self.W = round((behind + ahead) * self.px_x)
+        self.H = round(2 * self.y_span * self.px_y)
         self._fig = None
 
     def _col(self, s: np.ndarray | float, s_car: float) -> np.ndarray:
