@@ -8,12 +8,14 @@ from .design import RSCADesign, design_rsca, design_tube_mpc
 from .model import LinearModel, VehicleParams, lateral_error_model
 from .obstacles import Obstacle
 from .scenarios import Scenario, paper_scenarios, showcase_scenario
+from .wrappers import SafetyWrapper
 
 __all__ = [
     "LaneConstraints",
     "LinearModel",
     "Obstacle",
     "RSCADesign",
+    "SafetyWrapper",
     "Scenario",
     "VehicleParams",
     "__version__",

@@ -106,6 +106,27 @@ def sample_paper_scenario(rng: np.random.Generator, level: float, speed_resoluti
     )
 
 
+class PaperScenarioSampler:
+    """``sampler(rng) -> Scenario`` for ``LaneKeepingEnv(scenario_sampler=...)`` (training, tests).
+
+    Draws the paper's distribution; ``level`` fixes the disturbance level (default: one of the
+    three at random), ``speeds`` restricts the speed to a finite set (default U(5, 20) rounded to
+    ``speed_resolution``), ``fixed_speed`` to one value.
+    """
+
+    def __init__(
+        self, level: float | None = None, speeds: tuple[float, ...] | None = None, speed_resolution: float = 0.1
+    ):
+        self.level, self.speeds, self.speed_resolution = level, speeds, speed_resolution
+
+    def __call__(self, rng: np.random.Generator) -> Scenario:
+        level = self.level if self.level is not None else float(rng.choice(PAPER_LEVELS))
+        sc = sample_paper_scenario(rng, level, self.speed_resolution)
+        if self.speeds is not None:
+            sc = replace(sc, speed=float(rng.choice(self.speeds)))
+        return sc
+
+
 def _start_is_feasible(sc: Scenario) -> bool:
     """The RSCA's Controller TMPC is feasible from ``x0`` (so a backup exists at k = 0)."""
     from .constraints import LaneConstraints

@@ -1,0 +1,68 @@
+"""Steps per second of the raw env and of SafetyWrapper with filter "none", "sca" and "rsca".
+
+Same scenarios (the paper's distribution at 5 fixed speeds, all three levels), same seed, the
+Pure Pursuit driver (which heads into every obstacle, so every episode has a detection), one
+core, resets included. Run: ``python benchmarks/bench_wrapper.py`` or ``--json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from agents import PurePursuit
+from rsca_gym import SafetyWrapper
+from rsca_gym.envs import LaneKeepingEnv
+from rsca_gym.scenarios import PaperScenarioSampler
+
+SPEEDS = (5.0, 8.0, 12.0, 16.0, 20.0)
+
+
+def make(filter_name: str | None):
+    env = LaneKeepingEnv(scenario_sampler=PaperScenarioSampler(speeds=SPEEDS))
+    return env if filter_name is None else SafetyWrapper(env, filter=filter_name)
+
+
+def run(env, n_steps: int, seed: int = 0) -> tuple[float, float]:
+    """(steps per second, share of intervened steps) over ``n_steps``, resets included."""
+    pp = PurePursuit()
+    obs, _ = env.reset(seed=seed)
+    intervened = 0
+    t = time.perf_counter()
+    for _ in range(n_steps):
+        obs, _, term, trunc, info = env.step(pp.predict(obs)[0])
+        intervened += info.get("shield", {}).get("intervened", False)
+        if term or trunc:
+            obs, _ = env.reset()
+    return n_steps / (time.perf_counter() - t), intervened / n_steps
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--steps", type=int, default=20_000)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args()
+    for f in ("rsca", "sca"):  # warm the design cache so no row pays for a design
+        run(make(f), 2000)
+    res = {}
+    for name, f in (("raw env", None), ("none", "none"), ("sca", "sca"), ("rsca", "rsca")):
+        r = [run(make(f), a.steps) for _ in range(a.repeats)]
+        res[name] = {"steps_per_s": float(np.median([x[0] for x in r])), "intervened_share": r[0][1]}
+    if a.json:
+        print(json.dumps(res))
+        return
+    raw = res["raw env"]["steps_per_s"]
+    print(f"{'what':12s} {'steps/s':>10s} {'/ raw env':>10s} {'intervened':>11s}")
+    for name, v in res.items():
+        print(
+            f"{name:12s} {v['steps_per_s']:10.0f} {v['steps_per_s'] / raw:9.2f}x {100 * v['intervened_share']:10.1f}%"
+        )
+    print("target: rsca >= 2000 steps/s on one core")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,67 @@
+"""The adapter protocol: what a shield must know about an environment.
+
+An adapter turns one Gymnasium env into the numpy world of the RSCA core:
+
+- ``episode(env)``, called after every ``reset``: the ``RSCADesign`` for this episode (linear
+  model (A, B, E), disturbance box D, state and input constraints, tube, terminal sets) and the
+  ``ConstraintSchedule`` (the state box X_t and the preview psi_t over the episode's horizon,
+  and which terminal set to use);
+- ``state(env)``: the true state x_k (n,) in the model's coordinates;
+- ``to_input(action)`` / ``to_action(u)``: the agent's action to the physical input u (m,) and
+  back;
+- optionally ``on_reset(env, obs, info)`` to adjust a fresh episode and
+  ``obstacle_distance(env)`` (m) for the episode statistics.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+
+from ..design import RSCADesign
+from ..rsca import ConstraintSchedule
+
+__all__ = ["ShieldAdapter", "ShieldEpisode"]
+
+
+@dataclass(frozen=True)
+class ShieldEpisode:
+    """The shield's view of one episode: its design, constraint schedule and a cache key.
+
+    ``key`` identifies the design (episodes with equal keys share one filter instance).
+    """
+
+    design: RSCADesign
+    schedule: ConstraintSchedule
+    key: tuple
+
+
+class ShieldAdapter(ABC):
+    """Base class of the adapters (see the module docstring for the contract)."""
+
+    @abstractmethod
+    def episode(self, env: gym.Env) -> ShieldEpisode:
+        """Design and constraint schedule of the episode that ``env`` has just been reset to."""
+
+    @abstractmethod
+    def state(self, env: gym.Env) -> np.ndarray:
+        """The true state x_k, shape (n,), in SI units."""
+
+    @abstractmethod
+    def to_input(self, action: np.ndarray) -> np.ndarray:
+        """The agent's action to the physical input u, shape (m,)."""
+
+    @abstractmethod
+    def to_action(self, u: np.ndarray) -> np.ndarray:
+        """A physical input u (m,) to an action the env accepts."""
+
+    def on_reset(self, env: gym.Env, obs, info: dict):
+        """Hook after ``env.reset``; returns ``(obs, info)`` (default: unchanged)."""
+        return obs, info
+
+    def obstacle_distance(self, env: gym.Env) -> float | None:
+        """Distance (m) from the vehicle's front to the next obstacle, if the env has obstacles."""
+        return None

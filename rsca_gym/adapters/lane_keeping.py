@@ -1,0 +1,77 @@
+"""Adapter for the built-in ``rsca_gym/LaneKeeping-v0`` (no special case in the wrapper)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+
+from ..design import DEFAULT_CURVATURE_BOUND, RSCADesign, design_rsca
+from ..obstacles import lane_schedule
+from .base import ShieldAdapter, ShieldEpisode
+
+__all__ = ["LaneKeepingAdapter"]
+
+
+class LaneKeepingAdapter(ShieldAdapter):
+    """Reads ``env.unwrapped.shield_spec()`` each episode; designs are memoised per (speed, level).
+
+    ``curvature_bound`` (1/m) is the design's robustness to road curvature; an episode whose road
+    is more curved raises ``ValueError`` (the guarantee would not hold). Extra keyword arguments
+    go to ``design_rsca`` (e.g. ``horizon``, ``Q``, ``R``).
+    """
+
+    def __init__(self, curvature_bound: float = DEFAULT_CURVATURE_BOUND, **design_kwargs) -> None:
+        self.curvature_bound = curvature_bound
+        self.design_kwargs = design_kwargs
+        self._designs: dict[tuple, RSCADesign] = {}
+        self._delta_max: float | None = None
+
+    def episode(self, env: gym.Env) -> ShieldEpisode:
+        spec = env.unwrapped.shield_spec()
+        key = (spec.speed, spec.disturbance_bound, spec.model.ts)
+        if key not in self._designs:
+            self._designs[key] = design_rsca(
+                spec.model,
+                spec.disturbance_bound,
+                curvature_bound=self.curvature_bound,
+                constraints=spec.constraints,
+                **self.design_kwargs,
+            )
+        design = self._designs[key]
+        lo, hi = design.psi_bound
+        if spec.psi.size and (spec.psi.min() < lo - 1e-12 or spec.psi.max() > hi + 1e-12):
+            raise ValueError(
+                f"the road's psi_dot_des reaches [{spec.psi.min():.4g}, {spec.psi.max():.4g}] rad/s, outside the "
+                f"design's [{lo:.4g}, {hi:.4g}] (curvature bound {self.curvature_bound:.4g} 1/m): raise curvature_bound"
+            )
+        n_steps = spec.max_steps + 1
+        schedule = lane_schedule(
+            spec.constraints,
+            spec.model.ts,
+            spec.speed,
+            n_steps,
+            spec.obstacles,
+            psi=spec.psi[:n_steps],
+            s0=spec.s0,
+            car_length=spec.car_length,
+        )
+        return ShieldEpisode(design, schedule, key)
+
+    def on_reset(self, env: gym.Env, obs, info: dict):
+        self._delta_max = env.unwrapped.delta_max  # needed by to_input/to_action, also without a filter
+        return obs, info
+
+    def state(self, env: gym.Env) -> np.ndarray:
+        return env.unwrapped.x
+
+    def to_input(self, action: np.ndarray) -> np.ndarray:
+        return np.asarray(action, dtype=np.float64).reshape(1) * self._delta_max
+
+    def to_action(self, u: np.ndarray) -> np.ndarray:
+        return np.clip(np.asarray(u, dtype=np.float64).reshape(1) / self._delta_max, -1.0, 1.0)
+
+    def obstacle_distance(self, env: gym.Env) -> float | None:
+        e = env.unwrapped
+        front = e.s + e.car_length / 2
+        ahead = [o.s - front for o in e.scenario.obstacles if o.s + o.length > front]
+        return max(min(ahead), 0.0) if ahead else None

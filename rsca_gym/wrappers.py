@@ -1,0 +1,214 @@
+"""``SafetyWrapper``: a drop-in Gymnasium shield that certifies every action with the RSCA.
+
+    env = rsca_gym.SafetyWrapper(gymnasium.make("rsca_gym/LaneKeeping-v0"))
+
+Action and observation spaces are unchanged. Each ``step(action)`` asks the filter whether the
+agent's action is safe and applies what the filter decides: the action itself when certified,
+the backup input on a detection, the Controller MPC's input afterwards (until the Supervisor
+certifies the agent again, with ``handback="certified"``).
+
+``info["shield"]`` every step (inputs in physical units, e.g. rad):
+
+==================  ======================================================================
+key                 meaning
+==================  ======================================================================
+mode                "operating" | "backup" | "controller"
+intervened          the applied input is not the agent's (mode != "operating")
+detection           a detection event happened at this step
+u_operating         the agent's input (m,), after clipping to U
+u_applied           the input sent to the env (m,)
+feasible            the problem behind ``u_applied`` was solved and verified
+solver_status       "optimal", "infeasible", "precheck", "timeout", "unverified", "error:..."
+solve_time_s        wall time of the QP solves this step (s)
+clipped             the agent's input was outside U and was clipped
+controller_failure  the Controller MPC was infeasible (the fallback plan was applied)
+k                   step index within the episode
+episode             only on the last step: steps, interventions, detections,
+                    controller_failures, mode_steps, first_detection_step,
+                    first_detection_distance_m, intervention_rate
+==================  ======================================================================
+
+With ``filter="none"`` the wrapper passes every action through untouched (and reports
+``mode="operating"``), so trajectories equal the raw env's.
+"""
+
+from __future__ import annotations
+
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+
+from .adapters.base import ShieldAdapter
+from .adapters.lane_keeping import LaneKeepingAdapter
+from .rsca import MODES, RSCA, SCA, InfeasibleStartError, SafetyFilter
+
+__all__ = ["FILTERS", "SafetyWrapper"]
+
+FILTERS = ("rsca", "sca", "none")
+
+
+class SafetyWrapper(gym.Wrapper):
+    """Shield any env an adapter describes (default: the built-in lane keeping env).
+
+    Args:
+        env: the environment to shield.
+        filter: "rsca" (robust, the paper), "sca" (the non-robust baseline) or "none".
+        handback: "certified" (give control back once the Supervisor certifies the agent again)
+            or "never" (the paper: the Controller keeps control for the rest of the episode).
+        adapter: a ``ShieldAdapter``; ``LaneKeepingAdapter()`` by default.
+        solver: QP backend, "daqp" (default, fastest here) or "piqp".
+        time_budget_s: if a Supervisor solve takes longer, the step uses the backup input.
+        intervention_penalty: reward shaping, subtracted times ``|a_applied - a_operating|``
+            (action units). ``intervention_step_penalty``: subtracted on every intervened step.
+            Both 0 (off) by default.
+        input_policy: agent inputs outside U are "clip"ped (default) or "reject"ed (ValueError).
+        infeasible_start: when no safe backup exists from the initial state (``InfeasibleStartError``),
+            "resample" draws a new episode (``env.reset()`` without a seed, at most 100 times;
+            never when ``options["scenario"]`` was given) or "raise".
+        timing: report measured solve times in ``info["shield"]["solve_time_s"]`` (default). Wall
+            times differ between runs; ``timing=False`` reports 0.0 so that infos are bit-for-bit
+            reproducible for a seed (what Gymnasium's ``check_env`` demands).
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        filter: str = "rsca",
+        handback: str = "certified",
+        adapter: ShieldAdapter | None = None,
+        *,
+        solver: str = "daqp",
+        time_budget_s: float | None = None,
+        intervention_penalty: float = 0.0,
+        intervention_step_penalty: float = 0.0,
+        input_policy: str = "clip",
+        timing: bool = True,
+        infeasible_start: str = "resample",
+    ) -> None:
+        super().__init__(env)
+        self.timing = bool(timing)
+        if infeasible_start not in ("resample", "raise"):
+            raise ValueError(f"infeasible_start must be 'resample' or 'raise', got {infeasible_start!r}")
+        self.infeasible_start = infeasible_start
+        if filter not in FILTERS:
+            raise ValueError(f"filter must be one of {FILTERS}, got {filter!r}")
+        if handback not in ("never", "certified"):
+            raise ValueError(f"handback must be 'never' or 'certified', got {handback!r}")
+        for name, v in (
+            ("intervention_penalty", intervention_penalty),
+            ("intervention_step_penalty", intervention_step_penalty),
+        ):
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be >= 0, got {v!r}")
+        self.filter_name, self.handback = filter, handback
+        self.adapter = adapter if adapter is not None else LaneKeepingAdapter()
+        self.solver, self.time_budget_s, self.input_policy = solver, time_budget_s, input_policy
+        self.intervention_penalty = float(intervention_penalty)
+        self.intervention_step_penalty = float(intervention_step_penalty)
+        self._filters: dict[tuple, SafetyFilter] = {}
+        self.filter: SafetyFilter | None = None
+        self._k = 0
+
+    def _make_filter(self, design) -> SafetyFilter:
+        cls = RSCA if self.filter_name == "rsca" else SCA
+        return cls(
+            design,
+            solver=self.solver,
+            handback=self.handback,
+            time_budget_s=self.time_budget_s,
+            input_policy=self.input_policy,
+        )
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        obs, info = self.adapter.on_reset(self.env, obs, info)
+        self._k = 0
+        self._ep = {
+            "interventions": 0,
+            "detections": 0,
+            "controller_failures": 0,
+            "mode_steps": dict.fromkeys(MODES, 0),
+            "first_detection_step": None,
+            "first_detection_distance_m": None,
+        }
+        if self.filter_name != "none":
+            redraws = 0
+            while True:
+                ep = self.adapter.episode(self.env)
+                if ep.key not in self._filters:
+                    self._filters[ep.key] = self._make_filter(ep.design)
+                self.filter = self._filters[ep.key]
+                try:
+                    self.filter.reset(self.adapter.state(self.env), ep.schedule)
+                    break
+                except InfeasibleStartError:
+                    # the paper keeps only starts from which the MPC is feasible; an explicit
+                    # scenario is never silently replaced
+                    if self.infeasible_start == "raise" or (options and "scenario" in options) or redraws >= 100:
+                        raise
+                    redraws += 1
+                    obs, info = self.env.reset()
+                    obs, info = self.adapter.on_reset(self.env, obs, info)
+            info["shield_redraws"] = redraws
+        return obs, info
+
+    def step(self, action) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        k = self._k
+        if self.filter_name == "none":
+            obs, reward, term, trunc, info = self.env.step(action)
+            u = self.adapter.to_input(action) if self.adapter is not None else None
+            shield = {
+                "mode": "operating",
+                "intervened": False,
+                "detection": False,
+                "u_operating": u,
+                "u_applied": u,
+                "feasible": True,
+                "solver_status": "none",
+                "solve_time_s": 0.0,
+                "clipped": False,
+                "controller_failure": False,
+                "k": k,
+            }
+        else:
+            if self.filter is None:
+                raise RuntimeError("call reset() before step()")
+            u_o = self.adapter.to_input(action)
+            dec = self.filter.certify(self.adapter.state(self.env), u_o, k)
+            ep = self._ep
+            if dec.detection and ep["first_detection_step"] is None:
+                ep["first_detection_step"] = k  # distance measured at the state the detection came from
+                d = self.adapter.obstacle_distance(self.env)
+                ep["first_detection_distance_m"] = None if d is None else float(d)
+            applied = action if (dec.mode == "operating" and not dec.clipped) else self.adapter.to_action(dec.u_applied)
+            obs, reward, term, trunc, info = self.env.step(applied)
+            if dec.intervened:
+                a_o = self.adapter.to_action(dec.u_operating)
+                reward = float(reward) - self.intervention_step_penalty
+                reward -= self.intervention_penalty * float(np.abs(np.asarray(applied) - a_o).sum())
+            shield = {
+                "mode": dec.mode,
+                "intervened": dec.intervened,
+                "detection": dec.detection,
+                "u_operating": dec.u_operating,
+                "u_applied": dec.u_applied,
+                "feasible": dec.feasible,
+                "solver_status": dec.solver_status,
+                "solve_time_s": dec.solve_time_s if self.timing else 0.0,
+                "clipped": dec.clipped,
+                "controller_failure": dec.controller_failure,
+                "k": k,
+            }
+            ep["interventions"] += dec.intervened
+            ep["detections"] += dec.detection
+            ep["controller_failures"] += dec.controller_failure
+        self._ep["mode_steps"][shield["mode"]] += 1
+        self._k = k + 1
+        if term or trunc:
+            ep = dict(self._ep)
+            ep["steps"] = self._k
+            ep["intervention_rate"] = ep["interventions"] / max(self._k, 1)
+            shield["episode"] = ep
+        info["shield"] = shield
+        return obs, reward, term, trunc, info
