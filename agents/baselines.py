@@ -16,7 +16,7 @@ class RandomDriver:
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         obs = np.asarray(observation)
-        shape = (1,) if obs.ndim == 1 else (obs.shape[0], 1)
+        shape = (1,) if obs.ndim <= 1 else (obs.shape[0], 1)  # a dict observation counts as one
         if self.bang_bang:
             a = self.rng.choice([-1.0, 1.0], size=shape)
         else:
