@@ -110,20 +110,33 @@ class PaperScenarioSampler:
     """``sampler(rng) -> Scenario`` for ``LaneKeepingEnv(scenario_sampler=...)`` (training, tests).
 
     Draws the paper's distribution; ``level`` fixes the disturbance level (default: one of the
-    three at random), ``speeds`` restricts the speed to a finite set (default U(5, 20) rounded to
-    ``speed_resolution``), ``fixed_speed`` to one value.
+    three at random), ``speeds`` restricts the speed to a finite set, ``speed_range`` (lo, hi)
+    replaces U(5, 20); speeds are rounded to ``speed_resolution`` (m/s) so designs are shared.
     """
 
     def __init__(
-        self, level: float | None = None, speeds: tuple[float, ...] | None = None, speed_resolution: float = 0.1
+        self,
+        level: float | None = None,
+        speeds: tuple[float, ...] | None = None,
+        speed_resolution: float = 0.1,
+        speed_range: tuple[float, float] | None = None,
     ):
+        if speed_range is not None and not (0 < speed_range[0] <= speed_range[1]):
+            raise ValueError(f"speed_range must be (lo, hi) with 0 < lo <= hi, got {speed_range!r}")
         self.level, self.speeds, self.speed_resolution = level, speeds, speed_resolution
+        self.speed_range = speed_range
 
     def __call__(self, rng: np.random.Generator) -> Scenario:
         level = self.level if self.level is not None else float(rng.choice(PAPER_LEVELS))
         sc = sample_paper_scenario(rng, level, self.speed_resolution)
         if self.speeds is not None:
             sc = replace(sc, speed=float(rng.choice(self.speeds)))
+        elif self.speed_range is not None:
+            lo, hi = self.speed_range
+            v = float(rng.uniform(lo, hi))
+            if self.speed_resolution > 0:
+                v = min(max(round(round(v / self.speed_resolution) * self.speed_resolution, 6), lo), hi)
+            sc = replace(sc, speed=v)
         return sc
 
 

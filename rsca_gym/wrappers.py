@@ -108,6 +108,7 @@ class SafetyWrapper(gym.Wrapper):
         self.intervention_step_penalty = float(intervention_step_penalty)
         self._filters: dict[tuple, SafetyFilter] = {}
         self.filter: SafetyFilter | None = None
+        self.last_decision = None  # the filter's full Decision of the last step (plans for plotting)
         self._k = 0
 
     def _make_filter(self, design) -> SafetyFilter:
@@ -176,6 +177,7 @@ class SafetyWrapper(gym.Wrapper):
                 raise RuntimeError("call reset() before step()")
             u_o = self.adapter.to_input(action)
             dec = self.filter.certify(self.adapter.state(self.env), u_o, k)
+            self.last_decision = dec
             ep = self._ep
             if dec.detection and ep["first_detection_step"] is None:
                 ep["first_detection_step"] = k  # distance measured at the state the detection came from

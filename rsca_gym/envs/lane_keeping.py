@@ -81,11 +81,14 @@ class LaneKeepingEnv(gym.Env):
     ## Episode end
     ``terminated`` on a constraint violation: leaving the road (|e_y| > R/2 - w/2), overlapping an
     obstacle (the car is a ``car_length`` x w rectangle), or |de_y| > 10 m/s, |e_psi| > pi/2,
-    |de_psi| > pi/(3 ts). ``truncated`` when the car passes the end of the road.
+    |de_psi| > pi/(3 ts); with ``terminate_on_violation=False`` the episode goes on (each violating
+    step still pays the penalty and reports ``cost = 1``; experiments use this to follow a failed
+    manoeuvre to its end). ``truncated`` when the car passes the end of the road.
 
     ## Info (every step)
     ``state`` (true x_k, (4,)), ``s`` (m), ``steering`` (rad), ``constraint_violation`` (bool),
-    ``cost`` (1.0 on a violation, the Safety-Gymnasium convention), ``action_clipped``,
+    ``cost`` (1.0 on a violation, the Safety-Gymnasium convention), ``violation_depth_m`` (how far
+    into the road edge or obstacle, 0 without a violation), ``action_clipped``,
     ``disturbance`` (d_{k-1}, (4,)), ``k``.
 
     ## Scenarios
@@ -108,6 +111,7 @@ class LaneKeepingEnv(gym.Env):
         car_length: float = DEFAULT_CAR_LENGTH,
         preview: int = 5,
         collision_penalty: float = 100.0,
+        terminate_on_violation: bool = True,
         render_mode: str | None = None,
     ) -> None:
         if not (isinstance(disturbance_mode, str) and disturbance_mode in ("uniform", "vertex")) and not callable(
@@ -124,6 +128,7 @@ class LaneKeepingEnv(gym.Env):
         self.constraints, self.params, self.ts = constraints, params, float(ts)
         self.car_length, self.preview = float(car_length), preview
         self.collision_penalty = float(collision_penalty)
+        self.terminate_on_violation = bool(terminate_on_violation)
         self.render_mode = render_mode
         self.delta_max = constraints.max_steering
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
@@ -204,7 +209,7 @@ class LaneKeepingEnv(gym.Env):
         if viol:
             reward -= self.collision_penalty
         self._delta_prev = delta
-        terminated = viol
+        terminated = viol and self.terminate_on_violation
         truncated = (not terminated) and self.k >= self.max_steps
         info = self._info(delta, viol, clipped)
         if self.render_mode == "human":
@@ -288,6 +293,18 @@ class LaneKeepingEnv(gym.Env):
         e_y = xs[0]
         return any(e_y + half_w > o.y_min and e_y - half_w < o.y_max for o in self._overlapping[k])
 
+    def _violation_depth(self) -> float:
+        """How far the car is inside a forbidden region (m): past the road edge or into an obstacle
+        (lateral penetration); for the other state bounds, the excess in that state's units."""
+        xs = self.x.tolist()
+        depth = max(abs(v) - b for v, b in zip(xs, self._x_ub_list, strict=True))
+        k = min(self.k, len(self._overlapping) - 1)
+        half_w = self.constraints.vehicle_width / 2
+        for o in self._overlapping[k]:
+            pen = min(xs[0] + half_w - o.y_min, o.y_max - (xs[0] - half_w))
+            depth = max(depth, pen)
+        return float(depth)
+
     def _observation(self) -> np.ndarray:
         obs = np.empty(self.observation_space.shape[0], dtype=np.float32)
         t = self.x * self._inv_scale
@@ -304,6 +321,7 @@ class LaneKeepingEnv(gym.Env):
             "steering": delta,
             "constraint_violation": viol,
             "cost": 1.0 if viol else 0.0,
+            "violation_depth_m": self._violation_depth() if viol else 0.0,
             "action_clipped": clipped,
             "disturbance": self._last_d,
             "k": self.k,

@@ -1,0 +1,277 @@
+"""Scenario experiments: run (scenario, filter, controller) episodes and summarise them.
+
+Every filter sees the *same* scenarios and the *same* disturbance sequences (common random
+numbers): episode ``i`` is reset with seed ``base_seed + i`` whatever the filter or controller,
+and the env draws exactly one disturbance vector per step.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from .scenarios import Scenario
+
+__all__ = [
+    "CONTROLLER_NAMES",
+    "WIDTH_BINS",
+    "EpisodeRow",
+    "Job",
+    "make_controller",
+    "run_job",
+    "summarize",
+    "wilson_interval",
+]
+
+CONTROLLER_NAMES = ("pure-pursuit", "random", "adversarial", "ppo:PATH")
+WIDTH_BINS = ((0.1, 0.9), (0.9, 1.7), (1.7, 2.5))  # m, obstacle width
+LENGTH_BINS = ((1.0, 4.0), (4.0, 7.0), (7.0, 10.0))  # m, obstacle length
+
+
+@dataclass(frozen=True)
+class Job:
+    """One episode to run: scenario ``index`` of the set, with a filter and a controller."""
+
+    index: int
+    scenario: Scenario
+    filter: str
+    controller: str
+    seed: int
+    disturbance_mode: str = "uniform"
+    handback: str = "never"
+
+
+@dataclass
+class EpisodeRow:
+    """One row of the results (JSON-ready apart from ``solve_times_s``, kept out of the JSON)."""
+
+    scenario: int
+    filter: str
+    controller: str
+    success: bool
+    detections: int
+    first_detection_step: int | None
+    first_detection_distance_m: float | None
+    violations: int
+    max_violation_depth_m: float
+    controller_failures: int
+    intervened_steps: int
+    steps: int
+    level: float
+    speed: float
+    obstacle_width: float | None
+    obstacle_length: float | None
+    solve_times_s: list = field(default_factory=list, repr=False)
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        d.pop("solve_times_s")
+        return d
+
+
+def make_controller(name: str, seed: int):
+    """An operating controller by name: "pure-pursuit", "random", "adversarial" or "ppo:PATH"."""
+    from agents import AdversarialDriver, PurePursuit, RandomDriver
+
+    if name == "pure-pursuit":
+        return PurePursuit(lookahead_time=0.5)
+    if name == "random":
+        return RandomDriver(seed=seed)
+    if name == "adversarial":
+        return AdversarialDriver(+1)
+    if name.startswith("ppo:"):
+        from agents.loading import load_policy
+
+        return load_policy(name[4:])
+    raise ValueError(f"unknown controller {name!r}; choose from {', '.join(CONTROLLER_NAMES)}")
+
+
+_POLICY_CACHE: dict[str, object] = {}
+
+
+def run_job(job: Job, env_cache: dict | None = None) -> EpisodeRow:
+    """Run one episode; ``env_cache`` (per process) keeps wrappers and their filters alive."""
+    from .envs import LaneKeepingEnv
+    from .wrappers import SafetyWrapper
+
+    cache = env_cache if env_cache is not None else {}
+    key = (job.filter, job.disturbance_mode, job.handback)
+    if key not in cache:
+        # violations are counted, not ended: the whole manoeuvre is followed (the Controller's
+        # feasibility after a detection is the paper's measure of success)
+        env = LaneKeepingEnv(disturbance_mode=job.disturbance_mode, terminate_on_violation=False)
+        cache[key] = SafetyWrapper(env, filter=job.filter, handback=job.handback)
+    env = cache[key]
+    if job.controller.startswith("ppo:"):
+        if job.controller not in _POLICY_CACHE:
+            _POLICY_CACHE[job.controller] = make_controller(job.controller, job.seed)
+        ctrl = _POLICY_CACHE[job.controller]
+    else:
+        ctrl = make_controller(job.controller, job.seed)
+    obs, _ = env.reset(seed=job.seed, options={"scenario": job.scenario})
+    violations = detections = intervened = failures = steps = 0
+    depth = 0.0
+    first_step = first_dist = None
+    times = []
+    done = False
+    while not done:
+        action, _ = ctrl.predict(obs, deterministic=True)
+        obs, _, term, trunc, info = env.step(action)
+        sh = info["shield"]
+        steps += 1
+        violations += bool(info["constraint_violation"])
+        depth = max(depth, float(info.get("violation_depth_m", 0.0)))
+        intervened += bool(sh["intervened"])
+        failures += bool(sh["controller_failure"])
+        if sh["solve_time_s"]:
+            times.append(sh["solve_time_s"])
+        if sh["detection"]:
+            detections += 1
+        done = term or trunc
+    ep = sh["episode"]
+    first_step, first_dist = ep["first_detection_step"], ep["first_detection_distance_m"]
+    sc = job.scenario
+    o = sc.obstacles[0] if sc.obstacles else None
+    return EpisodeRow(
+        scenario=job.index,
+        filter=job.filter,
+        controller=job.controller,
+        success=violations == 0 and failures == 0,
+        detections=detections,
+        first_detection_step=first_step,
+        first_detection_distance_m=None if first_dist is None else round(float(first_dist), 9),
+        violations=violations,
+        max_violation_depth_m=round(depth, 9),
+        controller_failures=failures,
+        intervened_steps=intervened,
+        steps=steps,
+        level=sc.disturbance_bound,
+        speed=sc.speed,
+        obstacle_width=None if o is None else round(o.width, 9),
+        obstacle_length=None if o is None else round(o.length, 9),
+        solve_times_s=times,
+    )
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval for a binomial proportion (95 % for z = 1.96)."""
+    if n == 0:
+        return (math.nan, math.nan)
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def _bin(value: float | None, bins: Sequence[tuple[float, float]]) -> str:
+    if value is None:
+        return "none"
+    for lo, hi in bins:
+        if lo <= value < hi or (hi == bins[-1][1] and value == hi):
+            return f"{lo:g}-{hi:g} m"
+    return "other"
+
+
+def _group(rows, key: Callable) -> dict:
+    out: dict = {}
+    for r in rows:
+        out.setdefault(key(r), []).append(r)
+    return out
+
+
+def summarize(rows: Sequence[EpisodeRow]) -> dict:
+    """The paper's table from the per-episode rows (every number is a recount of ``rows``)."""
+    summary: dict = {"by_filter_controller": {}, "earlier_intervention": {}}
+    for (flt, ctl), rs in sorted(_group(rows, lambda r: (r.filter, r.controller)).items()):
+        n = len(rs)
+        succ = sum(r.success for r in rs)
+        lo, hi = wilson_interval(succ, n)
+        dists = [r.first_detection_distance_m for r in rs if r.first_detection_distance_m is not None]
+        by_level = {}
+        for lvl, g in sorted(_group(rs, lambda r: r.level).items()):
+            by_level[f"{lvl:g}"] = {"n": len(g), "failures": sum(not r.success for r in g)}
+        by_width = {
+            b: {"n": len(g), "failures": sum(not r.success for r in g)}
+            for b, g in sorted(_group(rs, lambda r: _bin(r.obstacle_width, WIDTH_BINS)).items())
+        }
+        by_length = {
+            b: {"n": len(g), "failures": sum(not r.success for r in g)}
+            for b, g in sorted(_group(rs, lambda r: _bin(r.obstacle_length, LENGTH_BINS)).items())
+        }
+        steps = sum(r.steps for r in rs)
+        paper_succ = sum(r.controller_failures == 0 for r in rs)
+        depths = [r.max_violation_depth_m for r in rs if r.violations]
+        summary["by_filter_controller"][f"{flt}/{ctl}"] = {
+            "filter": flt,
+            "controller": ctl,
+            "scenarios": n,
+            "successes": succ,
+            "success_rate": succ / n,
+            "success_ci95": [lo, hi],
+            "failures": n - succ,
+            "failures_by_level": by_level,
+            "failures_by_obstacle_width": by_width,
+            "failures_by_obstacle_length": by_length,
+            "intervened_share": sum(r.intervened_steps for r in rs) / max(steps, 1),
+            "detections_per_scenario": sum(r.detections for r in rs) / n,
+            "scenarios_with_detection": sum(r.detections > 0 for r in rs),
+            "first_detection_distance_m_median": float(np.median(dists)) if dists else None,
+            "violations": sum(r.violations for r in rs),
+            "violation_depth_m_median": float(np.median(depths)) if depths else 0.0,
+            "violation_depth_m_max": float(np.max(depths)) if depths else 0.0,
+            "controller_feasible_rate": paper_succ / n,  # the paper's measure of success
+            "controller_feasible_ci95": list(wilson_interval(paper_succ, n)),
+            "controller_failures": sum(r.controller_failures for r in rs),
+        }
+    # RSCA vs SCA: how often and by how many steps the robust Supervisor intervened earlier
+    index = {(r.scenario, r.filter, r.controller): r for r in rows}
+    for ctl in sorted({r.controller for r in rows}):
+        pairs = [
+            (index[(s, "rsca", ctl)], index[(s, "sca", ctl)])
+            for (s, f, c) in index
+            if f == "rsca" and c == ctl and (s, "sca", ctl) in index
+        ]
+        both = [(a, b) for a, b in pairs if a.first_detection_step is not None and b.first_detection_step is not None]
+        if not pairs:
+            continue
+        earlier = [
+            (a, b.first_detection_step - a.first_detection_step)
+            for a, b in both
+            if b.first_detection_step > a.first_detection_step
+        ]
+        by_steps: dict = {}
+        for _, d in earlier:
+            by_steps[str(d) if d <= 2 else ">2"] = by_steps.get(str(d) if d <= 2 else ">2", 0) + 1
+        by_level = {
+            f"{lvl:g}": sum(1 for a, _ in earlier if a.level == lvl) for lvl in sorted({a.level for a, _ in pairs})
+        }
+        summary["earlier_intervention"][ctl] = {
+            "scenarios_compared": len(pairs),
+            "both_detected": len(both),
+            "rsca_earlier": len(earlier),
+            "rsca_earlier_share": len(earlier) / len(pairs),
+            "rsca_earlier_by_steps": dict(sorted(by_steps.items())),
+            "rsca_earlier_by_level": by_level,
+            "rsca_earlier_level_shares": {k: (v / len(earlier) if earlier else 0.0) for k, v in by_level.items()},
+            "same_step": sum(1 for a, b in both if a.first_detection_step == b.first_detection_step),
+            "rsca_later": sum(1 for a, b in both if b.first_detection_step < a.first_detection_step),
+        }
+    return summary
+
+
+def timing_summary(rows: Sequence[EpisodeRow]) -> dict:
+    """Median and p99 of the per-step solve times (µs) per filter (not part of the JSON)."""
+    out = {}
+    for flt, rs in sorted(_group(rows, lambda r: r.filter).items()):
+        t = np.concatenate([np.asarray(r.solve_times_s) for r in rs if r.solve_times_s] or [np.zeros(0)])
+        if t.size:
+            out[flt] = {
+                "median_us": 1e6 * float(np.median(t)),
+                "p99_us": 1e6 * float(np.percentile(t, 99)),
+                "steps": int(t.size),
+            }
+    return out

@@ -1,0 +1,130 @@
+"""Figures of the evaluation (matplotlib, PNG): the showcase manoeuvre, success rates, detection distances."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["detection_histogram", "showcase_figure", "success_bars"]
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def showcase_figure(path: Path, disturbance: float = 1e-2, seed: int = 0) -> dict:
+    """The paper's Fig.: Pure Pursuit heads into an obstacle 50 m ahead at 12 m/s under the RSCA.
+
+    Draws the road, the obstacle, the car's path, the detection point, the Supervisor's nominal
+    plan behind the backup input, and the tube (Z's e_y extent) around it. Returns the numbers
+    shown (detection position and distance to the obstacle).
+    """
+    from agents import PurePursuit
+
+    from .envs import LaneKeepingEnv
+    from .scenarios import showcase_scenario
+    from .wrappers import SafetyWrapper
+
+    sc = showcase_scenario(disturbance)
+    env = SafetyWrapper(LaneKeepingEnv(sc), filter="rsca", handback="never")
+    obs, _ = env.reset(seed=seed)
+    pp = PurePursuit()
+    path_s, path_y = [0.0], [float(env.unwrapped.x[0])]
+    det = None
+    done = False
+    while not done:
+        s_before = env.unwrapped.s
+        obs, _, term, trunc, info = env.step(pp.predict(obs)[0])
+        path_s.append(env.unwrapped.s)
+        path_y.append(float(info["state"][0]))
+        if info["shield"]["detection"] and det is None:
+            dec = env.last_decision
+            det = {
+                "s": s_before,
+                "k": info["shield"]["k"],
+                "plan": dec.plan,
+                "distance_m": info["shield"].get("episode", {}).get("first_detection_distance_m"),
+            }
+        done = term or trunc
+    design = env.filter.design
+    zb = design.Z_box
+    ep = info["shield"]["episode"]
+    plt = _plt()
+    c = env.unwrapped.constraints
+    fig, ax = plt.subplots(figsize=(10, 3.2))
+    ax.axhspan(-c.road_half_width, c.road_half_width, color="0.92")
+    for y in (-c.road_half_width, c.road_half_width):
+        ax.axhline(y, color="k", lw=1)
+    ax.axhline(0, color="0.6", lw=0.8, ls="--")
+    for o in sc.obstacles:
+        ax.add_patch(plt.Rectangle((o.s, o.y_min), o.length, o.width, color="tab:red", alpha=0.8, label="obstacle"))
+    ax.plot(path_s, path_y, color="tab:blue", lw=1.8, label="car (CoG)")
+    if det is not None and det["plan"] is not None:
+        plan = det["plan"]
+        vx, ts = sc.speed, design.model.ts
+        s_plan = det["s"] + vx * ts * np.arange(plan.shape[0])  # the plan from k-1 starts at step k
+        ax.plot(s_plan, plan[:, 0], color="0.35", lw=1.5, label="Supervisor plan at detection")
+        ax.fill_between(
+            s_plan, plan[:, 0] + zb.lb[0], plan[:, 0] + zb.ub[0], color="0.5", alpha=0.3, label="tube x̄ ⊕ Z"
+        )
+        ax.axvline(det["s"], color="tab:red", ls=":", lw=1.5, label="detection")
+    ax.set(
+        xlabel="s (m)",
+        ylabel="e_y (m)",
+        ylim=(-c.road_half_width - 0.5, c.road_half_width + 0.5),
+        title=f"RSCA showcase: 12 m/s, obstacle at 50 m, d = {disturbance:g}",
+    )
+    ax.legend(loc="lower left", fontsize=7, ncol=3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return {
+        "detection_s_m": None if det is None else det["s"],
+        "detection_step": None if det is None else det["k"],
+        "first_detection_distance_m": ep["first_detection_distance_m"],
+        "violations": 0 if ep else None,
+    }
+
+
+def success_bars(summary: dict, path: Path) -> None:
+    """Success rate per filter and disturbance level (bars), from ``evaluation.summarize``."""
+    plt = _plt()
+    entries = summary["by_filter_controller"]
+    levels = sorted({lvl for e in entries.values() for lvl in e["failures_by_level"]}, key=float, reverse=True)
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    width = 0.8 / max(len(entries), 1)
+    for j, (name, e) in enumerate(entries.items()):
+        rates = [
+            1 - e["failures_by_level"][lv]["failures"] / e["failures_by_level"][lv]["n"]
+            if lv in e["failures_by_level"]
+            else np.nan
+            for lv in levels
+        ]
+        ax.bar(np.arange(len(levels)) + j * width, 100 * np.array(rates), width, label=name)
+    ax.set_xticks(np.arange(len(levels)) + width * (len(entries) - 1) / 2, [f"d = {lv}" for lv in levels])
+    ax.set(ylabel="success (%)", ylim=(0, 105), title="success rate per filter and disturbance level")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def detection_histogram(rows, path: Path) -> None:
+    """Histogram of the distance to the obstacle at the first detection, per filter."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    for flt in sorted({r.filter for r in rows}):
+        d = [r.first_detection_distance_m for r in rows if r.filter == flt and r.first_detection_distance_m is not None]
+        if d:
+            ax.hist(d, bins=20, alpha=0.6, label=flt)
+    ax.set(xlabel="distance from the car's front to the obstacle at the first detection (m)", ylabel="scenarios")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,75 @@
+import json
+
+import numpy as np
+import pytest
+
+import train as train_mod
+from agents.loading import load_policy
+
+
+def _args(tmp_path, *extra):
+    return train_mod.build_parser().parse_args(
+        ["--timesteps", "512", "--n-steps", "128", "--out", str(tmp_path), "--no-progress-bar", "--speed", "12", *extra]
+    )
+
+
+@pytest.mark.parametrize("n_envs", ["1", "2"])
+def test_short_training_writes_artefacts_and_reloads(tmp_path, n_envs):
+    summary, model = train_mod.train(_args(tmp_path, "--n-envs", n_envs, "--normalize"))
+    for f in ("model.zip", "vecnormalize.pkl", "config.json", "training_log.csv", "training.png", "summary.json"):
+        assert (tmp_path / f).exists(), f
+    assert any((tmp_path / "tb").rglob("events.out.tfevents*"))
+    cfg = json.loads((tmp_path / "config.json").read_text())
+    assert cfg["n_envs"] == int(n_envs) and cfg["filter"] == "rsca"
+    pol = load_policy(tmp_path)
+    obs = np.linspace(-0.5, 0.5, 15).astype(np.float32)
+    a1, _ = pol.predict(obs)
+    a2, _ = load_policy(tmp_path / "model.zip").predict(obs)
+    a_mem, _ = model.predict(pol.normalize(obs).astype(np.float32), deterministic=True)
+    np.testing.assert_array_equal(a1, a2)
+    np.testing.assert_array_equal(a1, a_mem)
+    assert summary["violations_total"] == 0
+
+
+def test_shield_prevents_violations_during_training(tmp_path):
+    shielded, _ = train_mod.train(
+        _args(
+            tmp_path / "rsca",
+            "--n-envs",
+            "1",
+            "--disturbance-mode",
+            "vertex",
+            "--timesteps",
+            "2048",
+            "--disturbance",
+            "1e-2",
+        )
+    )
+    unshielded, _ = train_mod.train(
+        _args(
+            tmp_path / "none",
+            "--n-envs",
+            "1",
+            "--disturbance-mode",
+            "vertex",
+            "--timesteps",
+            "2048",
+            "--disturbance",
+            "1e-2",
+            "--filter",
+            "none",
+        )
+    )
+    assert shielded["violations_total"] == 0
+    assert unshielded["violations_total"] > 0
+
+
+def test_bad_flags(tmp_path):
+    with pytest.raises(SystemExit):
+        train_mod.build_parser().parse_args(["--speed", "fast"])
+    with pytest.raises(SystemExit):
+        train_mod.build_parser().parse_args(["--filter", "cbf"])
+    with pytest.raises(ValueError, match="timesteps"):
+        train_mod.train(_args(tmp_path, "--timesteps", "0"))
+    with pytest.raises(FileNotFoundError, match="no trained policy"):
+        load_policy(tmp_path / "missing")
