@@ -6,6 +6,7 @@ state, road curvature and length. ``LaneKeepingEnv.reset(options={"scenario": sc
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, replace
 
@@ -140,22 +141,29 @@ class PaperScenarioSampler:
         return sc
 
 
+@functools.lru_cache(maxsize=1024)
+def _feasibility_filter(speed: float, level: float):
+    """One RSCA filter per (speed, level), reused by every feasibility check in this process."""
+    from .design import design_rsca
+    from .model import lateral_error_model
+    from .rsca import RSCA
+
+    return RSCA(design_rsca(lateral_error_model(speed), level))
+
+
 def _start_is_feasible(sc: Scenario) -> bool:
     """The RSCA's Controller TMPC is feasible from ``x0`` (so a backup exists at k = 0)."""
     from .constraints import LaneConstraints
-    from .design import design_rsca
-    from .model import lateral_error_model
     from .obstacles import lane_schedule
-    from .rsca import RSCA, InfeasibleStartError
+    from .rsca import InfeasibleStartError
 
-    model = lateral_error_model(sc.speed)
-    design = design_rsca(model, sc.disturbance_bound)
-    c = LaneConstraints()
-    steps = math.ceil(sc.length / (sc.speed * model.ts)) + 1
-    s = sc.speed * model.ts * np.arange(steps)
-    sch = lane_schedule(c, model.ts, sc.speed, steps, sc.obstacles, psi=sc.speed * sc.kappa(s))
+    filt = _feasibility_filter(sc.speed, sc.disturbance_bound)
+    ts = filt.design.model.ts
+    steps = math.ceil(sc.length / (sc.speed * ts)) + 1
+    s = sc.speed * ts * np.arange(steps)
+    sch = lane_schedule(LaneConstraints(), ts, sc.speed, steps, sc.obstacles, psi=sc.speed * sc.kappa(s))
     try:
-        RSCA(design).reset(np.array(sc.x0, dtype=float), sch)
+        filt.reset(np.array(sc.x0, dtype=float), sch)
     except InfeasibleStartError:
         return False
     return True

@@ -59,6 +59,21 @@ def oracle_feasible(des, x_hat, stage_lb, stage_ub, psi, terminal) -> bool:
     return res.status == 0
 
 
+def supervisor_mpc(des, solver: str) -> CondensedMPC:
+    """The Supervisor TMPC of the design (upper terminal set)."""
+    return CondensedMPC(
+        des.model,
+        des.horizon,
+        des.Q,
+        des.R,
+        des.P,
+        des.U_supervisor,
+        initial_set=des.Z,
+        terminal_set=des.terminal_sets["upper"],
+        solver=solver,
+    )
+
+
 @pytest.fixture(scope="module")
 def setup():
     des = rg.design_rsca(rg.lateral_error_model(12.0), 1e-2)
@@ -79,17 +94,7 @@ def _instance(setup, rng):
 def test_verdicts_match_independent_lp(setup, solver):
     des, lbt, ubt = setup
     N = des.horizon
-    mpc = CondensedMPC(
-        des.model,
-        N,
-        des.Q,
-        des.R,
-        des.P,
-        des.U_supervisor,
-        initial_set=des.Z,
-        terminal_set=des.terminal_sets["upper"],
-        solver=solver,
-    )
+    mpc = supervisor_mpc(des, solver)
     rng = np.random.default_rng(7)
     counts = {"feasible": 0, "infeasible": 0, "marginal": 0}
     disagreements = []
@@ -137,17 +142,7 @@ def test_crossed_bounds_are_infeasible_not_stale(setup):
     """DAQP keeps old data on crossed bounds; the backend must say infeasible, not resolve."""
     des, lbt, ubt = setup
     N = des.horizon
-    mpc = CondensedMPC(
-        des.model,
-        N,
-        des.Q,
-        des.R,
-        des.P,
-        des.U_supervisor,
-        initial_set=des.Z,
-        terminal_set=des.terminal_sets["upper"],
-        solver="daqp",
-    )
+    mpc = supervisor_mpc(des, "daqp")
     x = np.zeros(4)
     psi = np.zeros((N, 1))
     assert mpc.solve(x, lbt[:N], ubt[:N], psi).feasible
