@@ -16,14 +16,25 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import train as train_mod  # noqa: E402
+import train as train_mod
 
 
 def run(filter_name: str, timesteps: int, n_envs: int, seed: int) -> float:
     with tempfile.TemporaryDirectory() as d:
         args = train_mod.build_parser().parse_args(
-            ["--filter", filter_name, "--timesteps", str(timesteps), "--n-envs", str(n_envs), "--seed", str(seed),
-             "--out", d, "--no-progress-bar"]
+            [
+                "--filter",
+                filter_name,
+                "--timesteps",
+                str(timesteps),
+                "--n-envs",
+                str(n_envs),
+                "--seed",
+                str(seed),
+                "--out",
+                d,
+                "--no-progress-bar",
+            ]
         )
         summary, _ = train_mod.train(args)
     return summary["steps_per_s"]
@@ -43,8 +54,13 @@ def main() -> None:
         for f in ("none", "rsca"):
             res[f].append(run(f, a.timesteps, a.n_envs, a.seed))
     med = {f: statistics.median(v) for f, v in res.items()}
-    out = {"none_steps_per_s": med["none"], "rsca_steps_per_s": med["rsca"], "ratio": med["rsca"] / med["none"],
-           "timesteps": a.timesteps, "n_envs": a.n_envs}
+    out = {
+        "none_steps_per_s": med["none"],
+        "rsca_steps_per_s": med["rsca"],
+        "ratio": med["rsca"] / med["none"],
+        "timesteps": a.timesteps,
+        "n_envs": a.n_envs,
+    }
     if a.json:
         print(json.dumps(out))
         return

@@ -13,7 +13,7 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
 
 def load(run: Path) -> tuple[str, list[dict]]:
@@ -36,7 +36,9 @@ def main() -> None:
         ax[1].plot(t, [r["violations_total"] for r in rows], label=name)
         ax[2].plot(t, [r["episode_return"] for r in rows], label=name)
     ax[0].set(xlabel="environment steps", ylabel="intervened steps (%)", title="shield interventions")
-    ax[1].set(xlabel="environment steps", ylabel="violations (cumulative)", title="constraint violations while learning")
+    ax[1].set(
+        xlabel="environment steps", ylabel="violations (cumulative)", title="constraint violations while learning"
+    )
     ax[2].set(xlabel="environment steps", ylabel="mean episode return", title="return (incl. intervention penalty)")
     for x in ax:
         x.legend()
