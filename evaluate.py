@@ -151,7 +151,7 @@ def format_table(summary: dict, timing: dict) -> str:
         lo, hi = e["success_ci95"]
         dist = e["first_detection_distance_m_median"]
         lines.append(
-            f"{name:28s} {e['scenarios']:5d} {100 * e['success_rate']:7.1f}% [{100 * lo:5.1f}, {100 * hi:5.1f}]% "
+            f"{name:28s} {e['scenarios']:5d} {100 * e['success_rate']:7.2f}% [{100 * lo:6.2f}, {100 * hi:6.2f}]% "
             f"{fails:>20s} {100 * e['intervened_share']:9.1f}% {e['detections_per_scenario']:8.2f} "
             f"{'-' if dist is None else f'{dist:.2f} m':>9s}"
         )
