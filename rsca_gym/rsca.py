@@ -224,8 +224,29 @@ class SafetyFilter:
         ``x0`` (then no safe backup would exist at k = 0).
         """
         x0 = self._check_state(x0)
+        self._bind(schedule)
+        sch = self.schedule
+        self.mode = "operating"
+        self._sup_plan: _Plan | None = None
+        self._ctl_plan: _Plan | None = None
+        self.stats = FilterStats()
+        if np.any(x0 < sch.lb[0]) or np.any(x0 > sch.ub[0]):
+            raise InfeasibleStartError(f"initial state {x0} is outside X_0 = [{sch.lb[0]}, {sch.ub[0]}]")
+        sol = self._solve_controller(x0, 0)
+        if not sol.feasible:
+            raise InfeasibleStartError(
+                f"the Controller MPC is infeasible from the initial state {x0} (status {sol.status}): "
+                "no safe backup exists at k = 0"
+            )
+        self._ctl_plan = _Plan(0, sol)
+
+    def _bind(self, schedule: ConstraintSchedule) -> None:
+        """Precompute everything that depends on the schedule only (tightened bounds, MPC vectors)."""
+        if not isinstance(schedule, ConstraintSchedule):
+            raise TypeError(f"constraints must be a ConstraintSchedule, got {type(schedule).__name__}")
         if schedule.lb.shape[1] != self.n:
             raise ValueError(f"schedule has state dimension {schedule.lb.shape[1]}, the model has n = {self.n}")
+        self._source_schedule = schedule
         sch = schedule.padded(self.N + 2)
         self.schedule = sch
         self._sup_mpc, self._ctl_mpc = self._problems(sch.terminal)
@@ -265,19 +286,6 @@ class SafetyFilter:
         )
         self._w = np.empty(self.n + self.m)
         self._ctl_mpc.bind(self._stage_lb, self._stage_ub, sch.psi, 0 + off, 0, shrunk=True)
-        self.mode = "operating"
-        self._sup_plan: _Plan | None = None
-        self._ctl_plan: _Plan | None = None
-        self.stats = FilterStats()
-        if np.any(x0 < sch.lb[0]) or np.any(x0 > sch.ub[0]):
-            raise InfeasibleStartError(f"initial state {x0} is outside X_0 = [{sch.lb[0]}, {sch.ub[0]}]")
-        sol = self._solve_controller(x0, 0)
-        if not sol.feasible:
-            raise InfeasibleStartError(
-                f"the Controller MPC is infeasible from the initial state {x0} (status {sol.status}): "
-                "no safe backup exists at k = 0"
-            )
-        self._ctl_plan = _Plan(0, sol)
 
     # ------------------------------------------------------------ sub-steps
     def _solve_controller(self, x: np.ndarray, k: int) -> MPCSolution:
@@ -316,10 +324,20 @@ class SafetyFilter:
         return np.clip(u, self._U_lb, self._U_ub), True
 
     # ------------------------------------------------------------------ step
-    def certify(self, x_k: np.ndarray, u_o: np.ndarray, k: int) -> Decision:
-        """Decide the input at step ``k`` from the true state ``x_k`` and the operating input ``u_o``."""
+    def certify(
+        self, x_k: np.ndarray, u_o: np.ndarray, k: int, constraints: ConstraintSchedule | None = None
+    ) -> Decision:
+        """Decide the input at step ``k`` from the true state ``x_k`` and the operating input ``u_o``.
+
+        ``constraints``: the episode's ``ConstraintSchedule`` (X_t, psi_t, terminal set, indexed by
+        the absolute step); by default the one given to ``reset``. Passing a new schedule (e.g. an
+        obstacle seen late) re-binds the problems from this step on; the stored plans stay, so the
+        guarantees hold as long as the new schedule does not shrink X_t for steps already planned.
+        """
         if self.schedule is None:
             raise RuntimeError("call reset(x0, schedule) before certify")
+        if constraints is not None and constraints is not self._source_schedule:
+            self._bind(constraints)
         x_k = self._check_state(x_k)
         u_o, clipped = self._check_input(u_o)
         if k < 0 or k + self.N + 2 > self.schedule.T:

@@ -238,3 +238,21 @@ def test_invalid_options():
         RSCA(des, time_budget_s=0.0)
     with pytest.raises(RuntimeError, match="reset"):
         RSCA(des).certify(np.zeros(4), np.zeros(1), 0)
+
+
+def test_certify_accepts_a_new_constraint_schedule():
+    """An obstacle that appears mid-episode (passed as ``constraints``) is respected from then on."""
+    des, sch = _straight(T=200)
+    f = RSCA(des)
+    x = np.zeros(4)
+    f.reset(x, sch)
+    late = lane_schedule(C, 0.1, 12.0, 200, [Obstacle.centered(70.0, 5.0, 2.0)])
+    dets, violations = 0, 0
+    for k in range(150):
+        dec = f.certify(x, np.array([0.0]), k, constraints=late if k >= 10 else None)
+        dets += dec.detection
+        x = des.model.A @ x + des.model.B @ dec.u_applied
+        violations += bool(np.any(x < late.lb[k + 1]) or np.any(x > late.ub[k + 1]))
+    assert dets == 1 and violations == 0
+    with pytest.raises(TypeError, match="ConstraintSchedule"):
+        f.certify(x, np.array([0.0]), 150, constraints="road")
