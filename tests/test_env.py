@@ -201,3 +201,15 @@ def test_paper_scenarios_distribution_and_feasibility():
     assert env.shield_spec().disturbance_bound == 1e-2 and env.vx == scs[3].speed
     with pytest.raises(ValueError, match="positive integer"):
         paper_scenarios(n=0)
+
+
+def test_human_render_mode_draws_without_a_display():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    env = LaneKeepingEnv(showcase_scenario(), render_mode="human")
+    env.reset(seed=0)
+    env.step(np.zeros(1, dtype=np.float32))
+    assert env._renderer is not None and env._renderer._fig is not None
+    env.close()
+    assert env._renderer is None
