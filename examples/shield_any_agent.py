@@ -14,5 +14,7 @@ while not done:
     obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
     done = terminated or truncated
 ep = info["shield"]["episode"]
-print(f"steps {ep['steps']}, interventions {ep['interventions']} ({100 * ep['intervention_rate']:.0f} %), "
-      f"detections {ep['detections']}, violation on the last step: {info['constraint_violation']}")
+print(
+    f"steps {ep['steps']}, interventions {ep['interventions']} ({100 * ep['intervention_rate']:.0f} %), "
+    f"detections {ep['detections']}, violation on the last step: {info['constraint_violation']}"
+)
