@@ -16,12 +16,12 @@ CURVATURES = (1 / 1000, 1 / 500, 1 / 200, 1 / 100, 1 / 50)
 LEVELS = (1e-2, 1e-3, 1e-4)
 
 
-def _largest_curvature(args: tuple[float, float]) -> str:
-    vx, d = args
+def _largest_curvature(args: tuple[float, float, bool]) -> str:
+    vx, d, ff = args
     ok = None
     for kappa in CURVATURES:
         try:
-            rg.design_rsca(rg.lateral_error_model(vx), d, curvature_bound=kappa, cache=False)
+            rg.design_rsca(rg.lateral_error_model(vx), d, curvature_bound=kappa, curvature_feedforward=ff, cache=False)
             ok = kappa
         except DesignEnvelopeError:
             break
@@ -31,16 +31,17 @@ def _largest_curvature(args: tuple[float, float]) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--feedforward", action="store_true", help="terminal law with curvature feedforward")
     a = ap.parse_args()
     speeds = [float(v) for v in range(5, 21)]
-    grid = [(v, d) for v in speeds for d in LEVELS]
+    grid = [(v, d, a.feedforward) for v in speeds for d in LEVELS]
     with ProcessPoolExecutor(a.workers) as ex:
         res = dict(zip(grid, ex.map(_largest_curvature, grid), strict=True))
     print("Largest curvature bound |kappa| (1/m) tested (1/1000, 1/500, 1/200, 1/100, 1/50) with terminal sets:\n")
     print("| vx (m/s) | " + " | ".join(f"d = {d:g}" for d in LEVELS) + " |")
     print("|---|" + "---|" * len(LEVELS))
     for v in speeds:
-        print(f"| {v:g} | " + " | ".join(res[(v, d)] for d in LEVELS) + " |")
+        print(f"| {v:g} | " + " | ".join(res[(v, d, a.feedforward)] for d in LEVELS) + " |")
 
 
 if __name__ == "__main__":

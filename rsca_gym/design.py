@@ -45,7 +45,9 @@ class RSCADesign:
     (Supervisor TMPC), ``X_minus_D = X ⊖ D`` (pre-check). ``Z_box`` is Z's bounding box, used to
     tighten time-varying box constraints: ``X_t ⊖ Z = [lb_t - Z_box.lb, ub_t - Z_box.ub]``.
     ``terminal_sets[name]`` are in the original coordinates x; ``safe_references[name]`` is x_sr.
-    ``psi_bound`` is the interval Psi (rad/s) the terminal sets are robust to.
+    ``psi_bound`` is the interval Psi (rad/s) the terminal sets are robust to. ``F (m, p)``, if
+    set, is the curvature feedforward of the terminal law ``u = K (x - x_sr) + F psi`` (``None``:
+    the paper's ``u = K (x - x_sr)``).
     """
 
     model: LinearModel
@@ -62,6 +64,7 @@ class RSCADesign:
     safe_references: dict[str, np.ndarray]
     psi_bound: tuple[float, float]
     diagnostics: dict = field(default_factory=dict)
+    F: np.ndarray | None = None  # curvature feedforward of the terminal law u = K (x - x_sr) + F psi
 
     # ----------------------------------------------------------- derived sets
     @property
@@ -127,6 +130,8 @@ class RSCADesign:
             "U_lb": self.U.lb,
             "U_ub": self.U.ub,
         }
+        if self.F is not None:
+            arrays["F"] = self.F
         for name, T in self.terminal_sets.items():
             arrays[f"T_{name}_H"], arrays[f"T_{name}_h"] = T.H, T.h
             arrays[f"xsr_{name}"] = self.safe_references[name]
@@ -163,6 +168,7 @@ class RSCADesign:
                 safe_references={n: np.array(z[f"xsr_{n}"]) for n in names},
                 psi_bound=tuple(meta["psi_bound"]),
                 diagnostics=meta["diagnostics"],
+                F=np.array(z["F"]) if "F" in z.files else None,
             )
 
 
@@ -209,6 +215,7 @@ def design_tube_mpc(
     K: np.ndarray | None = None,
     horizon: int = 30,
     tube_box_margin: float = 0.05,
+    curvature_feedforward: bool = False,
 ) -> RSCADesign:
     """Design the RSCA tube MPC for any linear model with box constraints.
 
@@ -219,6 +226,12 @@ def design_tube_mpc(
     and maps into ``(U ⊖ K Z) ⊖ K D``. These are the conditions the recursive-feasibility proof
     needs: the shifted Controller plan keeps its last state (in X_N) inside X ⊖ Z and its appended
     input K(x - x_sr) inside U ⊖ KZ.
+
+    ``curvature_feedforward`` (an extension of the paper, off by default): the terminal law becomes
+    ``u = K (x - x_sr) + F psi`` with ``F = -argmin ||E + B F||`` (least squares), which cancels
+    most of the road's effect, since psi is known at every step. The terminal set is then RPI for
+    ``d~ in D ⊕ (E + B F) Psi ⊕ (A - I) x_sr`` and maps into ``((U ⊖ KZ) ⊖ KD) ⊖ F Psi``; the
+    proof is unchanged (the appended candidate input uses the known psi of its step).
     """
     n, m = model.n, model.m
     Q = np.eye(n) if Q is None else np.atleast_2d(np.asarray(Q, dtype=float))
@@ -246,8 +259,17 @@ def design_tube_mpc(
         if np.any(box.lb > box.ub):
             raise EmptySetError(f"tightened constraint set {name} is empty: the disturbance box D is too large")
     Zb = proto.Z_box
-    E = model.E
-    D_tilde = Zonotope.from_box(D).minkowski_sum(Zonotope(E @ np.full(model.p, 0.5 * (lo + hi)), E * (0.5 * (hi - lo))))
+    psi_mid, psi_half = np.full(model.p, 0.5 * (lo + hi)), 0.5 * (hi - lo)
+    F = None
+    E_eff, U_term = model.E, U_sup
+    if curvature_feedforward:
+        F = -np.linalg.lstsq(model.B, model.E, rcond=None)[0]  # (m, p)
+        E_eff = model.E + model.B @ F
+        try:
+            U_term = U_sup.pontryagin_difference(Zonotope(F @ psi_mid, F * psi_half))
+        except EmptySetError as exc:
+            raise DesignEnvelopeError(f"the curvature feedforward F Psi exceeds the input set ({exc})") from exc
+    D_tilde = Zonotope.from_box(D).minkowski_sum(Zonotope(E_eff @ psi_mid, E_eff * psi_half))
     terminal_sets: dict[str, HPolytope] = {}
     refs: dict[str, np.ndarray] = {}
     X_tight = proto.X_tight
@@ -259,7 +281,7 @@ def design_tube_mpc(
         except EmptySetError as exc:
             raise DesignEnvelopeError(f"terminal set '{name}': its band lies outside X ⊖ Z ({exc})") from exc
         terminal_sets[name] = terminal_set(
-            A_K, K, x_sr, region, U_sup, D_tilde.translate(shift), what=f"terminal set '{name}'"
+            A_K, K, x_sr, region, U_term, D_tilde.translate(shift), what=f"terminal set '{name}'"
         )
         refs[name] = x_sr
     diagnostics = {
@@ -267,8 +289,9 @@ def design_tube_mpc(
         "tube_rpi_margin": tube.rpi_margin,
         "mrpi_box_half_widths": (0.5 * (tube.mrpi_box.ub - tube.mrpi_box.lb)).tolist(),
         "tube_box_margin": tube_box_margin,
+        "curvature_feedforward": bool(curvature_feedforward),
     }
-    return RSCADesign(model, K, P, Q, R, horizon, D, Z, X, U, terminal_sets, refs, (lo, hi), diagnostics)
+    return RSCADesign(model, K, P, Q, R, horizon, D, Z, X, U, terminal_sets, refs, (lo, hi), diagnostics, F)
 
 
 def cache_dir() -> Path:
@@ -306,6 +329,7 @@ def design_rsca(
     K: np.ndarray | None = None,
     horizon: int = 30,
     tube_box_margin: float = 0.05,
+    curvature_feedforward: bool = False,
     cache: bool = True,
 ) -> RSCADesign:
     """The paper's RSCA design for the lane-keeping model (Sec. V-VI).
@@ -315,7 +339,8 @@ def design_rsca(
     (override with ``psi_bound`` in rad/s). Defaults: Q = I, R = 0.1, LQR K, N = 30,
     epsilon = 0.5 m, R/2 = 8 m. Terminal sets "upper" and "lower" sit at the safe references
     e_y = ±(R/2 - w/2 - epsilon/2). Raises ``DesignEnvelopeError`` naming speed, disturbance and
-    curvature if a terminal set does not exist. The epsilon-band is measured from the road edge
+    curvature if a terminal set does not exist. ``curvature_feedforward=True`` uses the terminal
+    law ``u = K (x - x_sr) + F psi`` (see ``design_tube_mpc``; off by default, as in the paper). The epsilon-band is measured from the road edge
     tightened by Z (``R/2 - w/2 - max_{z in Z} z_ey``), so every terminal set lies in X ⊖ Z; with
     D = {0} this is exactly the paper's band. Cached in ``cache_dir()`` when ``cache``.
     """
@@ -350,6 +375,7 @@ def design_rsca(
                 "K_given": K is not None,
                 "N": horizon,
                 "margin": tube_box_margin,
+                "ff": bool(curvature_feedforward),
             }
         )
         path = cache_dir() / f"{key}.npz"
@@ -381,6 +407,7 @@ def design_rsca(
             K=K,
             horizon=horizon,
             tube_box_margin=tube_box_margin,
+            curvature_feedforward=curvature_feedforward,
         )
     except EmptySetError as exc:
         kappa = max(abs(psi_bound[0]), abs(psi_bound[1])) / model.vx if model.vx else float("nan")

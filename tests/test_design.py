@@ -152,3 +152,39 @@ def test_envelope_error_names_the_inputs():
 def test_summary_mentions_the_design(designs):
     s = designs[(12.0, 1e-2)].summary()
     assert "tube Z" in s and "terminal set 'upper'" in s and "deg" in s
+
+
+@pytest.mark.parametrize("vx, d, kappa", [(20.0, 1e-2, 1 / 200), (10.0, 1e-2, 1 / 100)])
+def test_curvature_feedforward_terminal_sets(vx, d, kappa):
+    """Outside the paper's envelope, the terminal law K(x - x_sr) + F psi still gives RPI terminal sets."""
+    m = rg.lateral_error_model(vx)
+    with pytest.raises(DesignEnvelopeError):
+        rg.design_rsca(m, d, curvature_bound=kappa, cache=False)
+    des = rg.design_rsca(m, d, curvature_bound=kappa, curvature_feedforward=True, cache=False)
+    lo, hi = des.psi_bound
+    E_eff = des.model.E + des.model.B @ des.F
+    Dt = Zonotope.from_box(des.D).minkowski_sum(Zonotope(E_eff[:, 0] * 0.5 * (lo + hi), E_eff * 0.5 * (hi - lo)))
+    for side, T in des.terminal_sets.items():
+        Omega = T.translate(-des.safe_references[side])
+        with use_lp_backend("highs"):
+            assert check_rpi(des.A_K, Omega, Dt) <= 1e-12
+            su = Omega.support(np.vstack([des.K, -des.K]))
+        f_psi = float(np.max(np.abs(des.F * np.array([lo, hi]))))
+        assert su[0] + f_psi <= des.U_supervisor.ub[0] + 1e-9 and su[1] + f_psi <= -des.U_supervisor.lb[0] + 1e-9
+    # closed loop of the terminal law with switching curvature and vertex noise stays inside
+    rng = np.random.default_rng(0)
+    T, x_sr = des.terminal_sets["lower"], des.safe_references["lower"]
+    lb, ub = T.bounding_box()
+    x = rng.uniform(lb, ub, size=(20000, 4))
+    x = x[T.contains(x)][:300]
+    A, B, E, K, F = des.model.A, des.model.B, des.model.E, des.K, des.F
+    for _ in range(40):
+        psi = rng.choice([lo, hi], size=(len(x), 1))
+        u = (x - x_sr) @ K.T + psi @ F.T
+        assert np.all(np.abs(u) <= des.U.ub[0])
+        x = x @ A.T + u @ B.T + psi @ E.T + rng.choice([-1.0, 1.0], size=x.shape) * des.D.ub
+        assert np.all(T.contains(x, tol=1e-12))
+    # persisted through the cache format
+    again = RSCADesign.from_bytes(des.to_bytes())
+    np.testing.assert_array_equal(again.F, des.F)
+    assert rg.design_rsca(m, d, cache=False).F is None

@@ -71,12 +71,20 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
         *,
         start_s: float = 20.0,
         max_steps: int = 200,
-        epsilon: float = 0.5,
+        epsilon: float = 1.0,
         horizon: int = 30,
+        max_steering: float = 0.3,
+        max_heading_error: float = 0.3,
+        max_lateral_rate: float = 3.0,
+        max_yaw_rate: float = 1.0,
+        curvature_feedforward: bool = True,
     ) -> None:
         self.disturbance_bound = disturbance_bound
         self.start_s, self.max_steps = float(start_s), int(max_steps)
         self.epsilon, self.horizon = epsilon, horizon
+        self.max_steering, self.max_heading_error = max_steering, max_heading_error
+        self.max_lateral_rate, self.max_yaw_rate = max_lateral_rate, max_yaw_rate
+        self.curvature_feedforward = curvature_feedforward
         self._designs: dict[tuple, RSCADesign] = {}
 
     # ------------------------------------------------------------ geometry
@@ -100,13 +108,22 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
         return 1.0 / float(env.unwrapped.config["policy_frequency"])
 
     def constraints(self, env: gym.Env) -> LaneConstraints:
-        """Road and steering limits of the env: lane width, vehicle width, steering range."""
+        """The shield's constraint set X x U for this env.
+
+        The road: the lane width and the vehicle width. U: the env's steering range, capped at
+        ``max_steering``; the rate and heading bounds keep the car where the linear tyre model is
+        accurate, which is where ``estimate_disturbance_box`` measures the mismatch (outside it the
+        residuals of highway-env's 1 kg, 15 N/rad bicycle grow fast: tyre-slip arctan, sin/cos).
+        """
         u = env.unwrapped
         lo, hi = u.config["action"]["steering_range"]
         return LaneConstraints(
             road_half_width=self._lane(env).width / 2,
             vehicle_width=float(type(u.vehicle).WIDTH),
-            max_steering=float(min(-lo, hi)),
+            max_lateral_rate=self.max_lateral_rate,
+            max_heading_error=self.max_heading_error,
+            yaw_rate_factor=self.max_yaw_rate * self._ts(env),
+            max_steering=float(min(-lo, hi, self.max_steering)),
             epsilon=self.epsilon,
         )
 
@@ -173,7 +190,14 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
         D = self.disturbance_bound
         key = (model.vx, model.ts, bound, repr(D), c)
         if key not in self._designs:
-            self._designs[key] = design_rsca(model, D, psi_bound=(-bound, bound), constraints=c, horizon=self.horizon)
+            self._designs[key] = design_rsca(
+                model,
+                D,
+                psi_bound=(-bound, bound),
+                constraints=c,
+                horizon=self.horizon,
+                curvature_feedforward=self.curvature_feedforward,
+            )
         schedule = lane_schedule(c, model.ts, model.vx, self.max_steps + 1, (), psi=psi)
         return ShieldEpisode(self._designs[key], schedule, key)
 
@@ -235,10 +259,10 @@ def estimate_disturbance_box(
 ) -> Box:
     """Measure D from one-step residuals ``d_k = x_{k+1} - (A x_k + B u_k + E psi_k)``.
 
-    Rolls out ``policy`` (SB3 ``predict`` interface) unshielded for ``episodes`` episodes and keeps
-    the residuals of steps that start and end inside the road constraint (the shield keeps the car
-    there). Returns the symmetric box ``margin * max_k |d_k|`` (at least ``floor`` per component)
-    and prints nothing; the caller reports it.
+    Rolls out ``policy`` (SB3 ``predict`` interface) unshielded for ``episodes`` episodes, with
+    its inputs clipped to the shield's U, and keeps the residuals of steps that start inside the
+    shield's state set X (the shield keeps the car there). Returns the symmetric box
+    ``margin * max_k |d_k|`` (at least ``floor`` per component); the caller reports it.
     """
     res = []
     for ep in range(episodes):
@@ -247,14 +271,15 @@ def estimate_disturbance_box(
         model = adapter.model(env)
         c = adapter.constraints(env)
         psi = adapter.preview(env, adapter.max_steps + 1)
+        X, U = c.state_box(model.ts), c.input_box()
         x = adapter.state(env)
         for k in range(adapter.max_steps):
             a, _ = policy.predict(obs, deterministic=True)
-            u = adapter.to_input(a)
+            u = np.clip(adapter.to_input(a), U.lb, U.ub)
             obs, _, term, trunc, _ = env.step(adapter.to_action(u).astype(np.float32))
             x1 = adapter.state(env)
             pred = model.A @ x + model.B @ u + model.E[:, 0] * psi[k]
-            if abs(x[0]) <= c.edge_limit and abs(x1[0]) <= c.edge_limit:
+            if X.contains(x, tol=0.0):
                 res.append(x1 - pred)
             x = x1
             if term or trunc or abs(x[0]) > c.road_half_width:
