@@ -32,34 +32,9 @@ def test_short_training_writes_artefacts_and_reloads(tmp_path, n_envs):
 
 
 def test_shield_prevents_violations_during_training(tmp_path):
-    shielded, _ = train_mod.train(
-        _args(
-            tmp_path / "rsca",
-            "--n-envs",
-            "1",
-            "--disturbance-mode",
-            "vertex",
-            "--timesteps",
-            "2048",
-            "--disturbance",
-            "1e-2",
-        )
-    )
-    unshielded, _ = train_mod.train(
-        _args(
-            tmp_path / "none",
-            "--n-envs",
-            "1",
-            "--disturbance-mode",
-            "vertex",
-            "--timesteps",
-            "2048",
-            "--disturbance",
-            "1e-2",
-            "--filter",
-            "none",
-        )
-    )
+    common = ["--n-envs", "1", "--disturbance-mode", "vertex", "--timesteps", "2048", "--disturbance", "1e-2"]
+    shielded, _ = train_mod.train(_args(tmp_path / "rsca", *common))
+    unshielded, _ = train_mod.train(_args(tmp_path / "none", *common, "--filter", "none"))
     assert shielded["violations_total"] == 0
     assert unshielded["violations_total"] > 0
 
