@@ -7,10 +7,15 @@ from .constraints import LaneConstraints
 from .design import RSCADesign, design_rsca, design_tube_mpc
 from .model import LinearModel, VehicleParams, lateral_error_model
 from .obstacles import Obstacle
+from .rsca import RSCA, SCA, ConstraintSchedule, Decision
 from .scenarios import Scenario, paper_scenarios, showcase_scenario
 from .wrappers import SafetyWrapper
 
 __all__ = [
+    "RSCA",
+    "SCA",
+    "ConstraintSchedule",
+    "Decision",
     "LaneConstraints",
     "LinearModel",
     "Obstacle",
