@@ -17,15 +17,15 @@ def env_ad():
 class _Centre:
     """A gentle centring driver on the adapter's true state (steering within ±0.1 rad)."""
 
-    def __init__(self, ad, env, rng=None, p=0.0):
-        self.ad, self.env, self.rng, self.p = ad, env, rng or np.random.default_rng(0), p
+    def __init__(self, ad, env, rng=None, p=0.0, dmax=0.1):
+        self.ad, self.env, self.rng, self.p, self.dmax = ad, env, rng or np.random.default_rng(0), p, dmax
 
     def predict(self, obs, deterministic=True):
         x = self.ad.state(self.env)
         u = -0.3 * x[0] - 1.0 * x[2] - 0.05 * x[1]
         if self.rng.random() < self.p:
-            u = self.rng.choice([-0.1, 0.1])
-        return np.array([np.clip(u, -0.1, 0.1) / (np.pi / 3)]), None
+            u = self.rng.choice([-self.dmax, self.dmax])
+        return np.array([np.clip(u, -self.dmax, self.dmax) / (np.pi / 3)]), None
 
 
 def test_vehicle_params_from_highway():
@@ -59,3 +59,23 @@ def test_episode_needs_a_disturbance_bound(env_ad):
     ad.on_reset(env, obs, info)
     with pytest.raises(ValueError, match="estimate_disturbance_box"):
         ad.episode(env)
+
+
+def test_design_exists_without_mismatch_and_says_why_not_with_it(env_ad):
+    """With D = {0} the lane-keeping design exists for highway's vehicle and lane; with the
+    measured mismatch it does not (a clear DesignEnvelopeError, not a silent wrong shield)."""
+    from rsca_gym.design import DesignEnvelopeError
+
+    env, _ = env_ad
+    ad = HighwayLaneKeepingAdapter(disturbance_bound=1e-9)
+    obs, info = env.reset(seed=0)
+    ad.on_reset(env, obs, info)
+    ep = ad.episode(env)
+    assert ep.design.F is not None and set(ep.design.terminal_sets) == {"upper", "lower"}
+    # explore the shield's whole input range (|delta| <= 0.3 rad), as the shield lets the agent do
+    D = estimate_disturbance_box(env, ad, _Centre(ad, env, p=0.7, dmax=ad.max_steering), episodes=3)
+    ad_measured = HighwayLaneKeepingAdapter(disturbance_bound=D)
+    obs, info = env.reset(seed=0)
+    ad_measured.on_reset(env, obs, info)
+    with pytest.raises(DesignEnvelopeError, match="8.3 m/s"):
+        ad_measured.episode(env)

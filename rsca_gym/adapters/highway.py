@@ -7,6 +7,12 @@ misses (tyre-angle nonlinearity, lane-geometry approximations, RK4 vs. zero-orde
 disturbance: ``estimate_disturbance_box`` measures one-step residuals on rollouts and the design
 uses that bound with a margin, so the guarantee rests on a measured box.
 
+Status: the pieces work and are tested (state, model, residual estimate), but with the measured
+mismatch (about 0.02-0.08 m/s per step in de_y, growing with steering and yaw rate: the 1 kg,
+15 N/rad tyre model's arctan slip) and the lane's curvature (|psi_dot_des| up to 0.172 rad/s,
+treated as an arbitrarily switching disturbance) no robust terminal set exists, so ``episode``
+raises ``DesignEnvelopeError``; with D = {0} the design exists.
+
 Two choices are documented here because they are forced by the env:
 
 - **The start.** ``lane-keeping-v0`` starts the car on a short straight feeder lane 4 m off its
@@ -62,7 +68,16 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
             ``estimate_disturbance_box``. Required for ``episode``.
         start_s: where ``on_reset`` puts the car on the sine lane (m along it).
         max_steps: episode length the constraint schedule covers (the env's TimeLimit is 200).
-        epsilon, horizon: design parameters (band width in m, MPC horizon).
+        epsilon, horizon, R: design parameters (band width in m, MPC horizon, LQR input weight).
+        max_steering, max_heading_error, max_lateral_rate, max_yaw_rate: the shield's U and state
+            bounds (rad, rad, m/s, rad/s), the region where the linear model is accurate.
+        curvature_feedforward: terminal law ``K (x - x_sr) + F psi`` (see ``design_tube_mpc``).
+
+    Status: with the box measured by ``estimate_disturbance_box`` (times 1.5) the design has no
+    terminal set for these defaults nor for any combination we tried on a grid over U, the rate
+    bounds, epsilon, Q and R (one combination worked for one measured box and failed for the next
+    measurement): ``episode`` then raises ``DesignEnvelopeError``. The measured mismatch and the
+    lane's curvature are the limit; see the module docstring.
     """
 
     def __init__(
@@ -71,13 +86,14 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
         *,
         start_s: float = 20.0,
         max_steps: int = 200,
-        epsilon: float = 1.0,
+        epsilon: float = 2.0,
         horizon: int = 30,
         max_steering: float = 0.3,
         max_heading_error: float = 0.3,
         max_lateral_rate: float = 3.0,
-        max_yaw_rate: float = 1.0,
+        max_yaw_rate: float = 0.6,
         curvature_feedforward: bool = True,
+        R: float = 100.0,
     ) -> None:
         self.disturbance_bound = disturbance_bound
         self.start_s, self.max_steps = float(start_s), int(max_steps)
@@ -85,6 +101,7 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
         self.max_steering, self.max_heading_error = max_steering, max_heading_error
         self.max_lateral_rate, self.max_yaw_rate = max_lateral_rate, max_yaw_rate
         self.curvature_feedforward = curvature_feedforward
+        self.R = float(R)
         self._designs: dict[tuple, RSCADesign] = {}
 
     # ------------------------------------------------------------ geometry
