@@ -77,5 +77,5 @@ def test_design_exists_without_mismatch_and_says_why_not_with_it(env_ad):
     ad_measured = HighwayLaneKeepingAdapter(disturbance_bound=D)
     obs, info = env.reset(seed=0)
     ad_measured.on_reset(env, obs, info)
-    with pytest.raises(DesignEnvelopeError, match="8.3 m/s"):
+    with pytest.raises(DesignEnvelopeError, match=r"8\.3 m/s"):
         ad_measured.episode(env)
