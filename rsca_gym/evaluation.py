@@ -112,26 +112,26 @@ def run_job(job: Job, env_cache: dict | None = None) -> EpisodeRow:
     else:
         ctrl = make_controller(job.controller, job.seed)
     obs, _ = env.reset(seed=job.seed, options={"scenario": job.scenario})
-    violations = detections = intervened = failures = steps = 0
+    violations = 0
     depth = 0.0
-    first_step = first_dist = None
     times = []
     done = False
     while not done:
         action, _ = ctrl.predict(obs, deterministic=True)
         obs, _, term, trunc, info = env.step(action)
         sh = info["shield"]
-        steps += 1
         violations += bool(info["constraint_violation"])
         depth = max(depth, float(info.get("violation_depth_m", 0.0)))
-        intervened += bool(sh["intervened"])
-        failures += bool(sh["controller_failure"])
         if sh["solve_time_s"]:
             times.append(sh["solve_time_s"])
-        if sh["detection"]:
-            detections += 1
         done = term or trunc
-    ep = sh["episode"]
+    ep = sh["episode"]  # the wrapper's episode counters (checked against the steps in test_wrapper)
+    detections, intervened, failures, steps = (
+        ep["detections"],
+        ep["interventions"],
+        ep["controller_failures"],
+        ep["steps"],
+    )
     first_step, first_dist = ep["first_detection_step"], ep["first_detection_distance_m"]
     sc = job.scenario
     o = sc.obstacles[0] if sc.obstacles else None

@@ -247,14 +247,13 @@ class SafetyFilter:
         if schedule.lb.shape[1] != self.n:
             raise ValueError(f"schedule has state dimension {schedule.lb.shape[1]}, the model has n = {self.n}")
         self._source_schedule = schedule
-        sch = schedule.padded(self.N + 2)
+        padded = schedule.padded(self.N + 2)
+        sch = ConstraintSchedule(
+            np.clip(padded.lb, -INF, INF), np.clip(padded.ub, -INF, INF), padded.psi, padded.terminal
+        )
         self.schedule = sch
         self._sup_mpc, self._ctl_mpc = self._problems(sch.terminal)
         d = self.design
-        lb_all = np.clip(sch.lb, -INF, INF)
-        ub_all = np.clip(sch.ub, -INF, INF)
-        sch = ConstraintSchedule(lb_all, ub_all, sch.psi, sch.terminal)
-        self.schedule = sch
         if self.robust:
             zb = d.Z_box
             stage_lb, stage_ub = sch.lb - zb.lb, sch.ub - zb.ub  # X_t ⊖ Z

@@ -85,6 +85,13 @@ def showcase_scenario(disturbance_bound: float = 1e-2) -> Scenario:
     )
 
 
+def _round_speed(v: float, resolution: float, lo: float, hi: float) -> float:
+    """``v`` rounded to a multiple of ``resolution`` (m/s; 0 keeps it) and clamped to [lo, hi]."""
+    if resolution > 0:
+        v = round(round(v / resolution) * resolution, 6)
+    return min(max(v, lo), hi)
+
+
 def sample_paper_scenario(rng: np.random.Generator, level: float, speed_resolution: float = 0.1) -> Scenario:
     """One draw from the paper's distribution at disturbance ``level``.
 
@@ -95,9 +102,7 @@ def sample_paper_scenario(rng: np.random.Generator, level: float, speed_resoluti
     width = float(rng.uniform(0.1, 2.5))
     length = float(rng.uniform(1.0, 10.0))
     speed = float(rng.uniform(5.0, 20.0))
-    if speed_resolution > 0:
-        speed = round(round(speed / speed_resolution) * speed_resolution, 6)
-        speed = min(max(speed, 5.0), 20.0)
+    speed = _round_speed(speed, speed_resolution, 5.0, 20.0)
     s_obs = float(rng.uniform(40.0, 80.0))
     return Scenario(
         speed=speed,
@@ -134,10 +139,7 @@ class PaperScenarioSampler:
             sc = replace(sc, speed=float(rng.choice(self.speeds)))
         elif self.speed_range is not None:
             lo, hi = self.speed_range
-            v = float(rng.uniform(lo, hi))
-            if self.speed_resolution > 0:
-                v = min(max(round(round(v / self.speed_resolution) * self.speed_resolution, 6), lo), hi)
-            sc = replace(sc, speed=v)
+            sc = replace(sc, speed=_round_speed(float(rng.uniform(lo, hi)), self.speed_resolution, lo, hi))
         return sc
 
 

@@ -158,7 +158,7 @@ class SafetyWrapper(gym.Wrapper):
         k = self._k
         if self.filter_name == "none":
             obs, reward, term, trunc, info = self.env.step(action)
-            u = self.adapter.to_input(action) if self.adapter is not None else None
+            u = self.adapter.to_input(action)
             shield = {
                 "mode": "operating",
                 "intervened": False,
