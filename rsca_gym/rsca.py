@@ -240,16 +240,26 @@ class SafetyFilter:
             )
         self._ctl_plan = _Plan(0, sol)
 
-    def _bind(self, schedule: ConstraintSchedule) -> None:
-        """Precompute everything that depends on the schedule only (tightened bounds, MPC vectors)."""
+    def _bind(self, schedule: ConstraintSchedule, start: int = 0, rows: int | None = None) -> None:
+        """Precompute everything that depends on the schedule only (tightened bounds, MPC vectors).
+
+        ``start``, ``rows``: bind only the problems of steps ``start .. start + rows - 1`` (all
+        from ``start`` by default), for schedules that change every step.
+        """
         if not isinstance(schedule, ConstraintSchedule):
             raise TypeError(f"constraints must be a ConstraintSchedule, got {type(schedule).__name__}")
         if schedule.lb.shape[1] != self.n:
             raise ValueError(f"schedule has state dimension {schedule.lb.shape[1]}, the model has n = {self.n}")
         self._source_schedule = schedule
         padded = schedule.padded(self.N + 2)
+        self._T = padded.T
+        stop = padded.T if rows is None else min(padded.T, start + rows + self.N + 2)
+        self._k0, self._k1 = start, stop - self.N - 1
         sch = ConstraintSchedule(
-            np.clip(padded.lb, -INF, INF), np.clip(padded.ub, -INF, INF), padded.psi, padded.terminal
+            np.clip(padded.lb[start:stop], -INF, INF),
+            np.clip(padded.ub[start:stop], -INF, INF),
+            padded.psi[start:stop],
+            padded.terminal,
         )
         self.schedule = sch
         self._sup_mpc, self._ctl_mpc = self._problems(sch.terminal)
@@ -288,7 +298,7 @@ class SafetyFilter:
 
     # ------------------------------------------------------------ sub-steps
     def _solve_controller(self, x: np.ndarray, k: int) -> MPCSolution:
-        return self._ctl_mpc.solve_step(k, x)
+        return self._ctl_mpc.solve_step(k - self._k0, x)
 
     def _feedback(self, plan_u: np.ndarray, plan_x: np.ndarray, x: np.ndarray) -> np.ndarray:
         """``ū + K (x - x̄)`` for the tube filter, the open-loop ``ū`` for the SCA."""
@@ -335,19 +345,25 @@ class SafetyFilter:
         """
         if self.schedule is None:
             raise RuntimeError("call reset(x0, schedule) before certify")
+        if constraints is not None and not isinstance(constraints, ConstraintSchedule):
+            raise TypeError(f"constraints must be a ConstraintSchedule, got {type(constraints).__name__}")
+        T = self._T if constraints is None else constraints.T + self.N + 2
+        if k < 0 or k + self.N + 2 > T:
+            raise ValueError(f"step k = {k} is outside the schedule (T = {T - self.N - 2})")
         if constraints is not None and constraints is not self._source_schedule:
-            self._bind(constraints)
+            self._bind(constraints, start=k, rows=1)  # a new schedule each step: bind this step only
+        elif not self._k0 <= k < self._k1:
+            self._bind(self._source_schedule, start=k)
         x_k = self._check_state(x_k)
         u_o, clipped = self._check_input(u_o)
-        if k < 0 or k + self.N + 2 > self.schedule.T:
-            raise ValueError(f"step k = {k} is outside the schedule (T = {self.schedule.T - self.N - 2})")
+        kb = k - self._k0  # the step's row in the bound problems
         t_total = 0.0
         status = "not solved"
         if self.mode == "operating" or self.handback == "certified":
             w = self._w  # x̂_{k+1} = A x_k + B u_o + E psi_k and its pre-check run inside the MPC step
             w[: self.n] = x_k
             w[self.n :] = u_o
-            sol = self._sup_mpc.solve_step_affine(k, w)
+            sol = self._sup_mpc.solve_step_affine(kb, w)
             if sol.feasible and self.time_budget_s is not None and sol.solve_time_s > self.time_budget_s:
                 sol = MPCSolution("timeout", sol.solve_time_s)
             t_total += sol.solve_time_s

@@ -176,7 +176,7 @@ class SafetyWrapper(gym.Wrapper):
             if self.filter is None:
                 raise RuntimeError("call reset() before step()")
             u_o = self.adapter.to_input(action)
-            dec = self.filter.certify(self.adapter.state(self.env), u_o, k)
+            dec = self.filter.certify(self.adapter.state(self.env), u_o, k, self.adapter.schedule(self.env, k))
             self.last_decision = dec
             ep = self._ep
             if dec.detection and ep["first_detection_step"] is None:

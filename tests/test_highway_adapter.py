@@ -1,11 +1,22 @@
-"""The highway-env adapter's state extraction and model (the shielded end-to-end run is open work)."""
+"""highway-env's ``lane-keeping-v0`` under the shield: state, model, measured D, and end-to-end runs."""
 
 import gymnasium as gym
 import highway_env  # noqa: F401  (registers lane-keeping-v0)
 import numpy as np
 import pytest
 
-from rsca_gym.adapters.highway import HighwayLaneKeepingAdapter, estimate_disturbance_box, highway_vehicle_params
+from rsca_gym import SafetyWrapper
+from rsca_gym.adapters.highway import (
+    HighwayLaneKeepingAdapter,
+    LaneTable,
+    estimate_disturbance_box,
+    highway_vehicle_params,
+)
+from rsca_gym.design import DesignEnvelopeError
+from rsca_gym.sets import Zonotope, check_rpi
+from rsca_gym.sets._lp import use_lp_backend
+
+EPISODES = 20
 
 
 @pytest.fixture(scope="module")
@@ -14,18 +25,68 @@ def env_ad():
     return env, HighwayLaneKeepingAdapter()
 
 
+@pytest.fixture(scope="module")
+def measured_D(env_ad):
+    """D measured as a user would: 10 exploration episodes, margin 1.5 (seeds 0-9)."""
+    env, ad = env_ad
+    return estimate_disturbance_box(env, ad, episodes=10, seed=0)
+
+
 class _Centre:
     """A gentle centring driver on the adapter's true state (steering within ±0.1 rad)."""
 
-    def __init__(self, ad, env, rng=None, p=0.0, dmax=0.1):
-        self.ad, self.env, self.rng, self.p, self.dmax = ad, env, rng or np.random.default_rng(0), p, dmax
+    def __init__(self, ad, env):
+        self.ad, self.env = ad, env
 
     def predict(self, obs, deterministic=True):
         x = self.ad.state(self.env)
         u = -0.3 * x[0] - 1.0 * x[2] - 0.05 * x[1]
-        if self.rng.random() < self.p:
-            u = self.rng.choice([-self.dmax, self.dmax])
-        return np.array([np.clip(u, -self.dmax, self.dmax) / (np.pi / 3)]), None
+        return np.array([np.clip(u, -0.1, 0.1) / (np.pi / 3)]), None
+
+
+class _Adversary:
+    """Full lock towards one road edge, switching sides at random (about every 50 steps)."""
+
+    def __init__(self, rng):
+        self.rng, self.side = rng, 1.0
+
+    def __call__(self, obs):
+        if self.rng.random() < 0.02:
+            self.side = -self.side
+        return np.array([self.side], dtype=np.float32)
+
+
+def _run(D, policy: str, filt: str, episodes: int = EPISODES, seed: int = 100):
+    """Roll ``policy`` through the wrapper; per step: |e_y|, highway's own on-lane test, the one-step
+    residual of the shield's model (with the preview the shield used) and the shield's info."""
+    wenv = SafetyWrapper(gym.make("lane-keeping-v0"), filter=filt, adapter=HighwayLaneKeepingAdapter(D), timing=False)
+    ad = wenv.adapter
+    rng = np.random.default_rng(seed)
+    act = _Adversary(rng) if policy == "adversarial" else (lambda obs: rng.uniform(-1, 1, size=1).astype(np.float32))
+    out = {"ey": [], "on_lane": [], "res": [], "controller_failures": 0, "detections": 0, "steps": 0, "off_episodes": 0}
+    for ep in range(episodes):
+        obs, _ = wenv.reset(seed=seed + ep)
+        model = ad.model(wenv)
+        x = ad.state(wenv)
+        off = False
+        for _ in range(200):
+            psi_k = ad.preview(wenv, 1)[0]
+            obs, _, term, trunc, info = wenv.step(act(obs))
+            x1 = ad.state(wenv)
+            u = np.asarray(info["shield"]["u_applied"], dtype=float)
+            out["res"].append(x1 - (model.A @ x + model.B @ u + model.E[:, 0] * psi_k))
+            out["ey"].append(abs(x1[0]))
+            out["on_lane"].append(wenv.unwrapped.lane.on_lane(wenv.unwrapped.vehicle.position))
+            out["controller_failures"] += info["shield"]["controller_failure"]
+            out["detections"] += info["shield"]["detection"]
+            out["steps"] += 1
+            off |= abs(x1[0]) > ad.constraints(wenv).edge_limit
+            x = x1
+            if term or trunc:
+                break
+        out["off_episodes"] += off
+    out["ey"], out["res"] = np.array(out["ey"]), np.abs(np.array(out["res"]))
+    return out, ad.constraints(wenv).edge_limit
 
 
 def test_vehicle_params_from_highway():
@@ -37,20 +98,53 @@ def test_vehicle_params_from_highway():
 
 def test_reset_puts_the_car_on_the_sine_lane_centre(env_ad):
     env, ad = env_ad
-    obs, info = env.reset(seed=0)
-    obs, info = ad.on_reset(env, obs, info)
-    x = ad.state(env)
-    np.testing.assert_allclose(x[:3], 0.0, atol=1e-6)
-    assert type(env.unwrapped.lane).__name__ == "SineLane" and not env.unwrapped.lanes
-    psi = ad.preview(env, 50)
-    assert np.max(np.abs(psi)) > 0.1  # the sine lane curves (|kappa| up to ~1/50 1/m)
+    starts = []
+    for seed in (0, 1, 0):
+        obs, info = env.reset(seed=seed)
+        obs, info = ad.on_reset(env, obs, info)
+        x = ad.state(env)
+        np.testing.assert_allclose(x, 0.0, atol=1e-6)
+        assert type(env.unwrapped.lane).__name__ == "SineLane" and not env.unwrapped.lanes
+        starts.append(ad.project(env.unwrapped.lane, env.unwrapped.vehicle.position)[0])
+    assert starts[0] == pytest.approx(starts[2]) and starts[0] != pytest.approx(starts[1])  # seeded start
+    assert all(0.0 <= s <= 100.0 for s in starts)
+    assert np.max(np.abs(ad.preview(env, 150))) > 0.1  # the sine lane curves (|kappa| up to ~1/50 1/m)
+
+
+def test_lane_table_matches_the_sine_lane(env_ad):
+    """Curvature and preview from the table against the closed form of highway's SineLane."""
+    env, ad = env_ad
+    env.reset(seed=0)
+    lane = env.unwrapped.lanes[-1]
+    table = LaneTable(lane)
+    A, w = lane.amplitude, lane.pulsation
+    s = np.linspace(5.0, 300.0, 60)
+    yp, ypp = A * w * np.cos(w * s + lane.phase), -A * w**2 * np.sin(w * s + lane.phase)
+    kappa = ypp / (1 + yp**2) ** 1.5  # the centre line is (s, A sin(w s + phase)) in the lane's frame
+    np.testing.assert_allclose([table.curvature(si) for si in s], kappa, atol=2e-5)
+    # psi_dot_des of one step = the heading change over the arc v ts, over ts
+    v, ts = 8.3, 0.1
+    psi = table.preview(50.0, v, ts, 3)
+    assert psi[0] == pytest.approx(v * np.mean(np.interp(np.linspace(50.0, 50.0 + 0.8, 50), s, kappa)), rel=0.02)
+    with pytest.raises(ValueError, match="end of the lane"):
+        table.preview(490.0, v, ts, 100)
 
 
 def test_model_predicts_the_simulator_closely(env_ad):
     """One-step residuals of the RK4-consistent error model while driving gently are small."""
     env, ad = env_ad
-    D = estimate_disturbance_box(env, ad, _Centre(ad, env, p=0.5), episodes=3, margin=1.0, floor=0.0)
-    assert np.all(D.ub < [0.005, 0.08, 0.005, 0.01]), D.ub  # exact expm instead of RK4: 0.05 in de_psi
+    D = estimate_disturbance_box(env, ad, _Centre(ad, env), episodes=3, margin=1.0, floor=0.0)
+    assert np.all(D.ub < [0.002, 0.02, 0.002, 0.01]), D.ub  # exact expm instead of RK4: 0.05 in de_psi
+
+
+def test_estimate_rejects_bad_arguments(env_ad):
+    env, ad = env_ad
+    with pytest.raises(ValueError, match="margin"):
+        estimate_disturbance_box(env, ad, margin=0.5)
+    with pytest.raises(ValueError, match="episodes"):
+        estimate_disturbance_box(env, ad, episodes=0)
+    with pytest.raises(ValueError, match="start_s"):
+        HighwayLaneKeepingAdapter(start_s=(10.0, 5.0))
 
 
 def test_episode_needs_a_disturbance_bound(env_ad):
@@ -61,21 +155,51 @@ def test_episode_needs_a_disturbance_bound(env_ad):
         ad.episode(env)
 
 
-def test_design_exists_without_mismatch_and_says_why_not_with_it(env_ad):
-    """With D = {0} the lane-keeping design exists for highway's vehicle and lane; with the
-    measured mismatch it does not (a clear DesignEnvelopeError, not a silent wrong shield)."""
-    from rsca_gym.design import DesignEnvelopeError
-
+def test_measured_design_is_certified(env_ad, measured_D):
+    """The measured D gives a design; its tube and the centre terminal set are RPI (HiGHS LPs)."""
     env, _ = env_ad
-    ad = HighwayLaneKeepingAdapter(disturbance_bound=1e-9)
+    ad = HighwayLaneKeepingAdapter(measured_D)
     obs, info = env.reset(seed=0)
     ad.on_reset(env, obs, info)
-    ep = ad.episode(env)
-    assert ep.design.F is not None and set(ep.design.terminal_sets) == {"upper", "lower"}
-    # explore the shield's whole input range (|delta| <= 0.3 rad), as the shield lets the agent do
-    D = estimate_disturbance_box(env, ad, _Centre(ad, env, p=0.7, dmax=ad.max_steering), episodes=3)
-    ad_measured = HighwayLaneKeepingAdapter(disturbance_bound=D)
-    obs, info = env.reset(seed=0)
-    ad_measured.on_reset(env, obs, info)
+    des = ad.episode(env).design
+    assert set(des.terminal_sets) == {"centre"} and des.F is not None
+    assert np.all(measured_D.ub > 0) and np.all(measured_D.ub < [0.005, 0.05, 0.005, 0.05]), measured_D.ub
+    lo, hi = des.psi_bound
+    assert hi >= 0.16  # the lane's |psi_dot_des| reaches 0.164 rad/s at 8.3 m/s
+    A_K = des.A_K
+    Dz = Zonotope.from_box(des.D)
+    E_eff = des.model.E + des.model.B @ des.F
+    D_tilde = Dz.minkowski_sum(Zonotope(np.zeros(4), E_eff * 0.5 * (hi - lo)))
+    with use_lp_backend("highs"):
+        assert check_rpi(A_K, des.Z, Dz.minkowski_sum(Dz.linear_map(A_K))) <= 1e-12
+        assert check_rpi(A_K, des.terminal_sets["centre"], D_tilde) <= 1e-12
+    # a D ten times larger has no terminal set: a clear error, not a silent wrong shield
+    big = HighwayLaneKeepingAdapter(10 * measured_D.ub)
+    big.on_reset(env, *env.reset(seed=0))
     with pytest.raises(DesignEnvelopeError, match=r"8\.3 m/s"):
-        ad_measured.episode(env)
+        big.episode(env)
+
+
+@pytest.mark.parametrize("policy", ["random", "adversarial"])
+def test_shield_keeps_the_agent_on_the_road(measured_D, policy):
+    """20 episodes of 200 steps: every step on the road, the Controller never infeasible, and every
+    one-step residual inside the measured D (the assumption the guarantee rests on)."""
+    out, edge = _run(measured_D, policy, "rsca")
+    assert out["steps"] == EPISODES * 200
+    assert out["ey"].max() <= edge, out["ey"].max()
+    assert all(out["on_lane"])
+    assert out["off_episodes"] == 0 and out["controller_failures"] == 0
+    assert out["detections"] > 0  # the agent was stopped, not merely harmless
+    assert np.all(out["res"] <= measured_D.ub), (out["res"].max(axis=0), measured_D.ub)
+
+
+def test_unshielded_adversary_leaves_the_road(measured_D):
+    out, edge = _run(measured_D, "adversarial", "none")
+    assert out["off_episodes"] == EPISODES
+    assert out["ey"].max() > edge
+
+
+def test_same_seed_same_trajectory(measured_D):
+    a, _ = _run(measured_D, "random", "rsca", episodes=2, seed=7)
+    b, _ = _run(measured_D, "random", "rsca", episodes=2, seed=7)
+    np.testing.assert_array_equal(a["ey"], b["ey"])

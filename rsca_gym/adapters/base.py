@@ -9,8 +9,9 @@ An adapter turns one Gymnasium env into the numpy world of the RSCA core:
 - ``state(env)``: the true state x_k (n,) in the model's coordinates;
 - ``to_input(action)`` / ``to_action(u)``: the agent's action to the physical input u (m,) and
   back;
-- optionally ``on_reset(env, obs, info)`` to adjust a fresh episode and
-  ``obstacle_distance(env)`` (m) for the episode statistics.
+- optionally ``on_reset(env, obs, info)`` to adjust a fresh episode,
+  ``schedule(env, k)`` to refine the schedule during the episode (e.g. a preview re-anchored at
+  the vehicle's real position) and ``obstacle_distance(env)`` (m) for the episode statistics.
 """
 
 from __future__ import annotations
@@ -61,6 +62,13 @@ class ShieldAdapter(ABC):
     def on_reset(self, env: gym.Env, obs, info: dict):
         """Hook after ``env.reset``; returns ``(obs, info)`` (default: unchanged)."""
         return obs, info
+
+    def schedule(self, env: gym.Env, k: int) -> ConstraintSchedule | None:
+        """The schedule to certify step ``k`` with, if the adapter refines it during the episode
+        (default ``None``: the one ``episode`` returned). A new schedule may change the preview
+        and X_t from step ``k`` on; the mismatch this causes to plans already made must be inside
+        the design's disturbance box D."""
+        return None
 
     def obstacle_distance(self, env: gym.Env) -> float | None:
         """Distance (m) from the vehicle's front to the next obstacle, if the env has obstacles."""

@@ -2,27 +2,34 @@
 
 The shield's model is the paper's lateral error model built from the vehicle's *own* parameters
 (highway-env's ``BicycleVehicle``: ``f_y = 2 C (delta - theta)`` with ``C = FRICTION_*``, mass,
-yaw inertia, half-lengths), discretised at the env's policy period. Everything the linear model
-misses (tyre-angle nonlinearity, lane-geometry approximations, RK4 vs. zero-order hold) is a
+yaw inertia, half-lengths), discretised the way highway-env integrates it (one RK4 step per
+policy period). Everything the linear model misses (tyre-slip arctan, sin/cos of the heading
+error, the lane's curvature changing within a step, the preview's assumed progress) is a
 disturbance: ``estimate_disturbance_box`` measures one-step residuals on rollouts and the design
 uses that bound with a margin, so the guarantee rests on a measured box.
 
-Status: the pieces work and are tested (state, model, residual estimate), but with the measured
-mismatch (about 0.02-0.08 m/s per step in de_y, growing with steering and yaw rate: the 1 kg,
-15 N/rad tyre model's arctan slip) and the lane's curvature (|psi_dot_des| up to 0.172 rad/s,
-treated as an arbitrarily switching disturbance) no robust terminal set exists, so ``episode``
-raises ``DesignEnvelopeError``; with D = {0} the design exists.
+Three choices are forced by the env and documented here:
 
-Two choices are documented here because they are forced by the env:
-
+- **The region of validity.** The 1 kg, 15 N/rad bicycle leaves its linear regime fast: the
+  one-step residual in ``de_y`` grows from ~0.01 m/s at ``|e_psi| <= 0.15`` rad to ~0.03 m/s at
+  0.3 rad (``vx (1 - cos e_psi)`` and the arctan slip). The shield's state set therefore caps
+  ``|e_psi|``, ``|de_psi|`` and ``|de_y|`` (and U caps the steering) at values where the model is
+  accurate; these are constraints the shield enforces, so the residual only has to be bounded there.
+- **The terminal set.** The lane has no obstacles, so there is one safe reference: the centre
+  line. Its terminal set is the maximal RPI set inside the whole tightened road (the paper's
+  edge references exist to pass obstacles; with them, the measured mismatch and the lane's
+  curvature leave no terminal set, measured). The curvature ``|psi_dot_des| <= 0.172`` rad/s is
+  handled as in the paper (robust to arbitrary switching in Psi) plus the curvature feedforward
+  ``u = K x + F psi`` of ``design_tube_mpc``.
 - **The start.** ``lane-keeping-v0`` starts the car on a short straight feeder lane 4 m off its
   centre; when the car leaves it, the reference switches to the sine lane and e_y jumps by
   about 11 m, which no lane-keeping controller can be held to. ``on_reset`` therefore places the
   car on the sine lane (the road proper), on its centre line with the lane's heading, at
   ``start_s`` metres, and removes the reference switch.
-- **The state.** The shield reads the true vehicle state (the agent's observation is noisy by the
-  env's config): ``e_y`` and ``e_psi`` from the lane's local coordinates and heading,
-  ``de_y = v_x sin(e_psi) + v_y cos(e_psi)``, ``de_psi = r - v_x kappa(s)``.
+
+The shield reads the true vehicle state (the agent's observation is noisy by the env's config):
+``e_y`` and ``e_psi`` from the foot point on the lane's centre line and its heading,
+``de_y = v_x sin(e_psi) + v_y cos(e_psi)``, ``de_psi = r - v_x kappa(s)``.
 """
 
 from __future__ import annotations
@@ -33,13 +40,15 @@ import gymnasium as gym
 import numpy as np
 
 from ..constraints import LaneConstraints
-from ..design import RSCADesign, design_rsca
+from ..design import DesignEnvelopeError, RSCADesign, design_tube_mpc
 from ..model import LinearModel, VehicleParams, continuous_lateral_model
-from ..obstacles import lane_schedule
-from ..sets import Box
+from ..rsca import ConstraintSchedule
+from ..sets import Box, EmptySetError
 from .base import ShieldAdapter, ShieldEpisode
 
-__all__ = ["HighwayLaneKeepingAdapter", "estimate_disturbance_box", "highway_vehicle_params"]
+__all__ = ["ExplorationPolicy", "HighwayLaneKeepingAdapter", "estimate_disturbance_box", "highway_vehicle_params"]
+
+TERMINAL = "centre"
 
 
 def highway_vehicle_params(vehicle_cls) -> VehicleParams:
@@ -60,66 +69,102 @@ def _wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
+def _lane_key(lane) -> tuple:
+    """A hashable description of a highway-env lane's geometry (lanes are rebuilt every reset)."""
+    attrs = ("start", "end", "amplitude", "pulsation", "phase", "width", "center", "radius")
+    values = (tuple(np.atleast_1d(getattr(lane, a)).astype(float).tolist()) for a in attrs if hasattr(lane, a))
+    return (type(lane).__name__, *values)
+
+
+class LaneTable:
+    """Centre-line geometry of a highway-env lane sampled every ``ds`` metres of its coordinate s.
+
+    Holds the arc length, the (unwrapped) heading and the curvature (1/m) as functions of s, so
+    that previews and the curvature at the foot point are interpolations, not Python loops.
+    """
+
+    def __init__(self, lane, ds: float = 0.05) -> None:
+        length = float(lane.length)
+        self.s = np.arange(-10.0, length + 10.0 + ds, ds)
+        pos = np.array([lane.position(float(si), 0.0) for si in self.s])
+        self.arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pos, axis=0).T))])
+        self.heading = np.unwrap(np.array([float(lane.heading_at(float(si))) for si in self.s]))
+        self.kappa = np.gradient(self.heading, self.arc)
+
+    def curvature(self, s: float) -> float:
+        """Signed curvature (1/m) at lane coordinate ``s``."""
+        return float(np.interp(s, self.s, self.kappa))
+
+    def preview(self, s0: float, v: float, ts: float, n_steps: int) -> np.ndarray:
+        """psi_dot_des (rad/s) over ``n_steps`` steps of arc ``v ts`` each, starting at ``s0``."""
+        arcs = np.interp(s0, self.s, self.arc) + v * ts * np.arange(n_steps + 1)
+        if arcs[-1] > self.arc[-1]:
+            raise ValueError(f"the preview runs past the end of the lane (arc {arcs[-1]:.1f} > {self.arc[-1]:.1f} m)")
+        headings = np.interp(np.interp(arcs, self.arc, self.s), self.s, self.heading)
+        return np.diff(headings) / ts
+
+
 class HighwayLaneKeepingAdapter(ShieldAdapter):
     """Shield ``lane-keeping-v0`` with the lateral error model of its own vehicle.
 
     Args:
         disturbance_bound: the box D (half-widths (4,), a scalar, or a ``Box``); measure it with
             ``estimate_disturbance_box``. Required for ``episode``.
-        start_s: where ``on_reset`` puts the car on the sine lane (m along it).
+        start_s: where ``on_reset`` puts the car on the sine lane (m along it): a number, or an
+            interval ``(lo, hi)`` sampled with the env's ``np_random`` (seeded by ``reset``);
+            the default covers one period of the lane.
         max_steps: episode length the constraint schedule covers (the env's TimeLimit is 200).
-        epsilon, horizon, R: design parameters (band width in m, MPC horizon, LQR input weight).
+        horizon, R: MPC horizon N and LQR input weight (Q = I).
         max_steering, max_heading_error, max_lateral_rate, max_yaw_rate: the shield's U and state
-            bounds (rad, rad, m/s, rad/s), the region where the linear model is accurate.
-        curvature_feedforward: terminal law ``K (x - x_sr) + F psi`` (see ``design_tube_mpc``).
+            bounds (rad, rad, m/s, rad/s): the region where the linear model is accurate, which
+            is where ``estimate_disturbance_box`` measures the mismatch.
+        curvature_feedforward: terminal law ``K x + F psi`` (see ``design_tube_mpc``).
 
-    Status: with the box measured by ``estimate_disturbance_box`` (times 1.5) the design has no
-    terminal set for these defaults nor for any combination we tried on a grid over U, the rate
-    bounds, epsilon, Q and R (one combination worked for one measured box and failed for the next
-    measurement): ``episode`` then raises ``DesignEnvelopeError``. The measured mismatch and the
-    lane's curvature are the limit; see the module docstring.
+    The terminal set is called ``"centre"``: the maximal RPI set around the centre line inside the
+    tightened road (see the module docstring). Designs are memoised per (speed, period, D, Psi).
     """
 
     def __init__(
         self,
         disturbance_bound=None,
         *,
-        start_s: float = 20.0,
+        start_s: float | tuple[float, float] = (0.0, 100.0),
         max_steps: int = 200,
-        epsilon: float = 2.0,
         horizon: int = 30,
-        max_steering: float = 0.3,
-        max_heading_error: float = 0.3,
-        max_lateral_rate: float = 3.0,
-        max_yaw_rate: float = 0.6,
+        R: float = 10.0,
+        max_steering: float = 0.25,
+        max_heading_error: float = 0.15,
+        max_lateral_rate: float = 2.0,
+        max_yaw_rate: float = 0.45,
         curvature_feedforward: bool = True,
-        R: float = 100.0,
     ) -> None:
         self.disturbance_bound = disturbance_bound
-        self.start_s, self.max_steps = float(start_s), int(max_steps)
-        self.epsilon, self.horizon = epsilon, horizon
-        self.max_steering, self.max_heading_error = max_steering, max_heading_error
-        self.max_lateral_rate, self.max_yaw_rate = max_lateral_rate, max_yaw_rate
-        self.curvature_feedforward = curvature_feedforward
-        self.R = float(R)
+        self.start_s = (float(start_s),) * 2 if np.isscalar(start_s) else tuple(float(v) for v in start_s)
+        if len(self.start_s) != 2 or not self.start_s[0] <= self.start_s[1]:
+            raise ValueError(f"start_s must be a number or an interval (lo, hi), got {start_s!r}")
+        self.max_steps = int(max_steps)
+        self.horizon, self.R = int(horizon), float(R)
+        self.max_steering, self.max_heading_error = float(max_steering), float(max_heading_error)
+        self.max_lateral_rate, self.max_yaw_rate = float(max_lateral_rate), float(max_yaw_rate)
+        self.curvature_feedforward = bool(curvature_feedforward)
         self._designs: dict[tuple, RSCADesign] = {}
+        self._tables: dict[tuple, LaneTable] = {}
+        self._delta_max: float | None = None
+        self._episode: ShieldEpisode | None = None
 
     # ------------------------------------------------------------ geometry
     @staticmethod
     def _lane(env: gym.Env):
         return env.unwrapped.lane
 
-    @staticmethod
-    def curvature(lane, s: np.ndarray | float, h: float = 0.05) -> np.ndarray:
-        """Signed curvature (1/m) of ``lane`` at longitudinal coordinates ``s`` (finite differences
-        of the lane heading per arc length)."""
-        s = np.atleast_1d(np.asarray(s, dtype=float))
-        out = np.empty_like(s)
-        for i, si in enumerate(s):
-            p0, p1 = lane.position(si - h, 0.0), lane.position(si + h, 0.0)
-            arc = float(np.hypot(*(p1 - p0)))
-            out[i] = _wrap(lane.heading_at(si + h) - lane.heading_at(si - h)) / max(arc, 1e-9)
-        return out
+    def lane_table(self, env: gym.Env) -> LaneTable:
+        """The ``LaneTable`` of the env's current lane (memoised per lane geometry)."""
+        lane = self._lane(env)
+        key = _lane_key(lane)
+        table = self._tables.get(key)
+        if table is None:
+            table = self._tables[key] = LaneTable(lane)
+        return table
 
     def _ts(self, env: gym.Env) -> float:
         return 1.0 / float(env.unwrapped.config["policy_frequency"])
@@ -127,10 +172,9 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
     def constraints(self, env: gym.Env) -> LaneConstraints:
         """The shield's constraint set X x U for this env.
 
-        The road: the lane width and the vehicle width. U: the env's steering range, capped at
-        ``max_steering``; the rate and heading bounds keep the car where the linear tyre model is
-        accurate, which is where ``estimate_disturbance_box`` measures the mismatch (outside it the
-        residuals of highway-env's 1 kg, 15 N/rad bicycle grow fast: tyre-slip arctan, sin/cos).
+        The road: the lane width and the vehicle width (|e_y| <= 5 - 1 m on ``lane-keeping-v0``).
+        U: the env's steering range capped at ``max_steering``; the rate and heading caps keep the
+        car where the linear tyre model is accurate (see the module docstring).
         """
         u = env.unwrapped
         lo, hi = u.config["action"]["steering_range"]
@@ -141,18 +185,22 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
             max_heading_error=self.max_heading_error,
             yaw_rate_factor=self.max_yaw_rate * self._ts(env),
             max_steering=float(min(-lo, hi, self.max_steering)),
-            epsilon=self.epsilon,
         )
 
     def model(self, env: gym.Env) -> LinearModel:
         """The lateral error model of the env's vehicle, discretised the way highway-env integrates it.
 
-        highway-env advances the vehicle with one classical RK4 step per policy period; for a linear
-        ODE with inputs held over the step that step is exactly the 4th-order Taylor polynomial of
-        the matrix exponential, so that is the model (the exact exponential would differ from the
-        simulator by up to ~20 % in the fast yaw mode, |lambda ts| ~ 1.9 here).
+        highway-env advances the vehicle with one classical RK4 step per simulation period; for a
+        linear ODE with inputs held over the step that step is exactly the 4th-order Taylor
+        polynomial of the matrix exponential, so that is the model (the exact exponential would
+        differ from the simulator by up to ~20 % in the fast yaw mode, |lambda ts| ~ 1.9 here).
         """
         u = env.unwrapped
+        if int(u.config["simulation_frequency"]) != int(u.config["policy_frequency"]):
+            raise ValueError(
+                "the adapter models one RK4 step per action: set simulation_frequency == policy_frequency "
+                f"(got {u.config['simulation_frequency']} and {u.config['policy_frequency']})"
+            )
         vx, ts = float(u.vehicle.speed), self._ts(env)
         Ac, Bc, Ec = continuous_lateral_model(vx, highway_vehicle_params(type(u.vehicle)))
         n = Ac.shape[0]
@@ -165,20 +213,13 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
         return LinearModel(Phi[:n, :n], Phi[:n, n : n + 1], Phi[:n, n + 1 :], ts=ts, vx=vx)
 
     def preview(self, env: gym.Env, n_steps: int) -> np.ndarray:
-        """psi_dot_des (rad/s) at the next ``n_steps`` steps, assuming progress ``v ts`` along the lane."""
+        """psi_dot_des (rad/s) for the next ``n_steps`` steps from the car's current foot point,
+        assuming progress ``v ts`` along the centre line per step (held over each step: the lane's
+        heading change over that arc divided by ts)."""
         u = env.unwrapped
-        lane = self._lane(env)
-        s0, _ = lane.local_coordinates(u.vehicle.position)
-        v, ts = float(u.vehicle.speed), self._ts(env)
-        # arc length to lane coordinate: integrate ds/darc along the way
-        s, out = float(self.project(lane, u.vehicle.position)[0]), np.empty(n_steps)
-        for k in range(n_steps):
-            p0, p1 = lane.position(s, 0.0), lane.position(s + 0.1, 0.0)
-            s_next = s + v * ts * 0.1 / max(float(np.hypot(*(p1 - p0))), 1e-9)
-            # psi_dot_des held over the step: the mean curvature between s and s_next
-            out[k] = v * float(np.mean(self.curvature(lane, np.linspace(s, s_next, 5))))
-            s = s_next
-        return out
+        table = self.lane_table(env)
+        s0 = self.project(self._lane(env), u.vehicle.position)[0]
+        return table.preview(s0, float(u.vehicle.speed), self._ts(env), n_steps)
 
     # ------------------------------------------------------------ protocol
     def on_reset(self, env: gym.Env, obs, info: dict):
@@ -189,34 +230,85 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
             u.lanes = []
         lane = u.lane
         veh = u.vehicle
-        veh.position = np.array(lane.position(self.start_s, 0.0), dtype=float)
-        veh.heading = float(lane.heading_at(self.start_s))
+        lo, hi = self.start_s
+        s0 = lo if lo == hi else float(u.np_random.uniform(lo, hi))
+        veh.position = np.array(lane.position(s0, 0.0), dtype=float)
+        veh.heading = float(lane.heading_at(s0))
         veh.lateral_speed = 0.0
-        veh.yaw_rate = float(veh.speed * self.curvature(lane, self.start_s)[0])
+        veh.yaw_rate = float(veh.speed * self.lane_table(env).curvature(s0))
         return u.observation_type.observe(), info
 
-    def episode(self, env: gym.Env) -> ShieldEpisode:
+    def design(self, env: gym.Env, psi: np.ndarray | None = None) -> RSCADesign:
+        """The tube-MPC design for this env (memoised); ``psi`` is the episode's preview."""
         if self.disturbance_bound is None:
             raise ValueError(
                 "HighwayLaneKeepingAdapter needs disturbance_bound: measure it with estimate_disturbance_box"
             )
         c = self.constraints(env)
         model = self.model(env)
-        psi = self.preview(env, self.max_steps + 1)
-        bound = 1.05 * float(np.max(np.abs(psi))) + 1e-6
+        psi = self.preview(env, self.max_steps + 1) if psi is None else psi
+        # Psi: the preview's range rounded up to 0.005 rad/s, so that every start shares a design
+        bound = math.ceil(200.0 * float(np.max(np.abs(psi))) + 1e-9) / 200.0
         D = self.disturbance_bound
-        key = (model.vx, model.ts, bound, repr(D), c)
+        key = (model.vx, model.ts, bound, repr(D), c, self.horizon, self.R, self.curvature_feedforward)
         if key not in self._designs:
-            self._designs[key] = design_rsca(
-                model,
-                D,
-                psi_bound=(-bound, bound),
-                constraints=c,
-                horizon=self.horizon,
-                curvature_feedforward=self.curvature_feedforward,
-            )
-        schedule = lane_schedule(c, model.ts, model.vx, self.max_steps + 1, (), psi=psi)
-        return ShieldEpisode(self._designs[key], schedule, key)
+            X, U = c.state_box(model.ts), c.input_box()
+            D_box = D if isinstance(D, Box) else Box.symmetric(np.broadcast_to(np.asarray(D, float), (model.n,)))
+            try:
+                self._designs[key] = design_tube_mpc(
+                    model,
+                    D_box,
+                    X,
+                    U,
+                    terminal_regions=lambda zb: {TERMINAL: (X, np.zeros(model.n))},
+                    psi_bound=(-bound, bound),
+                    R=np.array([[self.R]]),
+                    horizon=self.horizon,
+                    curvature_feedforward=self.curvature_feedforward,
+                )
+            except EmptySetError as exc:
+                raise DesignEnvelopeError(
+                    f"no shield for lane-keeping-v0 at vx = {model.vx} m/s with D = ±{np.round(D_box.ub, 4)} "
+                    f"and |psi_dot_des| <= {bound} rad/s: {exc}"
+                ) from exc
+        return self._designs[key]
+
+    def episode(self, env: gym.Env) -> ShieldEpisode:
+        # Psi covers the lane ahead with room for the car's real progress (up to 25 % more than v ts)
+        n_steps = self.max_steps + 1
+        reach = self.preview(env, int(1.25 * (n_steps + self.horizon + 2)))
+        design = self.design(env, reach)
+        X = design.X
+        schedule = ConstraintSchedule(
+            np.tile(X.lb, (n_steps, 1)), np.tile(X.ub, (n_steps, 1)), reach[:n_steps], TERMINAL
+        )
+        self._episode = ShieldEpisode(design, schedule, (design.model.vx, design.model.ts, id(design)))
+        return self._episode
+
+    def schedule(self, env: gym.Env, k: int) -> ConstraintSchedule:
+        """The schedule with the preview re-anchored at the car's foot point at step ``k``.
+
+        A preview fixed at the reset assumes progress ``v ts`` per step; riding at the edge of
+        this 10 m lane changes the real progress by up to ``kappa e_y`` ~ 8 %, so after a few
+        bends the fixed preview is metres off and its psi error (~0.01 rad/s per metre) would
+        dominate the mismatch. Re-anchored each step, the preview of step ``k`` is that of the
+        car's real position, and one step's progress error (< 0.08 m) is what the next preview
+        changes by.
+        """
+        if self._episode is None:
+            raise RuntimeError("call episode(env) (the wrapper's reset) before schedule(env, k)")
+        base = self._episode.schedule
+        lo, hi = self._episode.design.psi_bound
+        n = min(self.horizon + 2, base.T - k)
+        psi = base.psi.copy()
+        if n > 0:
+            psi[k : k + n, 0] = self.preview(env, n)
+            if psi[k : k + n].min() < lo or psi[k : k + n].max() > hi:
+                raise ValueError(
+                    f"the lane's psi_dot_des ahead reaches [{psi[k : k + n].min():.4g}, {psi[k : k + n].max():.4g}] "
+                    f"rad/s, outside the design's Psi = [{lo:.4g}, {hi:.4g}]"
+                )
+        return ConstraintSchedule(base.lb, base.ub, psi, base.terminal)
 
     @staticmethod
     def project(lane, position: np.ndarray) -> tuple[float, float]:
@@ -246,16 +338,23 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
         s, lat = self.project(lane, veh.position)
         e_psi = _wrap(float(veh.heading) - float(lane.heading_at(s)))
         vx, vy = float(veh.speed), float(veh.lateral_speed)
-        kap = float(self.curvature(lane, s)[0])
+        kap = self.lane_table(env).curvature(s)
         return np.array(
             [float(lat), vx * math.sin(e_psi) + vy * math.cos(e_psi), e_psi, float(veh.yaw_rate) - vx * kap]
         )
 
     def to_input(self, action: np.ndarray) -> np.ndarray:
-        return np.clip(np.asarray(action, dtype=np.float64).reshape(1), -1.0, 1.0) * self._delta_max
+        return np.clip(np.asarray(action, dtype=np.float64).reshape(1), -1.0, 1.0) * self._steering_range()
 
     def to_action(self, u: np.ndarray) -> np.ndarray:
-        return np.clip(np.asarray(u, dtype=np.float64).reshape(1) / self._delta_max, -1.0, 1.0)
+        return np.clip(np.asarray(u, dtype=np.float64).reshape(1) / self._steering_range(), -1.0, 1.0).astype(
+            np.float32
+        )
+
+    def _steering_range(self) -> float:
+        if self._delta_max is None:
+            raise RuntimeError("the adapter is not bound to an env yet: reset the env through the adapter first")
+        return self._delta_max
 
     def bind(self, env: gym.Env) -> None:
         """Read the env's steering range (called by ``on_reset``)."""
@@ -265,10 +364,57 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
         self._delta_max = float(hi)
 
 
+class ExplorationPolicy:
+    """A driver that excites the shield's whole X x U, for ``estimate_disturbance_box``.
+
+    Segments of 20-60 steps alternate between two modes: tracking a lateral target (half the
+    time within 5 % of a road edge, where the curvature and the offset path make the mismatch
+    largest) with random steering added, and bang-bang steering at the vertices of U held 2-8
+    steps (large yaw rates against full counter-steer: what a shield's backup does). A
+    centring law takes over as the state nears the edge of X, so the rollouts cover X rather
+    than leave it. SB3 ``predict`` interface; reads the true state through the adapter.
+    """
+
+    def __init__(self, adapter: HighwayLaneKeepingAdapter, env: gym.Env, seed: int = 0) -> None:
+        self.adapter, self.env = adapter, env
+        self.rng = np.random.default_rng(seed)
+        self._u, self._hold, self._target, self._stay, self._bang = 0.0, 0, 0.0, 0, False
+
+    def predict(self, obs, deterministic: bool = True):
+        ad, rng = self.adapter, self.rng
+        x = ad.state(self.env)
+        um = ad.max_steering
+        edge = ad.constraints(self.env).edge_limit
+        if self._stay <= 0:
+            side = rng.choice([-1.0, 1.0])
+            self._target = float(side * (0.95 * edge if rng.random() < 0.5 else rng.uniform(0.0, 0.95 * edge)))
+            self._stay, self._bang = int(rng.integers(20, 61)), bool(rng.random() < 0.4)
+        self._stay -= 1
+        if self._hold <= 0:
+            if self._bang:
+                self._u, self._hold = float(rng.choice([-um, um])), int(rng.integers(2, 9))
+            else:
+                self._u = float(rng.uniform(-um, um) if rng.random() < 0.6 else rng.choice([-um, um]))
+                self._hold = int(rng.integers(1, 6))
+        self._hold -= 1
+        limits = np.array([edge, ad.max_lateral_rate, ad.max_heading_error, ad.max_yaw_rate])
+        e = x - np.array([self._target, 0.0, 0.0, 0.0])
+        track = float(np.clip(-0.32 * e[0] - 0.12 * e[1] - 2.4 * e[2] - 0.2 * e[3], -um, um))
+        if self._bang:
+            centre = float(np.clip(-0.32 * x[0] - 0.12 * x[1] - 2.4 * x[2] - 0.2 * x[3], -um, um))
+            w = float(np.clip(5.0 * (np.max(np.abs(x) / limits) - 0.75), 0.0, 1.0))
+            u = (1.0 - w) * self._u + w * centre
+        else:
+            scale = np.array([1.5, 0.8 * ad.max_lateral_rate, 0.8 * ad.max_heading_error, 0.8 * ad.max_yaw_rate])
+            w = float(np.clip(np.max(np.abs(e) / scale), 0.0, 1.0))  # random steering only near the target
+            u = (1.0 - w) * (0.5 * self._u + 0.5 * track) + w * track
+        return ad.to_action(np.array([u])), None
+
+
 def estimate_disturbance_box(
     env: gym.Env,
     adapter: HighwayLaneKeepingAdapter,
-    policy,
+    policy=None,
     episodes: int = 10,
     seed: int = 0,
     margin: float = 1.5,
@@ -276,32 +422,39 @@ def estimate_disturbance_box(
 ) -> Box:
     """Measure D from one-step residuals ``d_k = x_{k+1} - (A x_k + B u_k + E psi_k)``.
 
-    Rolls out ``policy`` (SB3 ``predict`` interface) unshielded for ``episodes`` episodes, with
-    its inputs clipped to the shield's U, and keeps the residuals of steps that start inside the
-    shield's state set X (the shield keeps the car there). Returns the symmetric box
+    Rolls out ``policy`` (SB3 ``predict`` interface; default ``ExplorationPolicy``) unshielded for
+    ``episodes`` episodes (seeds ``seed, seed + 1, ...``), with its inputs clipped to the shield's
+    U, and keeps the residuals of steps that start inside the shield's state set X (the shield
+    keeps the car there). psi_k is the shield's preview of the step, anchored at the car's foot
+    point (``HighwayLaneKeepingAdapter.schedule``). Returns the symmetric box
     ``margin * max_k |d_k|`` (at least ``floor`` per component); the caller reports it.
     """
+    if not (math.isfinite(margin) and margin >= 1.0):
+        raise ValueError(f"margin must be >= 1 (a safety factor on the measured residuals), got {margin!r}")
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes!r}")
     res = []
     for ep in range(episodes):
         obs, info = env.reset(seed=seed + ep)
         obs, info = adapter.on_reset(env, obs, info)
+        pol = ExplorationPolicy(adapter, env, seed + ep) if policy is None else policy
         model = adapter.model(env)
         c = adapter.constraints(env)
-        psi = adapter.preview(env, adapter.max_steps + 1)
         X, U = c.state_box(model.ts), c.input_box()
         x = adapter.state(env)
-        for k in range(adapter.max_steps):
-            a, _ = policy.predict(obs, deterministic=True)
+        for _ in range(adapter.max_steps):
+            a, _ = pol.predict(obs, deterministic=True)
             u = np.clip(adapter.to_input(a), U.lb, U.ub)
-            obs, _, term, trunc, _ = env.step(adapter.to_action(u).astype(np.float32))
+            psi_k = float(adapter.preview(env, 1)[0])  # the shield's preview, anchored at the car
+            obs, _, term, trunc, _ = env.step(adapter.to_action(u))
             x1 = adapter.state(env)
-            pred = model.A @ x + model.B @ u + model.E[:, 0] * psi[k]
+            pred = model.A @ x + model.B @ u + model.E[:, 0] * psi_k
             if X.contains(x, tol=0.0):
                 res.append(x1 - pred)
             x = x1
             if term or trunc or abs(x[0]) > c.road_half_width:
                 break
     if not res:
-        raise RuntimeError("no residuals collected: the policy left the road at once")
+        raise RuntimeError("no residuals collected: the policy left the shield's state set at once")
     r = np.max(np.abs(np.array(res)), axis=0)
     return Box.symmetric(np.maximum(margin * r, floor))
