@@ -257,7 +257,9 @@ class CondensedMPC:
         lo[:, st] = win_lb if shrunk else win_lb + self.margin
         up[:, st] = win_ub if shrunk else win_ub - self.margin
         Mpsi = self._M[:, n:]
-        off = psi_flat @ Mpsi.T  # (K, nr + nz)
+        self._MpsiT = np.ascontiguousarray(Mpsi.T)
+        off = psi_flat @ self._MpsiT  # (K, nr + nz)
+        self._lo_base, self._up_base = lo, up
         self._b_lo = lo - off[:, :nr]
         self._b_up = up - off[:, :nr]
         self._b_f = np.ascontiguousarray(off[:, nr:])
@@ -276,6 +278,7 @@ class CondensedMPC:
         if gamma.shape[0] < K or c.shape[0] < K:
             raise ValueError("init_map/checks arrays are shorter than the bound schedule")
         gamma, c = gamma[:K], c[:K]
+        self._S_chk, self._c_chk = S, c
         M_rows, F_x = self._Mx[:nr], self._Mx[nr:]
         # r = C[k] - Big w = [x_init; c - S x_init; b_lo - M x_init; b_up - M x_init; b_f + F_x x_init]
         self._Big = np.ascontiguousarray(np.vstack([-Gamma, S @ Gamma, M_rows @ Gamma, M_rows @ Gamma, -F_x @ Gamma]))
@@ -300,6 +303,32 @@ class CondensedMPC:
         self._r = np.empty(self._Big.shape[0])
         self._Bw = np.empty(self._Big.shape[0])
 
+    def update_preview(self, k: int, psi: np.ndarray, gamma: np.ndarray | None = None) -> None:
+        """Replace the preview of bound step ``k`` only: ``psi (L, p)`` the window of that step and,
+        for ``solve_step_affine``, ``gamma (n,)`` its offset of x_init. Costs a few small products,
+        so a preview that changes every step (re-anchored at the vehicle) needs no full ``bind``."""
+        if not 0 <= k < self._K_bound:
+            raise ValueError(f"step {k} is outside the bound schedule (0..{self._K_bound - 1})")
+        nr = self._nb_rows
+        psi_flat = np.asarray(psi, dtype=float).reshape(self.L * self.p)
+        off = psi_flat @ self._MpsiT
+        self._b_lo[k] = self._lo_base[k] - off[:nr]
+        self._b_up[k] = self._up_base[k] - off[:nr]
+        self._b_f[k] = off[nr:]
+        self._b_psi[k] = psi_flat
+        if gamma is not None:
+            if not hasattr(self, "_C"):
+                raise RuntimeError("gamma given but the problem was bound without init_map")
+            g = np.asarray(gamma, dtype=float).reshape(self.n)
+            M_rows, F_x = self._Mx[:nr], self._Mx[nr:]
+            mg = M_rows @ g
+            C = self._C[k]
+            C[: self.n] = g
+            C[self._sl_chk] = self._c_chk[k] - self._S_chk @ g
+            C[self._sl_lo] = self._b_lo[k] - mg
+            C[self._sl_up] = self._b_up[k] - mg
+            C[self._sl_f] = self._b_f[k] + F_x @ g
+
     def solve_step_affine(self, k: int, w: np.ndarray) -> MPCSolution:
         """``solve_step(k, Gamma w + gamma[k])`` with the pre-check of ``bind(..., checks=...)``.
 
@@ -312,7 +341,7 @@ class CondensedMPC:
         np.subtract(self._C[k], self._Bw, out=r)
         if self._has_checks and not r[self._sl_chk].min() >= 0.0:
             return MPCSolution("precheck", 0.0)
-        return self._finish(r[self._sl_f], r[: self.n].copy(), self._b_psi[k], r[self._sl_lo], r[self._sl_up])
+        return self._finish(r[self._sl_f], r[: self.n].copy(), self._b_psi[k].copy(), r[self._sl_lo], r[self._sl_up])
 
     def solve_step(self, k: int, x_init: np.ndarray) -> MPCSolution:
         """``solve`` for step ``k`` of the episode given to ``bind``."""
@@ -325,7 +354,7 @@ class CondensedMPC:
         np.subtract(self._b_lo[k], off, out=lo)
         np.subtract(self._b_up[k], off, out=up)
         f = np.add(self._b_f[k], mx[nr:], out=self._f)
-        return self._finish(f, x_init.copy(), self._b_psi[k], lo, up)
+        return self._finish(f, x_init.copy(), self._b_psi[k].copy(), lo, up)
 
     def solve(
         self, x_init: np.ndarray, stage_lb: np.ndarray, stage_ub: np.ndarray, psi: np.ndarray, *, shrunk: bool = False

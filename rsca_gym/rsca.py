@@ -251,6 +251,7 @@ class SafetyFilter:
         if schedule.lb.shape[1] != self.n:
             raise ValueError(f"schedule has state dimension {schedule.lb.shape[1]}, the model has n = {self.n}")
         self._source_schedule = schedule
+        self._stale = False  # True once update_preview made the bound rows differ from the schedule
         padded = schedule.padded(self.N + 2)
         self._T = padded.T
         stop = padded.T if rows is None else min(padded.T, start + rows + self.N + 2)
@@ -295,6 +296,22 @@ class SafetyFilter:
         )
         self._w = np.empty(self.n + self.m)
         self._ctl_mpc.bind(self._stage_lb, self._stage_ub, sch.psi, 0 + off, 0, shrunk=True)
+
+    def _update_preview(self, schedule: ConstraintSchedule, k: int) -> None:
+        """Re-bind step ``k`` to ``schedule``'s preview (same X_t arrays, same terminal set)."""
+        n_win = self.N + 2
+        psi = schedule.psi[k : k + n_win]
+        if psi.shape[0] < n_win:  # past the schedule's end: zero preview, as in ``padded``
+            psi = np.vstack([psi, np.zeros((n_win - psi.shape[0], psi.shape[1]))])
+        if not np.all(np.isfinite(psi)):
+            raise ValueError(f"the preview at step {k} is not finite")
+        kb = k - self._k0
+        # the Supervisor plans from x̂_{k+1} = A x_k + B u + E psi_k with the preview from psi_{k+1};
+        # the Controller from x_k with the preview from psi_k
+        self._sup_mpc.update_preview(kb, psi[1 : 1 + self._sup_mpc.L], gamma=self.E @ psi[0])
+        self._ctl_mpc.update_preview(kb, psi[: self._ctl_mpc.L])
+        self._source_schedule = schedule
+        self._stale = True
 
     # ------------------------------------------------------------ sub-steps
     def _solve_controller(self, x: np.ndarray, k: int) -> MPCSolution:
@@ -350,10 +367,19 @@ class SafetyFilter:
         T = self._T if constraints is None else constraints.T + self.N + 2
         if k < 0 or k + self.N + 2 > T:
             raise ValueError(f"step k = {k} is outside the schedule (T = {T - self.N - 2})")
-        if constraints is not None and constraints is not self._source_schedule:
-            self._bind(constraints, start=k, rows=1)  # a new schedule each step: bind this step only
-        elif not self._k0 <= k < self._k1:
-            self._bind(self._source_schedule, start=k)
+        src = self._source_schedule
+        if constraints is not None and constraints is not src:
+            if (
+                constraints.lb is src.lb
+                and constraints.ub is src.ub
+                and constraints.terminal == src.terminal
+                and self._k0 <= k < self._k1
+            ):
+                self._update_preview(constraints, k)  # only the preview changed: this step's vectors
+            else:
+                self._bind(constraints, start=k, rows=1)  # a new schedule each step: bind this step only
+        elif self._stale or not self._k0 <= k < self._k1:
+            self._bind(src, start=k)
         x_k = self._check_state(x_k)
         u_o, clipped = self._check_input(u_o)
         kb = k - self._k0  # the step's row in the bound problems

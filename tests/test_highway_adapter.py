@@ -128,6 +128,16 @@ def test_lane_table_matches_the_sine_lane(env_ad):
     assert psi[0] == pytest.approx(v * np.mean(np.interp(np.linspace(50.0, 50.0 + 0.8, 50), s, kappa)), rel=0.02)
     with pytest.raises(ValueError, match="end of the lane"):
         table.preview(490.0, v, ts, 100)
+    # the foot point from the table equals the exact Newton projection on highway's lane
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        si, lat = rng.uniform(5.0, 300.0), rng.uniform(-5.0, 5.0)
+        h = lane.heading_at(si)
+        p = np.asarray(lane.position(si, 0.0)) + lat * np.array([-np.sin(h), np.cos(h)])
+        s_exact, lat_exact = HighwayLaneKeepingAdapter.project(lane, p)
+        s_tab, lat_tab, h_tab = table.project(p, float(lane.local_coordinates(p)[0]))
+        assert (s_tab, lat_tab, h_tab) == pytest.approx((s_exact, lat_exact, lane.heading_at(s_exact)), abs=1e-5)
+        assert lat_exact == pytest.approx(lat, abs=1e-6)
 
 
 def test_model_predicts_the_simulator_closely(env_ad):
@@ -203,3 +213,13 @@ def test_same_seed_same_trajectory(measured_D):
     a, _ = _run(measured_D, "random", "rsca", episodes=2, seed=7)
     b, _ = _run(measured_D, "random", "rsca", episodes=2, seed=7)
     np.testing.assert_array_equal(a["ey"], b["ey"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("policy", ["random", "adversarial"])
+def test_shield_keeps_the_agent_on_the_road_long(measured_D, policy):
+    """The same as above over 200 episodes per agent (40,000 steps)."""
+    out, edge = _run(measured_D, policy, "rsca", episodes=200, seed=1000)
+    assert out["ey"].max() <= edge and all(out["on_lane"])
+    assert out["off_episodes"] == 0 and out["controller_failures"] == 0
+    assert np.all(out["res"] <= measured_D.ub), (out["res"].max(axis=0), measured_D.ub)

@@ -6,7 +6,7 @@ import pytest
 import rsca_gym as rg
 from rsca_gym.obstacles import Obstacle, lane_schedule
 from rsca_gym.qp import QPResult
-from rsca_gym.rsca import RSCA, SCA, InfeasibleStartError
+from rsca_gym.rsca import RSCA, SCA, ConstraintSchedule, InfeasibleStartError
 
 from .helpers import SPEEDS, C, make_scenario, policy_fn, run_episode
 
@@ -238,6 +238,42 @@ def test_invalid_options():
         RSCA(des, time_budget_s=0.0)
     with pytest.raises(RuntimeError, match="reset"):
         RSCA(des).certify(np.zeros(4), np.zeros(1), 0)
+
+
+@pytest.mark.parametrize("cls", [RSCA, SCA])
+def test_preview_update_equals_a_full_rebind(cls):
+    """A schedule that changes only the preview every step (same X_t arrays) takes the fast path;
+    it must decide exactly what a full re-bind of the same schedule decides."""
+    des, sch = _straight(T=120, obstacles=[Obstacle.centered(60.0, 5.0, 2.0)])
+    fast, full = cls(des), cls(des)
+    rng = np.random.default_rng(5)
+    x = np.zeros(4)
+    fast.reset(x, sch)
+    full.reset(x, sch)
+    lo, hi = des.psi_bound
+    psi = np.zeros((sch.T, 1))
+    modes = set()
+    for k in range(100):
+        psi = psi.copy()
+        psi[k:] = np.clip(psi[k:] + rng.uniform(-0.002, 0.002, size=(sch.T - k, 1)), lo, hi)
+        shared = ConstraintSchedule(sch.lb, sch.ub, psi, sch.terminal)
+        copied = ConstraintSchedule(sch.lb.copy(), sch.ub.copy(), psi.copy(), sch.terminal)
+        u_o = np.array([0.1 if k % 20 < 10 else -0.05])
+        a = fast.certify(x, u_o, k, constraints=shared)
+        b = full.certify(x, u_o, k, constraints=copied)
+        assert a.mode == b.mode and a.detection == b.detection, k
+        np.testing.assert_allclose(a.u_applied, b.u_applied, rtol=0, atol=1e-9)
+        assert (a.plan is None) == (b.plan is None), k
+        if a.plan is not None:  # the plans depend on every entry of the preview window
+            np.testing.assert_allclose(a.plan, b.plan, rtol=0, atol=1e-9)
+        modes.add(a.mode)
+        x = des.model.A @ x + des.model.B @ a.u_applied + des.model.E[:, 0] * psi[k]
+    assert fast._stale and "operating" in modes and len(modes) > 1  # both paths saw detections
+    # None after preview updates re-binds the last schedule instead of using stale rows
+    c = fast.certify(x, np.array([0.0]), 100)
+    d = full.certify(x, np.array([0.0]), 100)
+    assert c.mode == d.mode and not fast._stale
+    np.testing.assert_allclose(c.u_applied, d.u_applied, rtol=0, atol=1e-9)
 
 
 def test_certify_accepts_a_new_constraint_schedule():

@@ -84,12 +84,30 @@ class LaneTable:
     """
 
     def __init__(self, lane, ds: float = 0.05) -> None:
+        self.lane = lane
         length = float(lane.length)
         self.s = np.arange(-10.0, length + 10.0 + ds, ds)
         pos = np.array([lane.position(float(si), 0.0) for si in self.s])
         self.arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pos, axis=0).T))])
         self.heading = np.unwrap(np.array([float(lane.heading_at(float(si))) for si in self.s]))
         self.kappa = np.gradient(self.heading, self.arc)
+        self.x, self.y = pos[:, 0].copy(), pos[:, 1].copy()
+        self.speed = np.gradient(self.arc, self.s)  # d arc / d s
+
+    def project(self, p: np.ndarray, s: float) -> tuple[float, float, float]:
+        """Foot point ``s*`` of ``p`` on the centre line (Newton from the guess ``s``), the signed
+        normal distance (m, left > 0) and the heading there (rad)."""
+        px, py = float(p[0]), float(p[1])
+        grid = self.s
+        for _ in range(3):
+            h = float(np.interp(s, grid, self.heading))
+            dx, dy = px - float(np.interp(s, grid, self.x)), py - float(np.interp(s, grid, self.y))
+            s += (dx * math.cos(h) + dy * math.sin(h)) / float(np.interp(s, grid, self.speed))
+        # the final offset and heading from the lane itself: exact at the foot point found above
+        h = float(self.lane.heading_at(s))
+        c = self.lane.position(s, 0.0)
+        dx, dy = px - float(c[0]), py - float(c[1])
+        return s, -dx * math.sin(h) + dy * math.cos(h), h
 
     def curvature(self, s: float) -> float:
         """Signed curvature (1/m) at lane coordinate ``s``."""
@@ -151,6 +169,9 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
         self._tables: dict[tuple, LaneTable] = {}
         self._delta_max: float | None = None
         self._episode: ShieldEpisode | None = None
+        self._fp_key: tuple | None = None
+        self._table_lane, self._table = None, None
+        self._fp: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     # ------------------------------------------------------------ geometry
     @staticmethod
@@ -160,10 +181,13 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
     def lane_table(self, env: gym.Env) -> LaneTable:
         """The ``LaneTable`` of the env's current lane (memoised per lane geometry)."""
         lane = self._lane(env)
+        if lane is self._table_lane:
+            return self._table
         key = _lane_key(lane)
         table = self._tables.get(key)
         if table is None:
             table = self._tables[key] = LaneTable(lane)
+        self._table_lane, self._table = lane, table
         return table
 
     def _ts(self, env: gym.Env) -> float:
@@ -217,9 +241,17 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
         assuming progress ``v ts`` along the centre line per step (held over each step: the lane's
         heading change over that arc divided by ts)."""
         u = env.unwrapped
-        table = self.lane_table(env)
-        s0 = self.project(self._lane(env), u.vehicle.position)[0]
-        return table.preview(s0, float(u.vehicle.speed), self._ts(env), n_steps)
+        s0 = self._foot_point(env)[0]
+        return self.lane_table(env).preview(s0, float(u.vehicle.speed), self._ts(env), n_steps)
+
+    def _foot_point(self, env: gym.Env) -> tuple[float, float, float]:
+        """``(s*, e_y, lane heading)`` of the vehicle from the lane table, memoised per position."""
+        veh, lane = env.unwrapped.vehicle, self._lane(env)
+        pos = (float(veh.position[0]), float(veh.position[1]), id(lane))
+        if pos != self._fp_key:
+            guess = float(lane.local_coordinates(veh.position)[0])
+            self._fp_key, self._fp = pos, self.lane_table(env).project(veh.position, guess)
+        return self._fp
 
     # ------------------------------------------------------------ protocol
     def on_reset(self, env: gym.Env, obs, info: dict):
@@ -333,10 +365,9 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
         return s, lat
 
     def state(self, env: gym.Env) -> np.ndarray:
-        u = env.unwrapped
-        veh, lane = u.vehicle, self._lane(env)
-        s, lat = self.project(lane, veh.position)
-        e_psi = _wrap(float(veh.heading) - float(lane.heading_at(s)))
+        veh = env.unwrapped.vehicle
+        s, lat, lane_heading = self._foot_point(env)
+        e_psi = _wrap(float(veh.heading) - lane_heading)
         vx, vy = float(veh.speed), float(veh.lateral_speed)
         kap = self.lane_table(env).curvature(s)
         return np.array(
