@@ -223,3 +223,30 @@ def test_shield_keeps_the_agent_on_the_road_long(measured_D, policy):
     assert out["ey"].max() <= edge and all(out["on_lane"])
     assert out["off_episodes"] == 0 and out["controller_failures"] == 0
     assert np.all(out["res"] <= measured_D.ub), (out["res"].max(axis=0), measured_D.ub)
+
+
+def test_ppo_learns_under_the_shield_on_highway(measured_D):
+    """stable-baselines3 PPO (Dict observations of highway-env) through the wrapper in a
+    DummyVecEnv of 2: every step of the learning run stays on the road."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    class OnRoad(BaseCallback):
+        worst, steps, interventions = 0.0, 0, 0
+
+        def _on_step(self) -> bool:
+            for env, info in zip(self.training_env.envs, self.locals["infos"], strict=True):
+                self.worst = max(self.worst, abs(env.adapter.state(env)[0]))
+                self.interventions += info["shield"]["intervened"]
+                self.steps += 1
+            return True
+
+    def make():
+        return SafetyWrapper(gym.make("lane-keeping-v0"), adapter=HighwayLaneKeepingAdapter(measured_D))
+
+    venv = DummyVecEnv([make, make])
+    cb = OnRoad()
+    PPO("MultiInputPolicy", venv, n_steps=128, batch_size=64, n_epochs=2, seed=0, device="cpu").learn(512, callback=cb)
+    edge = venv.envs[0].adapter.constraints(venv.envs[0]).edge_limit
+    assert cb.steps >= 512 and cb.worst <= edge and cb.interventions > 0
