@@ -64,13 +64,17 @@ def _run(D, policy: str, filt: str, episodes: int = EPISODES, seed: int = 100):
     rng = np.random.default_rng(seed)
     act = _Adversary(rng) if policy == "adversarial" else (lambda obs: rng.uniform(-1, 1, size=1).astype(np.float32))
     out = {"ey": [], "on_lane": [], "res": [], "controller_failures": 0, "detections": 0, "steps": 0, "off_episodes": 0}
+    out["preview_change"], out["preview_change_bound"] = 0.0, np.inf
     for ep in range(episodes):
         obs, _ = wenv.reset(seed=seed + ep)
         model = ad.model(wenv)
         x = ad.state(wenv)
         off = False
+        if filt != "none":
+            out["preview_change_bound"] = ad.preview_change_bound(wenv)
+        window = ad.preview(wenv, ad.horizon + 2)
         for _ in range(200):
-            psi_k = ad.preview(wenv, 1)[0]
+            psi_k = window[0]
             obs, _, term, trunc, info = wenv.step(act(obs))
             x1 = ad.state(wenv)
             u = np.asarray(info["shield"]["u_applied"], dtype=float)
@@ -80,6 +84,10 @@ def _run(D, policy: str, filt: str, episodes: int = EPISODES, seed: int = 100):
             out["controller_failures"] += info["shield"]["controller_failure"]
             out["detections"] += info["shield"]["detection"]
             out["steps"] += 1
+            if not (term or trunc):  # how much the re-anchored preview moved the entries already planned
+                new = ad.preview(wenv, ad.horizon + 2)
+                out["preview_change"] = max(out["preview_change"], float(np.abs(new[:-1] - window[1:]).max()))
+                window = new
             off |= abs(x1[0]) > ad.constraints(wenv).edge_limit
             x = x1
             if term or trunc:
@@ -201,6 +209,7 @@ def test_shield_keeps_the_agent_on_the_road(measured_D, policy):
     assert out["off_episodes"] == 0 and out["controller_failures"] == 0
     assert out["detections"] > 0  # the agent was stopped, not merely harmless
     assert np.all(out["res"] <= measured_D.ub), (out["res"].max(axis=0), measured_D.ub)
+    assert 0 < out["preview_change"] <= out["preview_change_bound"]  # the bound added to D holds
 
 
 def test_unshielded_adversary_leaves_the_road(measured_D):
@@ -223,6 +232,7 @@ def test_shield_keeps_the_agent_on_the_road_long(measured_D, policy):
     assert out["ey"].max() <= edge and all(out["on_lane"])
     assert out["off_episodes"] == 0 and out["controller_failures"] == 0
     assert np.all(out["res"] <= measured_D.ub), (out["res"].max(axis=0), measured_D.ub)
+    assert out["preview_change"] <= out["preview_change_bound"]
 
 
 def test_ppo_learns_under_the_shield_on_highway(measured_D):

@@ -282,10 +282,15 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
         # Psi: the preview's range rounded up to 0.005 rad/s, so that every start shares a design
         bound = math.ceil(200.0 * float(np.max(np.abs(psi))) + 1e-9) / 200.0
         D = self.disturbance_bound
-        key = (model.vx, model.ts, bound, repr(D), c, self.horizon, self.R, self.curvature_feedforward)
+        dpsi = self.preview_change_bound(env)
+        key = (model.vx, model.ts, bound, repr(D), round(dpsi, 9), c, self.horizon, self.R, self.curvature_feedforward)
         if key not in self._designs:
             X, U = c.state_box(model.ts), c.input_box()
             D_box = D if isinstance(D, Box) else Box.symmetric(np.broadcast_to(np.asarray(D, float), (model.n,)))
+            # a plan made at step k predicts step k + 1 with the preview anchored at step k; the
+            # re-anchored one differs by at most dpsi, so D is widened by |E| dpsi (see schedule)
+            widen = np.abs(model.E[:, 0]) * dpsi
+            D_box = Box(D_box.lb - widen, D_box.ub + widen)
             try:
                 self._designs[key] = design_tube_mpc(
                     model,
@@ -298,12 +303,35 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
                     horizon=self.horizon,
                     curvature_feedforward=self.curvature_feedforward,
                 )
+                self._designs[key].diagnostics["preview_change_bound"] = dpsi
             except EmptySetError as exc:
                 raise DesignEnvelopeError(
                     f"no shield for lane-keeping-v0 at vx = {model.vx} m/s with D = ±{np.round(D_box.ub, 4)} "
                     f"and |psi_dot_des| <= {bound} rad/s: {exc}"
                 ) from exc
         return self._designs[key]
+
+    def preview_change_bound(self, env: gym.Env) -> float:
+        """Largest change (rad/s) of a preview entry between two consecutive re-anchorings.
+
+        Anchored at step k, the preview assumes the car advances ``v ts`` of centre-line arc per
+        step; it really advances ``ts (v cos e_psi - v_y sin e_psi) / (1 - kappa e_y)``. Over the
+        shield's X (|e_y|, |e_psi|, |de_y| capped, so |v_y| <= (de_y_max + v sin e_psi_max) /
+        cos e_psi_max) that is off by at most ``ts * rate_error``, which moves every later entry
+        by at most ``v max|d kappa / d arc| ts rate_error``.
+        """
+        table = self.lane_table(env)
+        c = self.constraints(env)
+        v, ts = float(env.unwrapped.vehicle.speed), self._ts(env)
+        k_max = float(np.max(np.abs(table.kappa)))
+        dk_max = float(np.max(np.abs(np.gradient(table.kappa, table.arc))))
+        ey, ep = c.edge_limit, self.max_heading_error
+        if k_max * ey >= 1.0:
+            raise ValueError(f"the lane's curvature radius {1 / k_max:.3g} m is inside the road half-width {ey} m")
+        vy = (self.max_lateral_rate + v * math.sin(ep)) / math.cos(ep)
+        fast = v / (1.0 - k_max * ey) + vy * math.sin(ep) / (1.0 - k_max * ey) - v
+        slow = v - (v * math.cos(ep) - vy * math.sin(ep)) / (1.0 + k_max * ey)
+        return v * dk_max * ts * max(fast, slow)
 
     def episode(self, env: gym.Env) -> ShieldEpisode:
         # Psi covers the lane ahead with room for the car's real progress (up to 25 % more than v ts)
@@ -324,8 +352,12 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
         this 10 m lane changes the real progress by up to ``kappa e_y`` ~ 8 %, so after a few
         bends the fixed preview is metres off and its psi error (~0.01 rad/s per metre) would
         dominate the mismatch. Re-anchored each step, the preview of step ``k`` is that of the
-        car's real position, and one step's progress error (< 0.08 m) is what the next preview
-        changes by.
+        car's real position, and one step's progress error is what the next preview changes by:
+        at most ``preview_change_bound`` (about 1e-3 rad/s here), which ``design`` adds to D as
+        ``|E| dpsi``, so a backup step from the last plan stays inside the tube. The plans' later
+        steps change by the same amount at every re-anchoring; recursive feasibility of the
+        Controller under these changes is not covered by the paper's proof (the tests count
+        Controller failures: none measured).
         """
         if self._episode is None:
             raise RuntimeError("call episode(env) (the wrapper's reset) before schedule(env, k)")
