@@ -4,11 +4,11 @@ The shield's model is the paper's lateral error model built from the vehicle's *
 (highway-env's ``BicycleVehicle``: ``f_y = 2 C (delta - theta)`` with ``C = FRICTION_*``, mass,
 yaw inertia, half-lengths), discretised the way highway-env integrates it (one RK4 step per
 policy period). Everything the linear model misses (tyre-slip arctan, sin/cos of the heading
-error, the lane's curvature changing within a step, the preview's assumed progress) is a
-disturbance: ``estimate_disturbance_box`` measures one-step residuals on rollouts and the design
-uses that bound with a margin, so the guarantee rests on a measured box.
+error, the lane's curvature changing within a step) is a disturbance:
+``estimate_disturbance_box`` measures one-step residuals on rollouts and the design uses that
+bound with a margin, so the guarantee rests on a measured box.
 
-Three choices are forced by the env and documented here:
+Four choices are forced by the env and documented here:
 
 - **The region of validity.** The 1 kg, 15 N/rad bicycle leaves its linear regime fast: the
   one-step residual in ``de_y`` grows from ~0.01 m/s at ``|e_psi| <= 0.15`` rad to ~0.03 m/s at
@@ -18,9 +18,15 @@ Three choices are forced by the env and documented here:
 - **The terminal set.** The lane has no obstacles, so there is one safe reference: the centre
   line. Its terminal set is the maximal RPI set inside the whole tightened road (the paper's
   edge references exist to pass obstacles; with them, the measured mismatch and the lane's
-  curvature leave no terminal set, measured). The curvature ``|psi_dot_des| <= 0.172`` rad/s is
-  handled as in the paper (robust to arbitrary switching in Psi) plus the curvature feedforward
-  ``u = K x + F psi`` of ``design_tube_mpc``.
+  curvature leave no terminal set, measured). The curvature (``|psi_dot_des| <= 0.164`` rad/s,
+  Psi rounded up to 0.165) is handled as in the paper (robust to arbitrary switching in Psi) plus
+  the curvature feedforward ``u = K x + F psi`` of ``design_tube_mpc``.
+- **The preview.** psi_dot_des depends on where the car is along the lane, and riding at the
+  edge of this 10 m lane changes the progress per step by up to ``kappa e_y`` ~ 8 %: a preview
+  fixed at the reset drifts metres off. ``schedule(env, k)`` re-anchors it at the car's foot
+  point every step (the wrapper passes it to the filter, which updates only that step's QP
+  vectors); the change this makes to entries already planned is bounded by
+  ``preview_change_bound`` and added to D.
 - **The start.** ``lane-keeping-v0`` starts the car on a short straight feeder lane 4 m off its
   centre; when the car leaves it, the reference switches to the sine lane and e_y jumps by
   about 11 m, which no lane-keeping controller can be held to. ``on_reset`` therefore places the
