@@ -32,6 +32,20 @@ def measured_D(env_ad):
     return estimate_disturbance_box(env, ad, episodes=10, seed=0)
 
 
+def _project_exact(lane, position):
+    """Oracle for the foot point: Newton on highway's own lane functions (no table)."""
+    p = np.asarray(position, dtype=float)
+    s = float(lane.local_coordinates(p)[0])
+    for _ in range(30):  # plain fixed-point steps: slower than Newton, but converge here (ratio ~0.1)
+        c = np.asarray(lane.position(s, 0.0))
+        h = float(lane.heading_at(s))
+        dc = (np.asarray(lane.position(s + 1e-4, 0.0)) - np.asarray(lane.position(s - 1e-4, 0.0))) / 2e-4
+        s += float((p - c) @ np.array([np.cos(h), np.sin(h)])) / float(np.hypot(*dc))
+    c = np.asarray(lane.position(s, 0.0))
+    h = float(lane.heading_at(s))
+    return s, float((p - c) @ np.array([-np.sin(h), np.cos(h)]))
+
+
 class _Centre:
     """A gentle centring driver on the adapter's true state (steering within ±0.1 rad)."""
 
@@ -113,7 +127,7 @@ def test_reset_puts_the_car_on_the_sine_lane_centre(env_ad):
         x = ad.state(env)
         np.testing.assert_allclose(x, 0.0, atol=1e-6)
         assert type(env.unwrapped.lane).__name__ == "SineLane" and not env.unwrapped.lanes
-        starts.append(ad.project(env.unwrapped.lane, env.unwrapped.vehicle.position)[0])
+        starts.append(_project_exact(env.unwrapped.lane, env.unwrapped.vehicle.position)[0])
     assert starts[0] == pytest.approx(starts[2]) and starts[0] != pytest.approx(starts[1])  # seeded start
     assert all(0.0 <= s <= 100.0 for s in starts)
     assert np.max(np.abs(ad.preview(env, 150))) > 0.1  # the sine lane curves (|kappa| up to ~1/50 1/m)
@@ -142,9 +156,11 @@ def test_lane_table_matches_the_sine_lane(env_ad):
         si, lat = rng.uniform(5.0, 300.0), rng.uniform(-5.0, 5.0)
         h = lane.heading_at(si)
         p = np.asarray(lane.position(si, 0.0)) + lat * np.array([-np.sin(h), np.cos(h)])
-        s_exact, lat_exact = HighwayLaneKeepingAdapter.project(lane, p)
+        s_exact, lat_exact = _project_exact(lane, p)
         s_tab, lat_tab, h_tab = table.project(p, float(lane.local_coordinates(p)[0]))
-        assert (s_tab, lat_tab, h_tab) == pytest.approx((s_exact, lat_exact, lane.heading_at(s_exact)), abs=1e-5)
+        assert s_tab == pytest.approx(s_exact, abs=1e-5)  # the table's linear interpolation at 0.05 m
+        assert lat_tab == pytest.approx(lat_exact, abs=1e-8)  # exact lane functions at the foot point
+        assert h_tab == pytest.approx(lane.heading_at(s_exact), abs=1e-6)
         assert lat_exact == pytest.approx(lat, abs=1e-6)
 
 

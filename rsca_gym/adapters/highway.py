@@ -99,16 +99,20 @@ class LaneTable:
         self.kappa = np.gradient(self.heading, self.arc)
         self.x, self.y = pos[:, 0].copy(), pos[:, 1].copy()
         self.speed = np.gradient(self.arc, self.s)  # d arc / d s
+        self.kappa_max = float(np.max(np.abs(self.kappa)))  # 1/m
+        self.dkappa_max = float(np.max(np.abs(np.gradient(self.kappa, self.arc))))  # 1/m^2
 
     def project(self, p: np.ndarray, s: float) -> tuple[float, float, float]:
         """Foot point ``s*`` of ``p`` on the centre line (Newton from the guess ``s``), the signed
         normal distance (m, left > 0) and the heading there (rad)."""
         px, py = float(p[0]), float(p[1])
         grid = self.s
-        for _ in range(3):
+        for _ in range(3):  # Newton on (p - c(s)) . t(s) = 0, derivative -|c'| (1 - kappa lat)
             h = float(np.interp(s, grid, self.heading))
             dx, dy = px - float(np.interp(s, grid, self.x)), py - float(np.interp(s, grid, self.y))
-            s += (dx * math.cos(h) + dy * math.sin(h)) / float(np.interp(s, grid, self.speed))
+            lat = -dx * math.sin(h) + dy * math.cos(h)
+            slope = float(np.interp(s, grid, self.speed)) * (1.0 - float(np.interp(s, grid, self.kappa)) * lat)
+            s += (dx * math.cos(h) + dy * math.sin(h)) / slope
         # the final offset and heading from the lane itself: exact at the foot point found above
         h = float(self.lane.heading_at(s))
         c = self.lane.position(s, 0.0)
@@ -277,14 +281,15 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
         return u.observation_type.observe(), info
 
     def design(self, env: gym.Env, psi: np.ndarray | None = None) -> RSCADesign:
-        """The tube-MPC design for this env (memoised); ``psi`` is the episode's preview."""
+        """The tube-MPC design for this env (memoised); ``psi``: the preview whose range Psi must
+        cover (default: the episode's, see ``_reach``)."""
         if self.disturbance_bound is None:
             raise ValueError(
                 "HighwayLaneKeepingAdapter needs disturbance_bound: measure it with estimate_disturbance_box"
             )
         c = self.constraints(env)
         model = self.model(env)
-        psi = self.preview(env, self.max_steps + 1) if psi is None else psi
+        psi = self._reach(env) if psi is None else psi
         # Psi: the preview's range rounded up to 0.005 rad/s, so that every start shares a design
         bound = math.ceil(200.0 * float(np.max(np.abs(psi))) + 1e-9) / 200.0
         D = self.disturbance_bound
@@ -329,8 +334,7 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
         table = self.lane_table(env)
         c = self.constraints(env)
         v, ts = float(env.unwrapped.vehicle.speed), self._ts(env)
-        k_max = float(np.max(np.abs(table.kappa)))
-        dk_max = float(np.max(np.abs(np.gradient(table.kappa, table.arc))))
+        k_max, dk_max = table.kappa_max, table.dkappa_max
         ey, ep = c.edge_limit, self.max_heading_error
         if k_max * ey >= 1.0:
             raise ValueError(f"the lane's curvature radius {1 / k_max:.3g} m is inside the road half-width {ey} m")
@@ -339,10 +343,14 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
         slow = v - (v * math.cos(ep) - vy * math.sin(ep)) / (1.0 + k_max * ey)
         return v * dk_max * ts * max(fast, slow)
 
+    def _reach(self, env: gym.Env) -> np.ndarray:
+        """The preview over the episode and the horizon after it, with room for the car's real
+        progress (up to 25 % more than v ts): the range Psi must cover."""
+        return self.preview(env, int(1.25 * (self.max_steps + 1 + self.horizon + 2)))
+
     def episode(self, env: gym.Env) -> ShieldEpisode:
-        # Psi covers the lane ahead with room for the car's real progress (up to 25 % more than v ts)
         n_steps = self.max_steps + 1
-        reach = self.preview(env, int(1.25 * (n_steps + self.horizon + 2)))
+        reach = self._reach(env)
         design = self.design(env, reach)
         X = design.X
         schedule = ConstraintSchedule(
@@ -379,28 +387,6 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
                     f"rad/s, outside the design's Psi = [{lo:.4g}, {hi:.4g}]"
                 )
         return ConstraintSchedule(base.lb, base.ub, psi, base.terminal)
-
-    @staticmethod
-    def project(lane, position: np.ndarray) -> tuple[float, float]:
-        """Foot point ``s*`` on the lane's centre line and the signed normal distance (m, left > 0).
-
-        highway-env's ``SineLane.local_coordinates`` measures the offset along the straight
-        reference's normal, not the curve's; with slopes up to 17 deg that is 4 % off, so the
-        foot point is found by three Newton steps on ``(p - c(s)) . t(s) = 0``.
-        """
-        p = np.asarray(position, dtype=float)
-        s, _ = lane.local_coordinates(p)
-        s = float(s)
-        for _ in range(3):
-            c = np.asarray(lane.position(s, 0.0))
-            h = float(lane.heading_at(s))
-            t = np.array([math.cos(h), math.sin(h)])
-            dc = (np.asarray(lane.position(s + 0.01, 0.0)) - c) / 0.01
-            s += float((p - c) @ t) / max(float(np.hypot(*dc)), 1e-9)
-        c = np.asarray(lane.position(s, 0.0))
-        h = float(lane.heading_at(s))
-        lat = float((p - c) @ np.array([-math.sin(h), math.cos(h)]))
-        return s, lat
 
     def state(self, env: gym.Env) -> np.ndarray:
         veh = env.unwrapped.vehicle
