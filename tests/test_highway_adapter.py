@@ -86,6 +86,7 @@ def _run(D, policy: str, filt: str, episodes: int = EPISODES, seed: int = 100):
         off = False
         if filt != "none":
             out["preview_change_bound"] = ad.preview_change_bound(wenv)
+        shielded = filt != "none"  # unshielded, the car may leave the lane and its preview's end
         window = ad.preview(wenv, ad.horizon + 2)
         for _ in range(200):
             psi_k = window[0]
@@ -98,7 +99,7 @@ def _run(D, policy: str, filt: str, episodes: int = EPISODES, seed: int = 100):
             out["controller_failures"] += info["shield"]["controller_failure"]
             out["detections"] += info["shield"]["detection"]
             out["steps"] += 1
-            if not (term or trunc):  # how much the re-anchored preview moved the entries already planned
+            if shielded and not (term or trunc):  # how much the re-anchored preview moved the entries already planned
                 new = ad.preview(wenv, ad.horizon + 2)
                 out["preview_change"] = max(out["preview_change"], float(np.abs(new[:-1] - window[1:]).max()))
                 window = new

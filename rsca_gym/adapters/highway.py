@@ -111,8 +111,9 @@ class LaneTable:
             h = float(np.interp(s, grid, self.heading))
             dx, dy = px - float(np.interp(s, grid, self.x)), py - float(np.interp(s, grid, self.y))
             lat = -dx * math.sin(h) + dy * math.cos(h)
-            slope = float(np.interp(s, grid, self.speed)) * (1.0 - float(np.interp(s, grid, self.kappa)) * lat)
-            s += (dx * math.cos(h) + dy * math.sin(h)) / slope
+            # (far off the lane, past the centre of curvature, the factor is clamped: still a descent step)
+            slope = float(np.interp(s, grid, self.speed)) * max(1.0 - float(np.interp(s, grid, self.kappa)) * lat, 0.1)
+            s = min(max(s + (dx * math.cos(h) + dy * math.sin(h)) / slope, grid[0]), grid[-1])
         # the final offset and heading from the lane itself: exact at the foot point found above
         h = float(self.lane.heading_at(s))
         c = self.lane.position(s, 0.0)
