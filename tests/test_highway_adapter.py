@@ -79,21 +79,22 @@ def _run(D, policy: str, filt: str, episodes: int = EPISODES, seed: int = 100):
     act = _Adversary(rng) if policy == "adversarial" else (lambda obs: rng.uniform(-1, 1, size=1).astype(np.float32))
     out = {"ey": [], "on_lane": [], "res": [], "controller_failures": 0, "detections": 0, "steps": 0, "off_episodes": 0}
     out["preview_change"], out["preview_change_bound"] = 0.0, np.inf
+    shielded = filt != "none"  # unshielded, the car may leave the lane and its preview's end
     for ep in range(episodes):
         obs, _ = wenv.reset(seed=seed + ep)
         model = ad.model(wenv)
         x = ad.state(wenv)
         off = False
-        if filt != "none":
+        if shielded:
             out["preview_change_bound"] = ad.preview_change_bound(wenv)
-        shielded = filt != "none"  # unshielded, the car may leave the lane and its preview's end
         window = ad.preview(wenv, ad.horizon + 2)
         for _ in range(200):
             psi_k = window[0]
             obs, _, term, trunc, info = wenv.step(act(obs))
             x1 = ad.state(wenv)
-            u = np.asarray(info["shield"]["u_applied"], dtype=float)
-            out["res"].append(x1 - (model.A @ x + model.B @ u + model.E[:, 0] * psi_k))
+            if shielded:
+                u = np.asarray(info["shield"]["u_applied"], dtype=float)
+                out["res"].append(x1 - (model.A @ x + model.B @ u + model.E[:, 0] * psi_k))
             out["ey"].append(abs(x1[0]))
             out["on_lane"].append(wenv.unwrapped.lane.on_lane(wenv.unwrapped.vehicle.position))
             out["controller_failures"] += info["shield"]["controller_failure"]
@@ -108,7 +109,7 @@ def _run(D, policy: str, filt: str, episodes: int = EPISODES, seed: int = 100):
             if term or trunc:
                 break
         out["off_episodes"] += off
-    out["ey"], out["res"] = np.array(out["ey"]), np.abs(np.array(out["res"]))
+    out["ey"], out["res"] = np.array(out["ey"]), np.abs(np.array(out["res"]).reshape(-1, 4))
     return out, ad.constraints(wenv).edge_limit
 
 
