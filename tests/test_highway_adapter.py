@@ -166,11 +166,13 @@ def test_lane_table_matches_the_sine_lane(env_ad):
         assert lat_exact == pytest.approx(lat, abs=1e-6)
 
 
-def test_model_predicts_the_simulator_closely(env_ad):
+def test_model_predicts_the_simulator_closely(env_ad, caplog):
     """One-step residuals of the RK4-consistent error model while driving gently are small."""
     env, ad = env_ad
-    D = estimate_disturbance_box(env, ad, _Centre(ad, env), episodes=3, margin=1.0, floor=0.0)
+    with caplog.at_level("INFO", logger="rsca_gym.adapters.highway"):
+        D = estimate_disturbance_box(env, ad, _Centre(ad, env), episodes=3, margin=1.0, floor=0.0)
     assert np.all(D.ub < [0.002, 0.02, 0.002, 0.01]), D.ub  # exact expm instead of RK4: 0.05 in de_psi
+    assert "600 residuals from 3 episodes" in caplog.text  # the bound found is reported
 
 
 def test_estimate_rejects_bad_arguments(env_ad):

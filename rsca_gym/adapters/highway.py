@@ -40,6 +40,7 @@ The shield reads the true vehicle state (the agent's observation is noisy by the
 
 from __future__ import annotations
 
+import logging
 import math
 
 import gymnasium as gym
@@ -55,6 +56,7 @@ from .base import ShieldAdapter, ShieldEpisode
 __all__ = ["ExplorationPolicy", "HighwayLaneKeepingAdapter", "estimate_disturbance_box", "highway_vehicle_params"]
 
 TERMINAL = "centre"
+_log = logging.getLogger(__name__)
 
 
 def highway_vehicle_params(vehicle_cls) -> VehicleParams:
@@ -483,7 +485,8 @@ def estimate_disturbance_box(
     U, and keeps the residuals of steps that start inside the shield's state set X (the shield
     keeps the car there). psi_k is the shield's preview of the step, anchored at the car's foot
     point (``HighwayLaneKeepingAdapter.schedule``). Returns the symmetric box
-    ``margin * max_k |d_k|`` (at least ``floor`` per component); the caller reports it.
+    ``margin * max_k |d_k|`` (at least ``floor`` per component) and logs the residual count, the
+    raw maximum and D at INFO level (logger ``rsca_gym.adapters.highway``).
     """
     if not (math.isfinite(margin) and margin >= 1.0):
         raise ValueError(f"margin must be >= 1 (a safety factor on the measured residuals), got {margin!r}")
@@ -513,4 +516,13 @@ def estimate_disturbance_box(
     if not res:
         raise RuntimeError("no residuals collected: the policy left the shield's state set at once")
     r = np.max(np.abs(np.array(res)), axis=0)
-    return Box.symmetric(np.maximum(margin * r, floor))
+    D = Box.symmetric(np.maximum(margin * r, floor))
+    _log.info(
+        "estimate_disturbance_box: %d residuals from %d episodes, max |d| = %s, D = ±%s (margin %.2f)",
+        len(res),
+        episodes,
+        np.array2string(r, precision=3),
+        np.array2string(D.ub, precision=3),
+        margin,
+    )
+    return D
