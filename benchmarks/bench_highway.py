@@ -38,15 +38,14 @@ def run(D, filt: str, episodes: int, seed: int = 0, parts_too: bool = False) -> 
             if parts_too and filt != "none":  # time the parts again on the state just reached (not applied)
                 k = env._k
                 t1 = time.perf_counter()
-                x = ad.state(env)
+                ad.state(env)  # the wrapper's order: state (computes the foot point), then schedule
                 t2 = time.perf_counter()
                 if k < ad.max_steps:
-                    sch = ad.schedule(env, k)
+                    ad.schedule(env, k)
                     t3 = time.perf_counter()
                     parts["state"].append(t2 - t1)
                     parts["schedule"].append(t3 - t2)
                     parts["certify"].append(info["shield"]["solve_time_s"])
-                    del sch, x
             steps += 1
             done = term or trunc
     return steps / (time.perf_counter() - t0), parts
