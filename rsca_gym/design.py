@@ -11,28 +11,58 @@ import hashlib
 import io
 import json
 import math
-import os
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
-from pathlib import Path
 
 import numpy as np
 
-from . import __version__
+from . import __version__, design_cache
 from .constraints import LaneConstraints
+from .design_cache import cache_dir
 from .model import LinearModel
-from .sets import Box, EmptySetError, HPolytope, Zonotope
+from .sets import Box, EmptySetError, HPolytope, Zonotope, check_rpi
 from .tube import TubeSet, closed_loop, lqr_gain, terminal_set, tube_set
 
-__all__ = ["DesignEnvelopeError", "RSCADesign", "cache_dir", "design_rsca", "design_tube_mpc"]
+__all__ = [
+    "DesignEnvelopeError",
+    "DesignVerificationError",
+    "RSCADesign",
+    "cache_dir",
+    "design_rsca",
+    "design_tube_mpc",
+    "verify_design",
+]
 
 DEFAULT_CURVATURE_BOUND = 1.0 / 500.0  # 1/m
 
 
 class DesignEnvelopeError(EmptySetError):
     """No terminal set exists for the requested (speed, disturbance, curvature) combination."""
+
+
+class DesignVerificationError(ValueError):
+    """A design fails one of the set conditions its guarantees rest on (``verify_design``)."""
+
+
+class _FrozenDict(dict):
+    """A dict that refuses changes (designs are shared between filters and processes)."""
+
+    def _refuse(self, *args, **kwargs):
+        raise TypeError("a design's sets are read-only")
+
+    __setitem__ = __delitem__ = clear = pop = popitem = setdefault = update = _refuse  # type: ignore[assignment]
+
+    def __reduce__(self):
+        return (_FrozenDict, (dict(self),))
+
+
+def _read_only(a: np.ndarray | None) -> np.ndarray | None:
+    if a is None:
+        return None
+    a = np.array(a, dtype=float)  # an owned copy
+    a.setflags(write=False)
+    return a
 
 
 @dataclass(frozen=True)
@@ -65,6 +95,56 @@ class RSCADesign:
     psi_bound: tuple[float, float]
     diagnostics: dict = field(default_factory=dict)
     F: np.ndarray | None = None  # curvature feedforward of the terminal law u = K (x - x_sr) + F psi
+
+    def __post_init__(self) -> None:
+        # a design is shared (filters, adapters, the in-process memo): nothing in it may change
+        for name in ("K", "P", "Q", "R", "F"):
+            object.__setattr__(self, name, _read_only(getattr(self, name)))
+        object.__setattr__(self, "terminal_sets", _FrozenDict(self.terminal_sets))
+        object.__setattr__(
+            self, "safe_references", _FrozenDict({k: _read_only(v) for k, v in self.safe_references.items()})
+        )
+        object.__setattr__(self, "psi_bound", (float(self.psi_bound[0]), float(self.psi_bound[1])))
+
+    @cached_property
+    def fingerprint(self) -> str:
+        """SHA-256 (32 hex digits) of everything the filters use: model, gains, weights, horizon,
+        D, Z, X, U, terminal sets and safe references, Psi and F (not the diagnostics).
+
+        Two designs with equal fingerprints certify identically; the wrapper keys its filters by it.
+        """
+        h = hashlib.sha256()
+        for name, a in self._arrays().items():
+            h.update(name.encode())
+            h.update(repr(a.shape).encode())
+            h.update(np.ascontiguousarray(a, dtype=float).tobytes())
+        h.update(repr((self.model.ts, self.model.vx, self.horizon, self.psi_bound, list(self.terminal_sets))).encode())
+        return h.hexdigest()[:32]
+
+    def _arrays(self) -> dict[str, np.ndarray]:
+        arrays = {
+            "A": self.model.A,
+            "B": self.model.B,
+            "E": self.model.E,
+            "K": self.K,
+            "P": self.P,
+            "Q": self.Q,
+            "R": self.R,
+            "D_lb": self.D.lb,
+            "D_ub": self.D.ub,
+            "Z_H": self.Z.H,
+            "Z_h": self.Z.h,
+            "X_lb": self.X.lb,
+            "X_ub": self.X.ub,
+            "U_lb": self.U.lb,
+            "U_ub": self.U.ub,
+        }
+        if self.F is not None:
+            arrays["F"] = self.F
+        for name, T in self.terminal_sets.items():
+            arrays[f"T_{name}_H"], arrays[f"T_{name}_h"] = T.H, T.h
+            arrays[f"xsr_{name}"] = self.safe_references[name]
+        return arrays
 
     # ----------------------------------------------------------- derived sets
     @property
@@ -112,29 +192,8 @@ class RSCADesign:
         return "\n".join(lines)
 
     # ---------------------------------------------------------- persistence
-    def to_bytes(self) -> bytes:
-        arrays = {
-            "A": self.model.A,
-            "B": self.model.B,
-            "E": self.model.E,
-            "K": self.K,
-            "P": self.P,
-            "Q": self.Q,
-            "R": self.R,
-            "D_lb": self.D.lb,
-            "D_ub": self.D.ub,
-            "Z_H": self.Z.H,
-            "Z_h": self.Z.h,
-            "X_lb": self.X.lb,
-            "X_ub": self.X.ub,
-            "U_lb": self.U.lb,
-            "U_ub": self.U.ub,
-        }
-        if self.F is not None:
-            arrays["F"] = self.F
-        for name, T in self.terminal_sets.items():
-            arrays[f"T_{name}_H"], arrays[f"T_{name}_h"] = T.H, T.h
-            arrays[f"xsr_{name}"] = self.safe_references[name]
+    def to_bytes(self, extra_meta: dict | None = None) -> bytes:
+        """An ``.npz`` image of the design (no pickles); ``extra_meta`` is stored beside it."""
         meta = {
             "ts": self.model.ts,
             "vx": self.model.vx,
@@ -142,34 +201,99 @@ class RSCADesign:
             "psi_bound": list(self.psi_bound),
             "terminal_names": list(self.terminal_sets),
             "diagnostics": self.diagnostics,
+            "fingerprint": self.fingerprint,
+            **(extra_meta or {}),
         }
         buf = io.BytesIO()
-        np.savez(buf, meta=np.array(json.dumps(meta)), **arrays)
+        np.savez(buf, meta=np.array(json.dumps(meta)), **self._arrays())
         return buf.getvalue()
 
     @classmethod
     def from_bytes(cls, data: bytes) -> RSCADesign:
-        with np.load(io.BytesIO(data), allow_pickle=False) as z:
-            meta = json.loads(str(z["meta"]))
-            model = LinearModel(z["A"], z["B"], z["E"], ts=meta["ts"], vx=meta["vx"])
-            names = meta["terminal_names"]
-            return cls(
-                model=model,
-                K=z["K"],
-                P=z["P"],
-                Q=z["Q"],
-                R=z["R"],
-                horizon=int(meta["horizon"]),
-                D=Box(z["D_lb"], z["D_ub"]),
-                Z=HPolytope(z["Z_H"], z["Z_h"], normalize=False),
-                X=Box(z["X_lb"], z["X_ub"]),
-                U=Box(z["U_lb"], z["U_ub"]),
-                terminal_sets={n: HPolytope(z[f"T_{n}_H"], z[f"T_{n}_h"], normalize=False) for n in names},
-                safe_references={n: np.array(z[f"xsr_{n}"]) for n in names},
-                psi_bound=tuple(meta["psi_bound"]),
-                diagnostics=meta["diagnostics"],
-                F=np.array(z["F"]) if "F" in z.files else None,
-            )
+        """The design of ``to_bytes`` (raises on damaged data or a content checksum mismatch)."""
+        return _decode(data)[0]
+
+
+def _decode(data: bytes) -> tuple[RSCADesign, dict]:
+    """``(design, meta)`` from ``RSCADesign.to_bytes``; raises on any damage."""
+    with np.load(io.BytesIO(data), allow_pickle=False) as z:
+        meta = json.loads(str(z["meta"][()]))
+        if not isinstance(meta, dict):
+            raise ValueError(f"meta is a {type(meta).__name__}, not a dict")
+        model = LinearModel(z["A"], z["B"], z["E"], ts=float(meta["ts"]), vx=meta["vx"])
+        names = meta["terminal_names"]
+        design = RSCADesign(
+            model=model,
+            K=z["K"],
+            P=z["P"],
+            Q=z["Q"],
+            R=z["R"],
+            horizon=int(meta["horizon"]),
+            D=Box(z["D_lb"], z["D_ub"]),
+            Z=HPolytope(z["Z_H"], z["Z_h"], normalize=False),
+            X=Box(z["X_lb"], z["X_ub"]),
+            U=Box(z["U_lb"], z["U_ub"]),
+            terminal_sets={n: HPolytope(z[f"T_{n}_H"], z[f"T_{n}_h"], normalize=False) for n in names},
+            safe_references={n: np.array(z[f"xsr_{n}"]) for n in names},
+            psi_bound=tuple(meta["psi_bound"]),
+            diagnostics=dict(meta["diagnostics"]),
+            F=np.array(z["F"]) if "F" in z.files else None,
+        )
+    if meta.get("fingerprint") != design.fingerprint:
+        raise ValueError("its content does not match its checksum")
+    return design, meta
+
+
+def verify_design(design: RSCADesign, tol: float = 1e-12) -> dict[str, float]:
+    """Re-certify by LPs the set conditions the guarantees rest on; returns the margins (<= tol).
+
+    ``tol`` absorbs the rounding of the LP support values (terminal sets touch X ⊖ Z by
+    construction); the filters verify every plan ``ARITHMETIC_MARGIN`` (1e-9) inside anyway.
+
+    - the tube: ``A_K Z ⊕ D ⊕ A_K D ⊆ Z`` (checked on Z scaled to unit size);
+    - each terminal set X_N = Omega ⊕ x_sr: Omega is RPI for ``q+ = A_K q + d~``,
+      ``d~ ∈ D ⊕ (E + B F) Psi ⊕ (A - I) x_sr``; ``X_N ⊆ X ⊖ Z``; the terminal law
+      ``K (x - x_sr) [+ F psi]`` maps X_N × Psi into ``(U ⊖ KZ) ⊖ KD``.
+
+    Raises ``DesignVerificationError`` naming the condition that fails.
+    """
+    m = design.model
+    A_K = design.A_K
+    margins: dict[str, float] = {}
+    D = design.D
+    scale = float(np.max(np.abs(np.concatenate([D.lb, D.ub])))) or 1.0
+    D_unit = Zonotope.from_box(Box(D.lb / scale, D.ub / scale))
+    W_unit = D_unit.minkowski_sum(D_unit.linear_map(A_K))
+    Z_unit = HPolytope(design.Z.H, design.Z.h / scale, normalize=False)
+    margins["tube"] = check_rpi(A_K, Z_unit, W_unit)
+    lo, hi = design.psi_bound
+    psi_mid, psi_half = np.full(m.p, 0.5 * (lo + hi)), 0.5 * (hi - lo)
+    E_eff = m.E if design.F is None else m.E + m.B @ design.F
+    Xt, Us = design.X_tight, design.U_supervisor
+    n = m.n
+    I = np.eye(n)
+    for name, T in design.terminal_sets.items():
+        x_sr = design.safe_references[name]
+        Omega = T.translate(-x_sr)
+        D_tilde = (
+            Zonotope.from_box(D).minkowski_sum(Zonotope(E_eff @ psi_mid, E_eff * psi_half)).translate((m.A - I) @ x_sr)
+        )
+        margins[f"terminal {name}: RPI"] = check_rpi(A_K, Omega, D_tilde)
+        s = T.support(np.vstack([I, -I]))
+        margins[f"terminal {name}: in X ⊖ Z"] = float(np.max(np.concatenate([s[:n] - Xt.ub, -s[n:] + Xt.lb])))
+        KO = Omega.support(np.vstack([design.K, -design.K]))
+        mm = design.K.shape[0]
+        up, dn = KO[:mm].copy(), KO[mm:].copy()
+        if design.F is not None:
+            F = design.F
+            spread = np.abs(F).sum(axis=1) * psi_half
+            up += F @ psi_mid + spread
+            dn += -(F @ psi_mid) + spread
+        margins[f"terminal {name}: law in (U ⊖ KZ) ⊖ KD"] = float(np.max(np.concatenate([up - Us.ub, -dn + Us.lb])))
+    for what, v in margins.items():
+        if not v <= tol:
+            raise DesignVerificationError(f"design fails '{what}' by {v:.3g}")
+    return margins
 
 
 def _kz(design: RSCADesign):
@@ -294,24 +418,6 @@ def design_tube_mpc(
     return RSCADesign(model, K, P, Q, R, horizon, D, Z, X, U, terminal_sets, refs, (lo, hi), diagnostics, F)
 
 
-def cache_dir() -> Path:
-    """Design cache folder: ``$RSCA_GYM_CACHE`` or ``~/.cache/rsca_gym/designs``."""
-    root = os.environ.get("RSCA_GYM_CACHE")
-    return Path(root) if root else Path.home() / ".cache" / "rsca_gym" / "designs"
-
-
-def _cache_key(parts: dict) -> str:
-    h = hashlib.sha256()
-    for k in sorted(parts):
-        v = parts[k]
-        h.update(k.encode())
-        if isinstance(v, np.ndarray):
-            h.update(np.ascontiguousarray(v, dtype=float).tobytes())
-        else:
-            h.update(repr(v).encode())
-    return h.hexdigest()[:32]
-
-
 def _edge_margin(Z_box: Box, side: str) -> float:
     """How far the tube reaches towards the ``side`` road edge in e_y (m)."""
     return float(Z_box.ub[0]) if side == "upper" else float(-Z_box.lb[0])
@@ -355,35 +461,29 @@ def design_rsca(
         if not (math.isfinite(curvature_bound) and curvature_bound >= 0):
             raise ValueError(f"curvature_bound must be >= 0 and finite (1/m), got {curvature_bound!r}")
         psi_bound = (-model.vx * curvature_bound, model.vx * curvature_bound)
-    key = None
+    inputs = {
+        "version": __version__,
+        "model": model,
+        "D_lb": D.lb,
+        "D_ub": D.ub,
+        "psi": tuple(psi_bound),
+        "constraints": constraints,
+        "Q": None if Q is None else np.asarray(Q, float),
+        "R": None if R is None else np.asarray(R, float),
+        "K": None if K is None else np.asarray(K, float),
+        "N": horizon,
+        "margin": tube_box_margin,
+        "ff": bool(curvature_feedforward),
+    }
     if cache:
-        key = _cache_key(
-            {
-                "version": __version__,
-                "A": model.A,
-                "B": model.B,
-                "E": model.E,
-                "ts": model.ts,
-                "vx": model.vx,
-                "D_lb": D.lb,
-                "D_ub": D.ub,
-                "psi": tuple(psi_bound),
-                "constraints": constraints,
-                "Q": np.eye(4) if Q is None else np.asarray(Q, float),
-                "R": np.array(0.1) if R is None else np.asarray(R, float),
-                "K": np.zeros(1) if K is None else np.asarray(K, float),
-                "K_given": K is not None,
-                "N": horizon,
-                "margin": tube_box_margin,
-                "ff": bool(curvature_feedforward),
-            }
-        )
+        key = design_cache.cache_key(inputs)
+        if key in _MEMO:
+            return _MEMO[key]
         path = cache_dir() / f"{key}.npz"
-        if path.exists():
-            try:
-                return RSCADesign.from_bytes(path.read_bytes())
-            except (OSError, ValueError, KeyError):
-                pass  # a damaged cache entry is rebuilt below
+        cached = design_cache.load(path, inputs, _decode, lambda d, meta: _check_entry(d, inputs))
+        if cached is not None:
+            _MEMO[key] = cached
+            return cached
     ts = model.ts
     X = constraints.state_box(ts)
     U = constraints.input_box()
@@ -415,11 +515,39 @@ def design_rsca(
             f"no RSCA design at vx = {model.vx} m/s, disturbance box ±{np.max(np.abs(D.ub)):.3g}, "
             f"curvature |kappa| <= {kappa:.4g} 1/m (psi_dot_des in [{psi_bound[0]:.4g}, {psi_bound[1]:.4g}] rad/s): {exc}"
         ) from exc
-    if cache and key is not None:
-        folder = cache_dir()
-        folder.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
-        with os.fdopen(fd, "wb") as f:
-            f.write(design.to_bytes())
-        os.replace(tmp, folder / f"{key}.npz")
+    if cache:
+        design_cache.store(path, design.to_bytes({"inputs": design_cache.canonical(inputs)}))
+        _MEMO[key] = design
     return design
+
+
+_MEMO: dict[str, RSCADesign] = {}  # designs of this process, by the cache key of every input
+
+
+def _check_entry(design: RSCADesign, inputs: dict) -> None:
+    """A cached design must be the design of ``inputs``: its own model, D, X, U, weights and
+    horizon equal them, and its sets pass ``verify_design`` (raises otherwise)."""
+    model: LinearModel = inputs["model"]
+    c: LaneConstraints = inputs["constraints"]
+    same = (
+        np.array_equal(design.model.A, model.A)
+        and np.array_equal(design.model.B, model.B)
+        and np.array_equal(design.model.E, model.E)
+        and design.model.ts == model.ts
+        and design.model.vx == model.vx
+        and np.array_equal(design.D.lb, inputs["D_lb"])
+        and np.array_equal(design.D.ub, inputs["D_ub"])
+        and np.array_equal(design.X.lb, c.state_box(model.ts).lb)
+        and np.array_equal(design.X.ub, c.state_box(model.ts).ub)
+        and np.array_equal(design.U.ub, c.input_box().ub)
+        and np.array_equal(design.U.lb, c.input_box().lb)
+        and np.array_equal(design.Q, np.eye(model.n) if inputs["Q"] is None else np.atleast_2d(inputs["Q"]))
+        and np.array_equal(design.R, 0.1 * np.eye(model.m) if inputs["R"] is None else np.atleast_2d(inputs["R"]))
+        and (inputs["K"] is None or np.array_equal(design.K, np.atleast_2d(inputs["K"])))
+        and design.horizon == inputs["N"]
+        and design.psi_bound == tuple(float(v) for v in inputs["psi"])
+        and (design.F is not None) == inputs["ff"]
+    )
+    if not same:
+        raise ValueError("its model, D, X, U, horizon or Psi differ from the requested ones")
+    verify_design(design)

@@ -16,9 +16,20 @@ inputs carry simple bounds. The predicted states are ``x̄ = S z + S_x x_init + 
 ``psi (L, p)`` the known preview. Everything but the right-hand sides and the linear cost is
 built once in ``__init__``; ``solve`` fills preallocated vectors.
 
-Each solve is *verified*: the QP is posed with every bound shrunk by ``solver_margin``, and the
-returned ``z`` must satisfy the unshrunk constraints exactly in floating point; otherwise the
-answer is reported as ``"unverified"`` and must be treated as infeasible.
+Each solve is *verified*: the QP is posed with every bound shrunk by ``solver_margin`` (2e-9),
+and the returned ``z`` must satisfy every constraint with at least ``ARITHMETIC_MARGIN`` (1e-9)
+to spare, computed in floating point; otherwise the answer is reported as ``"unverified"`` and
+must be treated as infeasible.
+
+``ARITHMETIC_MARGIN`` is the inward margin that makes the guarantees hold in floating point, not
+only in exact arithmetic: a plant that sums ``A x + B u + E psi + d`` in another order than the
+shield, the rounding of the condensed predictions and of the backup feedback, and the LP
+tolerance of the tube's bounding box each move a state by far less than it. Bounded in the tests
+(``tests/test_margins.py``): the rounding of one plant step and of the shield's x̂ over
+X x U x Psi x D is below 1e-13 for the paper's designs (a priori bound ``2 gamma_8 sum |terms|``),
+the LP error of Z's bounding box below 1e-13 (against HiGHS); a boundary-riding input without
+the margin lands one ulp (1.8e-15 m/s) outside X. The Supervisor's
+pre-check uses the same margin (``x̂ ∈ (X ⊖ D)`` shrunk by it).
 """
 
 from __future__ import annotations
@@ -29,7 +40,10 @@ from .model import LinearModel
 from .qp import INF, QPBackend, make_backend
 from .sets import Box, HPolytope
 
-__all__ = ["CondensedMPC", "MPCSolution"]
+__all__ = ["ARITHMETIC_MARGIN", "CondensedMPC", "MPCSolution"]
+
+ARITHMETIC_MARGIN = 1e-9  # inward margin (state and input units) of every verified constraint
+SOLVER_MARGIN = 2e-9  # how far inside the constraints the QP is posed (> ARITHMETIC_MARGIN)
 
 
 class MPCSolution:
@@ -46,6 +60,9 @@ class MPCSolution:
         self, status: str, solve_time_s: float, z: np.ndarray | None = None, mpc=None, x_init=None, psi=None
     ) -> None:
         self.status, self.solve_time_s, self.z = status, solve_time_s, z
+        for a in (x_init, psi):
+            if a is not None:
+                a.setflags(write=False)  # owned copies, shared read-only with the Decision
         self._mpc, self._x_init, self._psi, self._x_bar = mpc, x_init, psi, None
 
     @property
@@ -66,6 +83,7 @@ class MPCSolution:
             mpc = self._mpc
             off = mpc._Sp[:, : mpc.n] @ self._x_init + mpc._Sp[:, mpc.n :] @ self._psi
             self._x_bar = (mpc._S @ self.z + off).reshape(mpc.L + 1, mpc.n)
+            self._x_bar.setflags(write=False)
         return self._x_bar
 
     @property
@@ -119,7 +137,8 @@ class CondensedMPC:
         initial_set: HPolytope | None,
         terminal_set: HPolytope | None,
         solver: str | QPBackend = "daqp",
-        solver_margin: float = 1e-9,
+        solver_margin: float = SOLVER_MARGIN,
+        verify_margin: float = ARITHMETIC_MARGIN,
     ) -> None:
         n, m, p, L = model.n, model.m, model.p, int(horizon)
         if L < 1:
@@ -129,6 +148,12 @@ class CondensedMPC:
         self.model, self.L, self.n, self.m, self.p = model, L, n, m, p
         self.tube = initial_set is not None
         self.margin = float(solver_margin)
+        self.verify_margin = float(verify_margin)
+        if not 0.0 <= self.verify_margin < self.margin:
+            raise ValueError(
+                f"verify_margin must be in [0, solver_margin), got {verify_margin!r} with solver_margin {solver_margin!r}"
+            )
+        self._slack_min = self.verify_margin - self.margin  # verified: G z inside the raw bounds by verify_margin
         Su, Sx, T = _prediction_matrices(model, L)
         nu = L * m
         nz = nu + (n if self.tube else 0)
@@ -385,16 +410,23 @@ class CondensedMPC:
 
     def _finish(self, f, x_init, psi_flat, lo, up) -> MPCSolution:
         """Solve with the assembled vectors and verify the answer (``x_init`` must be owned)."""
-        res = self.backend.solve(f, lo, up)
+        try:
+            res = self.backend.solve(f, lo, up)
+        except Exception as exc:  # a crashing solver is a failed solve, never an uncertified input
+            return MPCSolution(f"error:{type(exc).__name__}: {exc}", 0.0)
         if res.status != "optimal":
             return MPCSolution(res.status, res.solve_time_s)
-        z = res.z
-        # verification against the unshrunk bounds: G z - lo >= -margin and up - G z >= -margin
+        z = np.array(res.z, dtype=float)  # owned: the plan must not change with the backend's buffers
+        if z.shape != (self.nz,):
+            return MPCSolution(f"error:solver returned z of shape {z.shape}, expected ({self.nz},)", res.solve_time_s)
+        # verification: every row inside its raw bound by ARITHMETIC_MARGIN; lo/up are the bounds
+        # posed (shrunk by the solver margin), so G z - lo >= verify_margin - margin and alike
         Gz = z @ self._G_extT
         nb = self._nb_rows
         sl = self._slack
         np.subtract(Gz, lo, out=sl[:nb])
         np.subtract(up, Gz, out=sl[nb:])
-        if not sl.min() >= -self.margin:  # also catches NaN/inf in z (comparisons with NaN are False)
+        if not sl.min() >= self._slack_min:  # also catches NaN/inf in z (comparisons with NaN are False)
             return MPCSolution("unverified", res.solve_time_s)
+        z.setflags(write=False)  # plans are shared with Decisions: read-only, so nobody can edit a stored plan
         return MPCSolution("optimal", res.solve_time_s, z, self, x_init, psi_flat)

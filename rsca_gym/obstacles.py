@@ -19,7 +19,16 @@ import numpy as np
 
 from .constraints import LaneConstraints
 
-__all__ = ["DEFAULT_CAR_LENGTH", "Obstacle", "choose_side", "collides", "ey_bounds", "lane_schedule"]
+__all__ = [
+    "DEFAULT_CAR_LENGTH",
+    "Obstacle",
+    "car_positions",
+    "choose_side",
+    "collides",
+    "ey_bounds",
+    "lane_schedule",
+    "passing_bounds",
+]
 
 DEFAULT_CAR_LENGTH = 4.5  # m
 
@@ -57,6 +66,26 @@ class Obstacle:
         return (s_car + car_length / 2 > self.s) & (s_car - car_length / 2 < self.s + self.length)
 
 
+def passing_bounds(obstacle: Obstacle, vehicle_width: float) -> tuple[float, float]:
+    """``(below, above)`` (m): while the car overlaps ``obstacle`` longitudinally, its CoG must satisfy
+    ``e_y <= below`` or ``e_y >= above``.
+
+    The one place these two numbers are computed: the shield's constraint (``ey_bounds``) and the
+    env's collision test (``collides``, ``below < e_y < above``) use the same floats, so they
+    describe the same closed set (a car exactly on the shield's bound does not collide).
+    """
+    half_w = vehicle_width / 2
+    return obstacle.y_min - half_w, obstacle.y_max + half_w
+
+
+def car_positions(n_steps: int, vx: float, ts: float, s0: float = 0.0) -> np.ndarray:
+    """Road positions (m) of the CoG at steps ``0..n_steps-1`` at constant speed ``vx`` (m/s).
+
+    Shared by the env and the shield, so both evaluate the obstacles at the same floats.
+    """
+    return s0 + vx * ts * np.arange(n_steps)
+
+
 def choose_side(obstacles: Sequence[Obstacle], constraints: LaneConstraints) -> str:
     """The overtaking side ("upper" or "lower") with the larger free corridor past the obstacles.
 
@@ -83,25 +112,31 @@ def ey_bounds(
     """e_y bounds ``(lb, ub)``, each ``(n_steps,)``, for steps ``t = 0..n_steps-1`` (m)."""
     if side not in ("upper", "lower"):
         raise ValueError(f"side must be 'upper' or 'lower', got {side!r}")
-    edge, half_w = constraints.edge_limit, constraints.vehicle_width / 2
-    s = s0 + vx * ts * np.arange(n_steps)
+    edge = constraints.edge_limit
+    s = car_positions(n_steps, vx, ts, s0)
     lb = np.full(n_steps, -edge)
     ub = np.full(n_steps, edge)
     for o in obstacles:
         on = o.overlaps(s, car_length)
+        below, above = passing_bounds(o, constraints.vehicle_width)
         if side == "upper":
-            lb[on] = np.maximum(lb[on], o.y_max + half_w)
+            lb[on] = np.maximum(lb[on], above)
         else:
-            ub[on] = np.minimum(ub[on], o.y_min - half_w)
+            ub[on] = np.minimum(ub[on], below)
     return lb, ub
 
 
 def collides(e_y: float, s_car: float, obstacles: Sequence[Obstacle], vehicle_width: float, car_length: float) -> bool:
-    """True if the car's footprint overlaps any obstacle (either side, the true non-convex test)."""
-    half_w = vehicle_width / 2
-    return any(
-        o.overlaps(s_car, car_length) and (e_y + half_w > o.y_min) and (e_y - half_w < o.y_max) for o in obstacles
-    )
+    """True if the car's footprint overlaps any obstacle (either side, the true non-convex test).
+
+    Open intervals: touching an obstacle, or riding exactly on ``passing_bounds``, is no collision.
+    """
+    for o in obstacles:
+        if o.overlaps(s_car, car_length):
+            below, above = passing_bounds(o, vehicle_width)
+            if below < e_y < above:
+                return True
+    return False
 
 
 def lane_schedule(

@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .design import RSCADesign
-from .mpc import CondensedMPC, MPCSolution
+from .mpc import ARITHMETIC_MARGIN, CondensedMPC, MPCSolution
 from .qp import INF
 from .sets import Box
 
@@ -224,12 +224,14 @@ class SafetyFilter:
         ``x0`` (then no safe backup would exist at k = 0).
         """
         x0 = self._check_state(x0)
-        self._bind(schedule)
-        sch = self.schedule
-        self.mode = "operating"
+        self.schedule = None  # no episode until this reset succeeds: certify refuses to run
         self._sup_plan: _Plan | None = None
         self._ctl_plan: _Plan | None = None
         self.stats = FilterStats()
+        self.mode = "operating"
+        self._bind(schedule)
+        sch = self.schedule
+        self.schedule = None
         if np.any(x0 < sch.lb[0]) or np.any(x0 > sch.ub[0]):
             raise InfeasibleStartError(f"initial state {x0} is outside X_0 = [{sch.lb[0]}, {sch.ub[0]}]")
         sol = self._solve_controller(x0, 0)
@@ -239,6 +241,7 @@ class SafetyFilter:
                 "no safe backup exists at k = 0"
             )
         self._ctl_plan = _Plan(0, sol)
+        self.schedule = sch
 
     def _bind(self, schedule: ConstraintSchedule, start: int = 0, rows: int | None = None) -> None:
         """Precompute everything that depends on the schedule only (tightened bounds, MPC vectors).
@@ -281,9 +284,10 @@ class SafetyFilter:
         # Supervisor at step k: stages from X_{k+1} (tube: x̄_0..x̄_{N-1}) or X_{k+2} (SCA: x_1..x_N),
         # preview from psi_{k+1}; Controller: stages from X_k (tube) or X_{k+1} (SCA), preview psi_k
         off = 0 if self.robust else 1
-        # the Supervisor gets x̂ = [A B] [x; u] + E psi_k and its pre-check x̂ ∈ X_{k+1} ⊖ D fused in
+        # the Supervisor gets x̂ = [A B] [x; u] + E psi_k and its pre-check x̂ ∈ X_{k+1} ⊖ D fused in,
+        # shrunk by the arithmetic margin (the plant may round A x + B u + E psi + d differently)
         S = np.vstack([np.eye(self.n), -np.eye(self.n)])
-        c = np.hstack([self._pre_ub[1:], -self._pre_lb[1:]])
+        c = np.hstack([self._pre_ub[1:], -self._pre_lb[1:]]) - ARITHMETIC_MARGIN
         self._sup_mpc.bind(
             self._stage_lb,
             self._stage_ub,
@@ -361,12 +365,15 @@ class SafetyFilter:
         guarantees hold as long as the new schedule does not shrink X_t for steps already planned.
         """
         if self.schedule is None:
-            raise RuntimeError("call reset(x0, schedule) before certify")
+            raise RuntimeError("call reset(x0, schedule) before certify (no episode is running)")
         if constraints is not None and not isinstance(constraints, ConstraintSchedule):
             raise TypeError(f"constraints must be a ConstraintSchedule, got {type(constraints).__name__}")
         T = self._T if constraints is None else constraints.T + self.N + 2
         if k < 0 or k + self.N + 2 > T:
             raise ValueError(f"step k = {k} is outside the schedule (T = {T - self.N - 2})")
+        # every input is checked before anything is committed: a rejected call changes no state
+        x_k = self._check_state(x_k)
+        u_o, clipped = self._check_input(u_o)
         src = self._source_schedule
         if constraints is not None and constraints is not src:
             if (
@@ -380,8 +387,6 @@ class SafetyFilter:
                 self._bind(constraints, start=k, rows=1)  # a new schedule each step: bind this step only
         elif self._stale or not self._k0 <= k < self._k1:
             self._bind(src, start=k)
-        x_k = self._check_state(x_k)
-        u_o, clipped = self._check_input(u_o)
         kb = k - self._k0  # the step's row in the bound problems
         t_total = 0.0
         status = "not solved"
@@ -419,7 +424,11 @@ class SafetyFilter:
         else:  # k = 0: the Controller plan computed at reset from x_0
             cp = self._ctl_plan
             if cp is None or cp.k != k:
-                raise RuntimeError(f"no backup plan at step {k}: the filter's state is inconsistent")
+                last = None if plan is None else plan.k
+                raise RuntimeError(
+                    f"no backup plan for step {k} (the last Supervisor plan is from step {last}): "
+                    "call certify at consecutive steps k = 0, 1, 2, ... after reset()"
+                )
             u = self._feedback(cp.sol.u0, cp.sol.x0, x_k)
             shown = cp.sol
         self.mode = "controller"

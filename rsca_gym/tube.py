@@ -94,13 +94,20 @@ def _certified_max_rpi(A_K: np.ndarray, X: HPolytope, W_design, W_true, what: st
     return S, margin
 
 
-def tube_set(A_K: np.ndarray, D: Box, box_margin: float = 0.05, inflate: float = 1e-6) -> TubeSet:
-    """Z with ``A_K Z ⊕ D ⊕ A_K D ⊆ Z`` (strictly: designed for D inflated by ``inflate``).
+def tube_set(
+    A_K: np.ndarray, D: Box, box_margin: float = 0.05, inflate: float = 1e-6, min_slack: float = 1e-8
+) -> TubeSet:
+    """Z with ``A_K Z ⊕ D ⊕ A_K D ⊆ Z`` strictly (designed for D inflated by ``inflate``, relative).
 
     ``box_margin``: relative enlargement of the mRPI bounding box that Z is fitted inside; a
     larger margin gives fewer rows, a smaller one a Z closer to the minimal RPI set. The
     construction is homogeneous in D, so it runs on D scaled to unit size (well-conditioned LPs
     at every disturbance level) and the result is scaled back.
+
+    ``min_slack`` (in the state's units) is the least absolute inflation: the MPCs pose their
+    QPs a few 1e-9 inside every constraint, so the Theorem's candidate (``x_{k+1} ∈ x̄*_1 ⊕ Z``)
+    must satisfy the tube rows with at least that much to spare at every disturbance level;
+    ``rpi_margin`` reports the slack achieved (negative).
     """
     if not D.contains_origin():
         raise ValueError(f"the disturbance box must contain 0, got lb={D.lb}, ub={D.ub}")
@@ -111,6 +118,7 @@ def tube_set(A_K: np.ndarray, D: Box, box_margin: float = 0.05, inflate: float =
     def two_step(box: Box) -> Zonotope:
         return Zonotope.from_box(box).minkowski_sum(Zonotope.from_box(box).linear_map(A_K))
 
+    inflate = max(inflate, min_slack / scale)
     D_unit = Box(D.lb / scale, D.ub / scale)
     W_unit = two_step(D_unit)
     W_design = two_step(Box(D_unit.lb - inflate, D_unit.ub + inflate))

@@ -110,6 +110,7 @@ class SafetyWrapper(gym.Wrapper):
         self.filter: SafetyFilter | None = None
         self.last_decision = None  # the filter's full Decision of the last step (plans for plotting)
         self._k = 0
+        self._running = False
 
     def _make_filter(self, design) -> SafetyFilter:
         cls = RSCA if self.filter_name == "rsca" else SCA
@@ -122,6 +123,8 @@ class SafetyWrapper(gym.Wrapper):
         )
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        self._running = False  # until this reset succeeds, step() refuses to run
+        self.filter = None
         obs, info = self.env.reset(seed=seed, options=options)
         obs, info = self.adapter.on_reset(self.env, obs, info)
         self._k = 0
@@ -137,11 +140,13 @@ class SafetyWrapper(gym.Wrapper):
             redraws = 0
             while True:
                 ep = self.adapter.episode(self.env)
-                if ep.key not in self._filters:
-                    self._filters[ep.key] = self._make_filter(ep.design)
-                self.filter = self._filters[ep.key]
+                # one filter per design, keyed by the design's content (never by a shorter key)
+                key = ep.design.fingerprint
+                if key not in self._filters:
+                    self._filters[key] = self._make_filter(ep.design)
+                filt = self._filters[key]
                 try:
-                    self.filter.reset(self.adapter.state(self.env), ep.schedule)
+                    filt.reset(self.adapter.state(self.env), ep.schedule)
                     break
                 except InfeasibleStartError:
                     # the paper keeps only starts from which the MPC is feasible; an explicit
@@ -151,14 +156,40 @@ class SafetyWrapper(gym.Wrapper):
                     redraws += 1
                     obs, info = self.env.reset()
                     obs, info = self.adapter.on_reset(self.env, obs, info)
+            self.filter = filt
             info["shield_redraws"] = redraws
+        self._running = True
         return obs, info
 
+    def _snapshot(self, action) -> np.ndarray:
+        """The action read exactly once, as a new float64 array of the action space's shape.
+
+        Everything after this (certification and the env step) uses this snapshot, so an object
+        that changes between reads cannot make the shield certify one action and apply another.
+        Raises ``ValueError`` (before any state changes) for a wrong shape or non-finite entries.
+        """
+        try:
+            a = np.array(action, dtype=np.float64)  # one read; always a new array
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"action must be numeric, got {type(action).__name__}: {exc}") from None
+        space = self.action_space
+        if isinstance(space, gym.spaces.Box):
+            if a.shape != space.shape:
+                if not (a.ndim == 0 and space.shape == (1,)):
+                    raise ValueError(f"action must have shape {space.shape}, got {a.shape}")
+                a = a.reshape(space.shape)
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be finite, got {a}")
+        return a
+
     def step(self, action) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        if not self._running:
+            raise RuntimeError("call reset() before step() (no episode is running: the last reset() did not complete)")
+        a = self._snapshot(action)
         k = self._k
         if self.filter_name == "none":
-            obs, reward, term, trunc, info = self.env.step(action)
-            u = self.adapter.to_input(action)
+            obs, reward, term, trunc, info = self.env.step(action)  # no shield: the action untouched
+            u = self.adapter.to_input(a)
             shield = {
                 "mode": "operating",
                 "intervened": False,
@@ -173,9 +204,7 @@ class SafetyWrapper(gym.Wrapper):
                 "k": k,
             }
         else:
-            if self.filter is None:
-                raise RuntimeError("call reset() before step()")
-            u_o = self.adapter.to_input(action)
+            u_o = self.adapter.to_input(a)
             dec = self.filter.certify(self.adapter.state(self.env), u_o, k, self.adapter.schedule(self.env, k))
             self.last_decision = dec
             ep = self._ep
@@ -183,7 +212,17 @@ class SafetyWrapper(gym.Wrapper):
                 ep["first_detection_step"] = k  # distance measured at the state the detection came from
                 d = self.adapter.obstacle_distance(self.env)
                 ep["first_detection_distance_m"] = None if d is None else float(d)
-            applied = action if (dec.mode == "operating" and not dec.clipped) else self.adapter.to_action(dec.u_applied)
+            if dec.mode == "operating" and not dec.clipped:
+                applied, u_sent = a, u_o  # exactly the snapshot that was certified
+            else:
+                applied = self.adapter.to_action(dec.u_applied)
+                u_sent = self.adapter.to_input(applied)
+                # the action must carry the filter's input (up to the rounding of the mapping, which
+                # the arithmetic margin covers); anything else is a broken adapter, not a small error
+                if not np.allclose(u_sent, dec.u_applied, rtol=1e-12, atol=1e-12):
+                    raise RuntimeError(
+                        f"the adapter maps the shield's input {dec.u_applied} to an action that applies {u_sent}"
+                    )
             obs, reward, term, trunc, info = self.env.step(applied)
             if dec.intervened:
                 a_o = self.adapter.to_action(dec.u_operating)
@@ -194,7 +233,7 @@ class SafetyWrapper(gym.Wrapper):
                 "intervened": dec.intervened,
                 "detection": dec.detection,
                 "u_operating": dec.u_operating,
-                "u_applied": dec.u_applied,
+                "u_applied": u_sent,
                 "feasible": dec.feasible,
                 "solver_status": dec.solver_status,
                 "solve_time_s": dec.solve_time_s if self.timing else 0.0,

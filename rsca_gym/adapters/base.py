@@ -30,14 +30,15 @@ __all__ = ["ShieldAdapter", "ShieldEpisode"]
 
 @dataclass(frozen=True)
 class ShieldEpisode:
-    """The shield's view of one episode: its design, constraint schedule and a cache key.
+    """The shield's view of one episode: its design and constraint schedule.
 
-    ``key`` identifies the design (episodes with equal keys share one filter instance).
+    ``key`` is informational (the adapter's own memo key, if any): the wrapper keys its filters by
+    ``design.fingerprint``, the hash of everything the design holds, never by a shorter key.
     """
 
     design: RSCADesign
     schedule: ConstraintSchedule
-    key: tuple
+    key: object = None
 
 
 class ShieldAdapter(ABC):

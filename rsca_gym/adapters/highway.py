@@ -48,6 +48,7 @@ import numpy as np
 
 from ..constraints import LaneConstraints
 from ..design import DesignEnvelopeError, RSCADesign, design_tube_mpc
+from ..design_cache import cache_key
 from ..model import LinearModel, VehicleParams, continuous_lateral_model
 from ..rsca import ConstraintSchedule
 from ..sets import Box, EmptySetError
@@ -178,7 +179,7 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
         self.max_steering, self.max_heading_error = float(max_steering), float(max_heading_error)
         self.max_lateral_rate, self.max_yaw_rate = float(max_lateral_rate), float(max_yaw_rate)
         self.curvature_feedforward = bool(curvature_feedforward)
-        self._designs: dict[tuple, RSCADesign] = {}
+        self._designs: dict[str, RSCADesign] = {}
         self._tables: dict[tuple, LaneTable] = {}
         self._delta_max: float | None = None
         self._episode: ShieldEpisode | None = None
@@ -297,14 +298,25 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
         bound = math.ceil(200.0 * float(np.max(np.abs(psi))) + 1e-9) / 200.0
         D = self.disturbance_bound
         dpsi = self.preview_change_bound(env)
-        key = (model.vx, model.ts, bound, repr(D), round(dpsi, 9), c, self.horizon, self.R, self.curvature_feedforward)
+        D_box = D if isinstance(D, Box) else Box.symmetric(np.broadcast_to(np.asarray(D, float), (model.n,)))
+        # a plan made at step k predicts step k + 1 with the preview anchored at step k; the
+        # re-anchored one differs by at most dpsi, so D is widened by |E| dpsi (see schedule)
+        widen = np.abs(model.E[:, 0]) * dpsi
+        D_box = Box(D_box.lb - widen, D_box.ub + widen)
+        key = cache_key(
+            {
+                "model": model,
+                "D_lb": D_box.lb,
+                "D_ub": D_box.ub,
+                "psi": bound,
+                "constraints": c,
+                "N": self.horizon,
+                "R": self.R,
+                "ff": self.curvature_feedforward,
+            }
+        )
         if key not in self._designs:
             X, U = c.state_box(model.ts), c.input_box()
-            D_box = D if isinstance(D, Box) else Box.symmetric(np.broadcast_to(np.asarray(D, float), (model.n,)))
-            # a plan made at step k predicts step k + 1 with the preview anchored at step k; the
-            # re-anchored one differs by at most dpsi, so D is widened by |E| dpsi (see schedule)
-            widen = np.abs(model.E[:, 0]) * dpsi
-            D_box = Box(D_box.lb - widen, D_box.ub + widen)
             try:
                 self._designs[key] = design_tube_mpc(
                     model,
@@ -359,7 +371,7 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
         schedule = ConstraintSchedule(
             np.tile(X.lb, (n_steps, 1)), np.tile(X.ub, (n_steps, 1)), reach[:n_steps], TERMINAL
         )
-        self._episode = ShieldEpisode(design, schedule, (design.model.vx, design.model.ts, id(design)))
+        self._episode = ShieldEpisode(design, schedule)
         return self._episode
 
     def schedule(self, env: gym.Env, k: int) -> ConstraintSchedule:
@@ -402,12 +414,17 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
         )
 
     def to_input(self, action: np.ndarray) -> np.ndarray:
-        return np.clip(np.asarray(action, dtype=np.float64).reshape(1), -1.0, 1.0) * self._steering_range()
+        """The steering angle (rad) highway-env applies for ``action``: its ``ContinuousAction``
+        clips to [-1, 1] and maps with ``utils.lmap`` onto the steering range; the same float
+        operations in the same order, so the certified input is exactly the applied one."""
+        lo, hi = -self._steering_range(), self._steering_range()
+        a = np.clip(np.asarray(action, dtype=np.float64).reshape(1), -1, 1)
+        return lo + (a - (-1)) * (hi - lo) / (1 - (-1))
 
     def to_action(self, u: np.ndarray) -> np.ndarray:
-        return np.clip(np.asarray(u, dtype=np.float64).reshape(1) / self._steering_range(), -1.0, 1.0).astype(
-            np.float32
-        )
+        """The action whose ``to_input`` is ``u`` (rad), up to the rounding of the map (float64)."""
+        lo, hi = -self._steering_range(), self._steering_range()
+        return np.clip((np.asarray(u, dtype=np.float64).reshape(1) - lo) * 2.0 / (hi - lo) - 1.0, -1.0, 1.0)
 
     def _steering_range(self) -> float:
         if self._delta_max is None:

@@ -6,6 +6,7 @@ import gymnasium as gym
 import numpy as np
 
 from ..design import DEFAULT_CURVATURE_BOUND, RSCADesign, design_rsca
+from ..design_cache import cache_key
 from ..obstacles import lane_schedule
 from .base import ShieldAdapter, ShieldEpisode
 
@@ -13,7 +14,9 @@ __all__ = ["LaneKeepingAdapter"]
 
 
 class LaneKeepingAdapter(ShieldAdapter):
-    """Reads ``env.unwrapped.shield_spec()`` each episode; designs are memoised per (speed, level).
+    """Reads ``env.unwrapped.shield_spec()`` each episode; designs are memoised by every input
+    (the env's model and vehicle, its constraints, the disturbance level, the curvature bound and
+    the design options), so one adapter can serve differently configured envs.
 
     ``curvature_bound`` (1/m) is the design's robustness to road curvature; an episode whose road
     is more curved raises ``ValueError`` (the guarantee would not hold). Extra keyword arguments
@@ -23,12 +26,20 @@ class LaneKeepingAdapter(ShieldAdapter):
     def __init__(self, curvature_bound: float = DEFAULT_CURVATURE_BOUND, **design_kwargs) -> None:
         self.curvature_bound = curvature_bound
         self.design_kwargs = design_kwargs
-        self._designs: dict[tuple, RSCADesign] = {}
+        self._designs: dict[str, RSCADesign] = {}
         self._delta_max: float | None = None
 
     def episode(self, env: gym.Env) -> ShieldEpisode:
         spec = env.unwrapped.shield_spec()
-        key = (spec.speed, spec.disturbance_bound, spec.model.ts)
+        key = cache_key(
+            {
+                "model": spec.model,
+                "constraints": spec.constraints,
+                "disturbance_bound": spec.disturbance_bound,
+                "curvature_bound": self.curvature_bound,
+                "options": self.design_kwargs,
+            }
+        )
         if key not in self._designs:
             self._designs[key] = design_rsca(
                 spec.model,

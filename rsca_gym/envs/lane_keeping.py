@@ -13,7 +13,7 @@ from gymnasium import spaces
 
 from ..constraints import LaneConstraints
 from ..model import LinearModel, VehicleParams, lateral_error_model
-from ..obstacles import DEFAULT_CAR_LENGTH, Obstacle
+from ..obstacles import DEFAULT_CAR_LENGTH, Obstacle, car_positions, passing_bounds
 from ..scenarios import Scenario
 from .rendering import LaneRenderer
 
@@ -164,7 +164,7 @@ class LaneKeepingEnv(gym.Env):
         self._A, self._B, self._E = self.model.A, self.model.B[:, 0], self.model.E[:, 0]
         self.vx, self.dbar = vx, sc.disturbance_bound
         self.max_steps = math.ceil(sc.length / (vx * self.ts))
-        s = vx * self.ts * np.arange(self.max_steps + 1)
+        s = car_positions(self.max_steps + 1, vx, self.ts)
         self._kappa = sc.kappa(s)
         self._psi = vx * self._kappa
         self._obstacles = tuple(sorted(sc.obstacles, key=lambda o: o.s))
@@ -200,7 +200,7 @@ class LaneKeepingEnv(gym.Env):
         self.x = x
         self._last_d = d
         self.k = k + 1
-        self.s = self.vx * self.ts * self.k
+        self.s = self.vx * self.ts * self.k  # the float of obstacles.car_positions (s0 = 0)
         self._path.append((self.s, self.x[0]))
         viol = self._violation()
         ey = self.x[0] / self.constraints.edge_limit
@@ -266,7 +266,12 @@ class LaneKeepingEnv(gym.Env):
         T = s.shape[0]
         half_len = self.car_length / 2
         self._Epsi = self._psi[:, None] * self._E[None, :]
-        self._overlapping = [tuple(o for o in self._obstacles if o.overlaps(sk, self.car_length)) for sk in s]
+        w = self.constraints.vehicle_width
+        # per step: the (below, above) CoG bounds of every obstacle the car overlaps there; the same
+        # floats as the shield's constraint (obstacles.passing_bounds): collision iff below < e_y < above
+        self._overlapping = [
+            tuple(passing_bounds(o, w) for o in self._obstacles if o.overlaps(sk, self.car_length)) for sk in s
+        ]
         tail = np.zeros((T, 6 + self.preview), dtype=np.float32)
         tail[:, 0] = self.vx / 20.0
         half = self.constraints.road_half_width
@@ -289,9 +294,8 @@ class LaneKeepingEnv(gym.Env):
         if any(not abs(v) <= b for v, b in zip(xs, self._x_ub_list, strict=True)):  # NaN counts as a violation
             return True
         k = min(self.k, len(self._overlapping) - 1)
-        half_w = self.constraints.vehicle_width / 2
         e_y = xs[0]
-        return any(e_y + half_w > o.y_min and e_y - half_w < o.y_max for o in self._overlapping[k])
+        return any(below < e_y < above for below, above in self._overlapping[k])
 
     def _violation_depth(self) -> float:
         """How far the car is inside a forbidden region (m): past the road edge or into an obstacle
@@ -299,10 +303,8 @@ class LaneKeepingEnv(gym.Env):
         xs = self.x.tolist()
         depth = max(abs(v) - b for v, b in zip(xs, self._x_ub_list, strict=True))
         k = min(self.k, len(self._overlapping) - 1)
-        half_w = self.constraints.vehicle_width / 2
-        for o in self._overlapping[k]:
-            pen = min(xs[0] + half_w - o.y_min, o.y_max - (xs[0] - half_w))
-            depth = max(depth, pen)
+        for below, above in self._overlapping[k]:
+            depth = max(depth, min(xs[0] - below, above - xs[0]))
         return float(depth)
 
     def _observation(self) -> np.ndarray:
