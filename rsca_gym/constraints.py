@@ -78,6 +78,14 @@ class LaneConstraints:
             raise ValueError(f"edge margin {edge_margin} m leaves no room for a band of width {self.epsilon} m")
         return self.state_box(ts, *(lo, hi) if sign > 0 else (-hi, -lo))
 
+    def band_at(self, ts: float, centre: float) -> Box:
+        """State box of a terminal set around the safe reference e_y = ``centre`` (m): the band
+        ``|e_y - centre| <= epsilon / 2`` (the centre line's band for ``centre = 0``)."""
+        half = self.epsilon / 2
+        if not abs(centre) + half <= self.edge_limit:
+            raise ValueError(f"a band around e_y = {centre} m does not fit the road (|e_y| <= {self.edge_limit} m)")
+        return self.state_box(ts, centre - half, centre + half)
+
     def safe_reference(self, side: str, edge_margin: float = 0.0) -> np.ndarray:
         """``x_sr`` (4,): the centre of ``safe_band``: e_y = ±(R/2 - w/2 - edge_margin - epsilon/2)."""
         sign = _side_sign(side)

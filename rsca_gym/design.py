@@ -35,6 +35,8 @@ __all__ = [
 ]
 
 DEFAULT_CURVATURE_BOUND = 1.0 / 500.0  # 1/m
+EDGE_TERMINALS = ("upper", "lower")  # the paper's safe references, next to the road edges
+DEFAULT_TERMINAL_FAMILY = ("upper", "lower", "centre")  # + the centre line's band (issue 12)
 
 
 class DesignEnvelopeError(EmptySetError):
@@ -436,6 +438,8 @@ def design_rsca(
     horizon: int = 30,
     tube_box_margin: float = 0.05,
     curvature_feedforward: bool = False,
+    terminal_family: tuple[str, ...] = DEFAULT_TERMINAL_FAMILY,
+    terminal_references: dict[str, float] | None = None,
     cache: bool = True,
 ) -> RSCADesign:
     """The paper's RSCA design for the lane-keeping model (Sec. V-VI).
@@ -449,6 +453,12 @@ def design_rsca(
     law ``u = K (x - x_sr) + F psi`` (see ``design_tube_mpc``; off by default, as in the paper). The epsilon-band is measured from the road edge
     tightened by Z (``R/2 - w/2 - max_{z in Z} z_ey``), so every terminal set lies in X ⊖ Z; with
     D = {0} this is exactly the paper's band. Cached in ``cache_dir()`` when ``cache``.
+
+    ``terminal_family``: the terminal sets to compute, by name: "upper" and "lower" (the paper's
+    edge bands), "centre" (the band ``|e_y| <= epsilon/2`` around the centre line, which lets a
+    plan end between obstacles on both sides), and any name of ``terminal_references``
+    (``{name: e_y}``, a band of width epsilon around that e_y in m). Each is the maximal RPI
+    set under the same conditions; which one a plan may end in is decided per step (``rsca.py``).
     """
     if not isinstance(model, LinearModel):
         raise TypeError(f"model must be a LinearModel, got {type(model).__name__}")
@@ -474,6 +484,8 @@ def design_rsca(
         "N": horizon,
         "margin": tube_box_margin,
         "ff": bool(curvature_feedforward),
+        "terminals": list(terminal_family),
+        "references": dict(sorted((terminal_references or {}).items())),
     }
     if cache:
         key = design_cache.cache_key(inputs)
@@ -487,20 +499,36 @@ def design_rsca(
     ts = model.ts
     X = constraints.state_box(ts)
     U = constraints.input_box()
-    sides = ("upper", "lower")
+    refs = dict(terminal_references or {})
+    family = tuple(terminal_family)
+    if not family or len(set(family)) != len(family):
+        raise ValueError(f"terminal_family must name distinct terminal sets, got {terminal_family!r}")
+    for name in family:
+        if name not in (*EDGE_TERMINALS, "centre", *refs):
+            raise ValueError(
+                f"unknown terminal set {name!r}: use 'upper', 'lower', 'centre' or a terminal_references name"
+            )
+
+    def regions(zb: Box) -> dict[str, tuple[Box, np.ndarray]]:
+        out = {}
+        for name in family:
+            if name in EDGE_TERMINALS:
+                out[name] = (
+                    constraints.safe_band(ts, name, _edge_margin(zb, name)),
+                    constraints.safe_reference(name, _edge_margin(zb, name)),
+                )
+            else:
+                centre = 0.0 if name == "centre" else float(refs[name])
+                out[name] = (constraints.band_at(ts, centre), np.array([centre, 0.0, 0.0, 0.0]))
+        return out
+
     try:
         design = design_tube_mpc(
             model,
             D,
             X,
             U,
-            terminal_regions=lambda zb: {
-                s: (
-                    constraints.safe_band(ts, s, _edge_margin(zb, s)),
-                    constraints.safe_reference(s, _edge_margin(zb, s)),
-                )
-                for s in sides
-            },
+            terminal_regions=regions,
             psi_bound=psi_bound,
             Q=Q,
             R=R,
@@ -547,6 +575,7 @@ def _check_entry(design: RSCADesign, inputs: dict) -> None:
         and design.horizon == inputs["N"]
         and design.psi_bound == tuple(float(v) for v in inputs["psi"])
         and (design.F is not None) == inputs["ff"]
+        and list(design.terminal_sets) == inputs["terminals"]
     )
     if not same:
         raise ValueError("its model, D, X, U, horizon or Psi differ from the requested ones")

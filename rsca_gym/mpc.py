@@ -14,7 +14,9 @@ SCA Controller     N - 1      x_0 = x_k (fixed)  x_1..x_{N-1}      none
 Decision vector ``z = [u_0, ..., u_{L-1}, x̄_0]`` (``x̄_0`` only for the tube problems), so the
 inputs carry simple bounds. The predicted states are ``x̄ = S z + S_x x_init + T psi`` with
 ``psi (L, p)`` the known preview. Everything but the right-hand sides and the linear cost is
-built once in ``__init__``; ``solve`` fills preallocated vectors.
+built once in ``__init__``; ``solve`` fills preallocated vectors. ``stages = (first, count)``
+picks which predicted states carry the per-step state constraints (the literal SCA Controller
+constrains x_1..x_{L-1} and leaves x_L free).
 
 Each solve is *verified*: the QP is posed with every bound shrunk by ``solver_margin`` (2e-9),
 and the returned ``z`` must satisfy every constraint with at least ``ARITHMETIC_MARGIN`` (1e-9)
@@ -136,6 +138,7 @@ class CondensedMPC:
         *,
         initial_set: HPolytope | None,
         terminal_set: HPolytope | None,
+        stages: tuple[int, int] | None = None,
         solver: str | QPBackend = "daqp",
         solver_margin: float = SOLVER_MARGIN,
         verify_margin: float = ARITHMETIC_MARGIN,
@@ -176,11 +179,18 @@ class CondensedMPC:
         self._F_psi = 2.0 * S.T @ Qbar @ T
         self._S = S
 
-        # stage states: 0..L-1 for a tube problem, 1..L-1 for a nominal one; x̄_L is a stage
-        # state when there is no terminal set
-        first = 0 if self.tube else 1
-        last = L if terminal_set is None else L - 1
-        self.stage_indices = np.arange(first, last + 1)
+        # stage states: by default 0..L-1 for a tube problem, 1..L-1 for a nominal one, and x̄_L is a
+        # stage state when there is no terminal set; ``stages = (first, count)`` overrides this
+        if stages is None:
+            first = 0 if self.tube else 1
+            last = L if terminal_set is None else L - 1
+            stages = (first, last - first + 1)
+        first, count = int(stages[0]), int(stages[1])
+        if not (0 <= first and count >= 0 and first + count <= L + (1 if terminal_set is None else 0)):
+            raise ValueError(f"stages {stages} do not fit a horizon of {L} (terminal set: {terminal_set is not None})")
+        if count == 0:
+            raise ValueError("a problem needs at least one stage constraint")
+        self.stage_indices = np.arange(first, first + count)
         blocks = []
         lb_raw, ub_raw, offs = [], [], []  # row i: lb_raw_i - off_i(p) <= G_i z <= ub_raw_i - off_i(p)
         Sp = np.hstack([Sx_param, T])  # predicted-state offsets as a map of p = [x_init, psi]
@@ -236,150 +246,6 @@ class CondensedMPC:
     @property
     def n_constraints(self) -> int:
         return self.G.shape[0]
-
-    def bind(
-        self,
-        stage_lb: np.ndarray,
-        stage_ub: np.ndarray,
-        psi: np.ndarray,
-        stage_start: int,
-        psi_start: int,
-        *,
-        shrunk: bool = False,
-        init_map: tuple[np.ndarray, np.ndarray] | None = None,
-        checks: tuple[np.ndarray, np.ndarray] | None = None,
-    ) -> None:
-        """Precompute every step's right-hand sides for one episode.
-
-        At step k the stages use ``stage_lb[k + stage_start : k + stage_start + n_stages]`` and the
-        preview ``psi[k + psi_start : k + psi_start + L]``; arrays are ``(T, n)`` and ``(T, p)``.
-        After this, ``solve_step(k, x_init)`` costs one small matrix-vector product and three vector
-        operations besides the solver call and the verification.
-
-        ``init_map = (Gamma (n, q), gamma (T, n))`` additionally prepares ``solve_step_affine(k, w)``
-        for an initial state ``x_init = Gamma w + gamma[k]`` (the Supervisor's x̂ = A x + B u + E psi),
-        and ``checks = (S (r, n), c (T, r))`` a pre-check ``S x_init <= c[k]`` done in the same
-        matrix-vector product (the Supervisor's x̂ ∈ X_{k+1} ⊖ D).
-        """
-        from numpy.lib.stride_tricks import sliding_window_view
-
-        n, L, p = self.n, self.L, self.p
-        ns = self.stage_indices.size
-        K = min(stage_lb.shape[0] - stage_start - ns, psi.shape[0] - psi_start - L) + 1
-        if K <= 0:
-            raise ValueError("the schedule is shorter than the horizon")
-        win_lb = sliding_window_view(stage_lb[stage_start : stage_start + K + ns - 1], ns, axis=0)[:K]
-        win_ub = sliding_window_view(stage_ub[stage_start : stage_start + K + ns - 1], ns, axis=0)[:K]
-        win_psi = sliding_window_view(psi[psi_start : psi_start + K + L - 1], L, axis=0)[:K]
-        # windows come as (K, n, ns): reorder to stage-major (K, ns * n)
-        win_lb = np.ascontiguousarray(win_lb.transpose(0, 2, 1)).reshape(K, ns * n)
-        win_ub = np.ascontiguousarray(win_ub.transpose(0, 2, 1)).reshape(K, ns * n)
-        psi_flat = np.ascontiguousarray(win_psi.transpose(0, 2, 1)).reshape(K, L * p)
-        nr = self._nb_rows
-        st = self._stage_slice
-        lo = np.tile(self._lb_raw, (K, 1))
-        up = np.tile(self._ub_raw, (K, 1))
-        lo[:, st] = win_lb if shrunk else win_lb + self.margin
-        up[:, st] = win_ub if shrunk else win_ub - self.margin
-        Mpsi = self._M[:, n:]
-        self._MpsiT = np.ascontiguousarray(Mpsi.T)
-        off = psi_flat @ self._MpsiT  # (K, nr + nz)
-        self._lo_base, self._up_base = lo, up
-        self._b_lo = lo - off[:, :nr]
-        self._b_up = up - off[:, :nr]
-        self._b_f = np.ascontiguousarray(off[:, nr:])
-        self._b_psi = psi_flat
-        self._Mx = np.ascontiguousarray(self._M[:, :n])
-        self._K_bound = K
-        self._f = np.empty(self.nz)
-        if init_map is not None:
-            self._bind_affine(init_map, checks, K)
-
-    def _bind_affine(self, init_map, checks, K: int) -> None:
-        Gamma, gamma = (np.asarray(a, dtype=float) for a in init_map)
-        n, nr = self.n, self._nb_rows
-        S, c = (np.zeros((0, n)), np.zeros((gamma.shape[0], 0))) if checks is None else checks
-        S, c = np.asarray(S, dtype=float), np.asarray(c, dtype=float)
-        if gamma.shape[0] < K or c.shape[0] < K:
-            raise ValueError("init_map/checks arrays are shorter than the bound schedule")
-        gamma, c = gamma[:K], c[:K]
-        self._S_chk, self._c_chk = S, c
-        M_rows, F_x = self._Mx[:nr], self._Mx[nr:]
-        # r = C[k] - Big w = [x_init; c - S x_init; b_lo - M x_init; b_up - M x_init; b_f + F_x x_init]
-        self._Big = np.ascontiguousarray(np.vstack([-Gamma, S @ Gamma, M_rows @ Gamma, M_rows @ Gamma, -F_x @ Gamma]))
-        self._C = np.ascontiguousarray(
-            np.hstack(
-                [
-                    gamma,
-                    c - gamma @ S.T,
-                    self._b_lo - gamma @ M_rows.T,
-                    self._b_up - gamma @ M_rows.T,
-                    self._b_f + gamma @ F_x.T,
-                ]
-            )
-        )
-        r = S.shape[0]
-        self._sl_chk = slice(n, n + r)
-        self._sl_lo = slice(n + r, n + r + nr)
-        self._sl_up = slice(n + r + nr, n + r + 2 * nr)
-        self._sl_f = slice(n + r + 2 * nr, n + r + 2 * nr + self.nz)
-        self._has_checks = r > 0
-        self._BigT = np.ascontiguousarray(self._Big.T)  # w @ Big^T is the faster layout for numpy
-        self._r = np.empty(self._Big.shape[0])
-        self._Bw = np.empty(self._Big.shape[0])
-
-    def update_preview(self, k: int, psi: np.ndarray, gamma: np.ndarray | None = None) -> None:
-        """Replace the preview of bound step ``k`` only: ``psi (L, p)`` the window of that step and,
-        for ``solve_step_affine``, ``gamma (n,)`` its offset of x_init. Costs a few small products,
-        so a preview that changes every step (re-anchored at the vehicle) needs no full ``bind``."""
-        if not 0 <= k < self._K_bound:
-            raise ValueError(f"step {k} is outside the bound schedule (0..{self._K_bound - 1})")
-        nr = self._nb_rows
-        psi_flat = np.asarray(psi, dtype=float).reshape(self.L * self.p)
-        off = psi_flat @ self._MpsiT
-        self._b_lo[k] = self._lo_base[k] - off[:nr]
-        self._b_up[k] = self._up_base[k] - off[:nr]
-        self._b_f[k] = off[nr:]
-        self._b_psi[k] = psi_flat
-        if gamma is not None:
-            if not hasattr(self, "_C"):
-                raise RuntimeError("gamma given but the problem was bound without init_map")
-            g = np.asarray(gamma, dtype=float).reshape(self.n)
-            M_rows, F_x = self._Mx[:nr], self._Mx[nr:]
-            mg = M_rows @ g
-            C = self._C[k]
-            C[: self.n] = g
-            C[self._sl_chk] = self._c_chk[k] - self._S_chk @ g
-            C[self._sl_lo] = self._b_lo[k] - mg
-            C[self._sl_up] = self._b_up[k] - mg
-            C[self._sl_f] = self._b_f[k] + F_x @ g
-
-    def solve_step_affine(self, k: int, w: np.ndarray) -> MPCSolution:
-        """``solve_step(k, Gamma w + gamma[k])`` with the pre-check of ``bind(..., checks=...)``.
-
-        Returns status "precheck" (and solves nothing) if ``S x_init <= c[k]`` fails.
-        """
-        if not 0 <= k < self._K_bound:
-            raise ValueError(f"step {k} is outside the bound schedule (0..{self._K_bound - 1})")
-        r = self._r
-        np.matmul(w, self._BigT, out=self._Bw)
-        np.subtract(self._C[k], self._Bw, out=r)
-        if self._has_checks and not r[self._sl_chk].min() >= 0.0:
-            return MPCSolution("precheck", 0.0)
-        return self._finish(r[self._sl_f], r[: self.n].copy(), self._b_psi[k].copy(), r[self._sl_lo], r[self._sl_up])
-
-    def solve_step(self, k: int, x_init: np.ndarray) -> MPCSolution:
-        """``solve`` for step ``k`` of the episode given to ``bind``."""
-        if not 0 <= k < self._K_bound:
-            raise ValueError(f"step {k} is outside the bound schedule (0..{self._K_bound - 1})")
-        nr = self._nb_rows
-        mx = self._Mx @ x_init
-        lo, up = self._lo, self._up
-        off = mx[:nr]
-        np.subtract(self._b_lo[k], off, out=lo)
-        np.subtract(self._b_up[k], off, out=up)
-        f = np.add(self._b_f[k], mx[nr:], out=self._f)
-        return self._finish(f, x_init.copy(), self._b_psi[k].copy(), lo, up)
 
     def solve(
         self, x_init: np.ndarray, stage_lb: np.ndarray, stage_ub: np.ndarray, psi: np.ndarray, *, shrunk: bool = False

@@ -18,19 +18,28 @@ from dataclasses import dataclass
 import numpy as np
 
 from .constraints import LaneConstraints
+from .schedule import ConstraintSchedule, InfeasibleStartError
 
 __all__ = [
     "DEFAULT_CAR_LENGTH",
+    "MAX_ALTERNATIVES",
+    "BlockedRoadError",
     "Obstacle",
     "car_positions",
     "choose_side",
     "collides",
     "ey_bounds",
+    "lane_corridors",
     "lane_schedule",
     "passing_bounds",
 ]
 
 DEFAULT_CAR_LENGTH = 4.5  # m
+MAX_ALTERNATIVES = 8  # side assignments kept per episode (the widest corridors)
+
+
+class BlockedRoadError(InfeasibleStartError):
+    """No way of passing the obstacles leaves the car a free corridor (the road is blocked)."""
 
 
 @dataclass(frozen=True)
@@ -139,6 +148,14 @@ def collides(e_y: float, s_car: float, obstacles: Sequence[Obstacle], vehicle_wi
     return False
 
 
+def _state_bounds(constraints: LaneConstraints, ts: float, lb_e: np.ndarray, ub_e: np.ndarray):
+    X = constraints.state_box(ts)
+    n = lb_e.shape[0]
+    lb, ub = np.tile(X.lb, (n, 1)), np.tile(X.ub, (n, 1))
+    lb[:, 0], ub[:, 0] = lb_e, ub_e
+    return lb, ub
+
+
 def lane_schedule(
     constraints: LaneConstraints,
     ts: float,
@@ -149,19 +166,105 @@ def lane_schedule(
     s0: float = 0.0,
     side: str | None = None,
     car_length: float = DEFAULT_CAR_LENGTH,
-):
-    """The ``ConstraintSchedule`` (X_t boxes, preview, terminal side) of a lane-keeping episode.
+) -> ConstraintSchedule:
+    """The paper's rule: one ``ConstraintSchedule`` with every obstacle passed on one ``side``
+    ("upper" or "lower", chosen by ``choose_side`` when ``None``) and plans ending in that side's
+    terminal set only (Sec. V-A). ``lane_corridors`` is the general rule.
 
     ``psi``: psi_dot_des per step (rad/s, shape ``(n_steps,)``), zero (straight) by default.
-    ``side``: the overtaking side, chosen by ``choose_side`` when ``None``.
     """
-    from .rsca import ConstraintSchedule  # local import: rsca depends on nothing here
-
     side = choose_side(obstacles, constraints) if side is None else side
     lb_e, ub_e = ey_bounds(obstacles, s0, vx, ts, n_steps, constraints, side, car_length)
-    X = constraints.state_box(ts)
-    lb = np.tile(X.lb, (n_steps, 1))
-    ub = np.tile(X.ub, (n_steps, 1))
-    lb[:, 0], ub[:, 0] = lb_e, ub_e
+    lb, ub = _state_bounds(constraints, ts, lb_e, ub_e)
     psi = np.zeros(n_steps) if psi is None else np.asarray(psi, dtype=float).reshape(n_steps)
-    return ConstraintSchedule(lb, ub, psi, side)
+    return ConstraintSchedule(lb, ub, psi, side, label=side)
+
+
+def lane_corridors(
+    constraints: LaneConstraints,
+    ts: float,
+    vx: float,
+    n_steps: int,
+    obstacles: Sequence[Obstacle] = (),
+    psi: np.ndarray | None = None,
+    s0: float = 0.0,
+    car_length: float = DEFAULT_CAR_LENGTH,
+    *,
+    min_width: float = 0.0,
+    max_alternatives: int = MAX_ALTERNATIVES,
+) -> tuple[ConstraintSchedule, ...]:
+    """The alternatives of a lane-keeping episode: one ``ConstraintSchedule`` per way of passing
+    the obstacles (each obstacle above or below), any terminal set allowed.
+
+    The free road is not convex, so each alternative fixes a side per obstacle (a *side
+    assignment*) and is then a box per step. Assignments are searched depth first over the
+    obstacles in order along the road, pruning as soon as a step's corridor is narrower than
+    ``min_width`` (m; the adapter passes the tube's e_y extent, so the tightened corridor is not
+    empty); the survivors are ranked by their narrowest corridor (widest first; ties keep the
+    order "above" before "below") and the first ``max_alternatives`` are kept. Labels name the
+    assignment, e.g. ``"0:above 1:below"`` (obstacles indexed as given, only those the car meets).
+
+    Raises ``BlockedRoadError`` naming the blocking step and obstacles if no assignment is left.
+    """
+    if max_alternatives < 1:
+        raise ValueError(f"max_alternatives must be >= 1, got {max_alternatives!r}")
+    edge = constraints.edge_limit
+    s = car_positions(n_steps, vx, ts, s0)
+    met = []  # (index, overlap mask, below, above) of the obstacles the car meets
+    for i, o in enumerate(obstacles):
+        on = np.asarray(o.overlaps(s, car_length), dtype=bool)
+        if on.any():
+            met.append((i, on, *passing_bounds(o, constraints.vehicle_width)))
+    met.sort(key=lambda m: int(np.argmax(m[1])))
+    found: list[tuple[float, int, str, np.ndarray, np.ndarray]] = []
+    lb0, ub0 = np.full(n_steps, -edge), np.full(n_steps, edge)
+
+    def search(j: int, lb: np.ndarray, ub: np.ndarray, label: tuple[str, ...]) -> None:
+        if len(found) >= 8 * max_alternatives:
+            return
+        if j == len(met):
+            found.append((float(np.min(ub - lb)), len(found), " ".join(label), lb, ub))
+            return
+        i, on, below, above = met[j]
+        for side in ("above", "below"):
+            lb2, ub2 = lb.copy(), ub.copy()
+            if side == "above":
+                lb2[on] = np.maximum(lb2[on], above)
+            else:
+                ub2[on] = np.minimum(ub2[on], below)
+            if np.all(ub2[on] - lb2[on] >= min_width):
+                search(j + 1, lb2, ub2, (*label, f"{i}:{side}"))
+
+    search(0, lb0, ub0, ())
+    if not found:
+        raise BlockedRoadError(_blocked_reason(met, s, edge, min_width, car_length))
+    found.sort(key=lambda f: (-f[0], f[1]))
+    psi = np.zeros(n_steps) if psi is None else np.asarray(psi, dtype=float).reshape(n_steps)
+    out = []
+    for _, _, label, lb_e, ub_e in found[:max_alternatives]:
+        lb, ub = _state_bounds(constraints, ts, lb_e, ub_e)
+        out.append(ConstraintSchedule(lb, ub, psi.copy(), None, label=label))
+    return tuple(out)
+
+
+def _blocked_reason(met, s: np.ndarray, edge: float, min_width: float, car_length: float) -> str:
+    """Name the first step at which the obstacles leave no gap of ``min_width`` (m) for the car."""
+    for t in range(s.shape[0]):
+        blocks = sorted((below, above, i) for i, on, below, above in met if on[t])
+        if not blocks:
+            continue
+        gaps, lo = [], -edge
+        for below, above, _ in blocks:
+            gaps.append(min(below, edge) - lo)
+            lo = max(lo, above)
+        gaps.append(edge - lo)
+        if max(gaps) < min_width:
+            names = ", ".join(f"{i}" for _, _, i in blocks)
+            return (
+                f"the road is blocked at s = {s[t]:.1f} m (step {t}): obstacle(s) {names} leave no gap of "
+                f"{min_width:.2f} m (the tube's width) for the car's centre between the edges at ±{edge:.2f} m"
+            )
+    names = ", ".join(str(i) for i, *_ in met)
+    return (
+        f"no way of passing obstacles {names} leaves a corridor of {min_width:.2f} m: some must be passed on both sides"
+    )

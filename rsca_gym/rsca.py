@@ -1,8 +1,9 @@
-"""The safety filters: the robust RSCA (paper Sec. IV) and the non-robust SCA baseline (Nezami 2021).
+"""The safety filters: the robust RSCA (paper Sec. IV) and the non-robust SCA baselines (Nezami 2021).
 
-Both work on numpy arrays for any state/input dimension. Per episode, ``reset(x0, schedule)``
-takes the state constraints X_t (boxes, one per step), the preview psi_t and the terminal set
-to use; per step, ``certify(x_k, u_o, k)`` returns a ``Decision`` with the input to apply.
+All work on numpy arrays for any state/input dimension. Per episode, ``reset(x0, schedule)``
+takes the state constraints X_t (boxes, one per step), the preview psi_t and the terminal sets
+allowed, as one ``ConstraintSchedule`` or a family of alternatives (one per way of passing the
+obstacles); per step, ``certify(x_k, u_o, k)`` returns a ``Decision`` with the input to apply.
 
 RSCA, step k (operating mode):
 1. ``x̂_{k+1} = A x_k + B u_o + E psi_k``; if ``x̂_{k+1} ∉ X_{k+1} ⊖ D``: detection.
@@ -13,83 +14,81 @@ RSCA, step k (operating mode):
 4. Controller mode: the Controller TMPC (horizon N-1) from ``x_k``; apply
    ``ũ*_0 + K (x_k - x̃*_0)``. Its feasibility at k+1 and after follows from the Theorem.
 
+Several terminal sets, chosen per step (issue 12). The design holds a family of terminal sets
+(the paper's two edge bands, a centre band, ...). A terminal set X_N^j may end a plan whose last
+state is at step t only if it is *admissible at t*: ``X_N^j ⊆ X_τ ⊖ Z`` for every τ ≥ t of the
+(padded) schedule; admissibility is monotone in t (once admissible, admissible for every later
+plan end). The Supervisor certifies ``u_o`` if *some* alternative and admissible terminal set give
+a feasible, verified plan (the last successful pair is tried first, so the usual cost is one QP);
+the plan records both. Why the proofs still hold with a per-step choice:
+
+- Corollary (safety at the detection): it uses only ``ū*_{0|k-1}``, ``x̄*_{0|k-1}``, Z and the stage
+  constraint on ``x̄*_{1|k-1}``, i.e. the alternative of that plan, whose X_{k+1} lies inside the
+  free road. Nothing depends on which terminal set the plan ended in.
+- Theorem (recursive feasibility): the candidate for the Controller at k+1 is the Supervisor plan
+  of k-1 shifted, in the *same* alternative and ending in the *same* terminal set at the same
+  absolute step k+N (admissible there, since the Supervisor checked it). Shifting a Controller
+  plan again keeps its last state x̃_{N-1} ∈ X_N^j as a stage state at step t (in X_t ⊖ Z because
+  X_N^j is admissible at t) and appends ``K (x - x_sr)`` (+ ``F psi``), which keeps the new last
+  state in X_N^j (robust positive invariance under D ⊕ E Psi) at step t + 1, where X_N^j is still
+  admissible (monotonicity). So the Controller keeps the alternative and terminal set of the plan
+  it took over and tries those first; it may switch to another pair only if that pair is
+  admissible and gives a verified plan, which is then a valid candidate for the next step by the
+  same argument.
+- Alternatives: each alternative's X_t is a box inside the free (non-convex) road at every step,
+  so any of them is safe; refreshed alternatives (moving obstacles predicted again) keep their
+  labels and may only grow, so a stored plan stays feasible in its alternative.
+
 Edge cases (each tested):
 - Detection at k = 0 (no previous plan): ``reset`` solves the Controller TMPC from ``x_0`` and
-  raises ``InfeasibleStartError`` if it is infeasible, so a detection at k = 0 applies that
-  Controller input ``ũ*_0 + K (x_0 - x̃*_0)`` (safe by the tube argument).
+  raises ``InfeasibleStartError`` if no alternative and admissible terminal set make it feasible,
+  so a detection at k = 0 applies that Controller input ``ũ*_0 + K (x_0 - x̃*_0)``.
 - Controller infeasible (impossible in theory for RSCA): counted in ``controller_failures``; the
   applied input is the shifted previous Controller plan ``ũ*_{1|k-1} + K (x_k - x̃*_{1|k-1})``
   (the proof's candidate), or the previous step's backup plan, clipped to U. Never the raw input.
-- Solver error / non-finite output: treated as infeasible (a detection in operating mode).
-- Operating input NaN/inf or of the wrong shape: ``ValueError``. Outside U: clipped to U
-  (``input_policy="clip"``, reported in ``Decision.clipped``) or ``ValueError`` ("reject").
+- Solver error / exception / non-finite output: treated as infeasible (a detection in operating mode).
+- Operating input NaN/inf or of the wrong shape: ``ValueError`` before any state changes. Outside
+  U: clipped to U (``input_policy="clip"``, reported in ``Decision.clipped``) or ``ValueError``.
 
 Hand-back (``handback``): ``"never"`` (the paper) keeps the Controller until the episode ends.
 ``"certified"`` returns control to the operating controller as soon as the Supervisor certifies
 its proposed input from the current state again. This keeps the guarantee: a certified step
 stores a fresh Supervisor plan, which is exactly the situation of normal operation, so the
 Corollary and the Theorem apply again from that step on (the backup at the next detection comes
-from that plan).
+from that plan). In Controller mode the Supervisor is tried only with the Controller's pair and
+the last certified one (at most two QPs a step).
+
+The SCA baselines (``SCA``, ``SCAx0``) use the nominal model, no tube, no terminal set, and the
+open-loop backup ``ū*_{0|k-1}``; see their constructors for how their Controllers differ.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .design import RSCADesign
-from .mpc import ARITHMETIC_MARGIN, CondensedMPC, MPCSolution
-from .qp import INF
+from .mpc import ARITHMETIC_MARGIN, SOLVER_MARGIN, CondensedMPC, MPCSolution
+from .qp import INF, QPBackend
+from .schedule import ConstraintSchedule, InfeasibleStartError, as_alternatives
 from .sets import Box
 
-__all__ = ["MODES", "RSCA", "SCA", "ConstraintSchedule", "Decision", "InfeasibleStartError", "SafetyFilter"]
+__all__ = [
+    "MODES",
+    "RSCA",
+    "SCA",
+    "ConstraintSchedule",
+    "Decision",
+    "InfeasibleStartError",
+    "SCAx0",
+    "SafetyFilter",
+]
 
 MODES = ("operating", "backup", "controller")
-
-
-class InfeasibleStartError(ValueError):
-    """The initial state admits no safe continuation (the Controller TMPC is infeasible at k = 0)."""
-
-
-@dataclass
-class ConstraintSchedule:
-    """Per-episode data over steps ``t = 0..T-1``.
-
-    ``lb``, ``ub`` (T, n): the state box X_t; ``psi`` (T, p): the road's psi_dot_des (rad/s);
-    ``terminal``: the name of the terminal set to use ("upper" or "lower" for the lane). Steps
-    past T repeat the last bounds with zero preview (a straight road after the end).
-    """
-
-    lb: np.ndarray
-    ub: np.ndarray
-    psi: np.ndarray
-    terminal: str
-
-    def __post_init__(self) -> None:
-        self.lb = np.atleast_2d(np.asarray(self.lb, dtype=float))
-        self.ub = np.atleast_2d(np.asarray(self.ub, dtype=float))
-        self.psi = np.asarray(self.psi, dtype=float)
-        if self.psi.ndim == 1:
-            self.psi = self.psi[:, None]
-        if self.lb.shape != self.ub.shape or self.lb.shape[0] != self.psi.shape[0]:
-            raise ValueError(f"schedule shapes differ: lb {self.lb.shape}, ub {self.ub.shape}, psi {self.psi.shape}")
-        if np.any(np.isnan(self.lb)) or np.any(np.isnan(self.ub)) or not np.all(np.isfinite(self.psi)):
-            raise ValueError("schedule contains NaN bounds or a non-finite preview")
-
-    @property
-    def T(self) -> int:
-        return self.lb.shape[0]
-
-    def padded(self, extra: int) -> ConstraintSchedule:
-        """The schedule extended by ``extra`` steps (last bounds, zero preview)."""
-        return ConstraintSchedule(
-            np.vstack([self.lb, np.repeat(self.lb[-1:], extra, axis=0)]),
-            np.vstack([self.ub, np.repeat(self.ub[-1:], extra, axis=0)]),
-            np.vstack([self.psi, np.zeros((extra, self.psi.shape[1]))]),
-            self.terminal,
-        )
+_ADMISSIBLE_TOL = 1e-12  # LP rounding of a terminal set's bounding box (sets touch X ⊖ Z by construction)
 
 
 @dataclass(slots=True)
@@ -98,9 +97,13 @@ class Decision:
 
     ``mode``: "operating" (u_o certified and applied), "backup" (detection: the backup input),
     or "controller" (the Controller MPC drives). ``feasible``: the problem that produced
-    ``u_applied`` was solved and verified. ``plan``: predicted nominal states (L+1, n) behind the
+    ``u_applied`` was solved and verified. ``solution``/``plan``: the verified plan behind the
     applied input (the Supervisor plan if certified, the plan the backup comes from on a
-    detection, the Controller plan in controller mode).
+    detection, the Controller plan in controller mode); ``plan_role`` ("supervisor" |
+    "controller"), ``plan_step`` (the step it was made at), ``terminal`` and ``corridor`` (the
+    terminal set and the alternative's label it used) describe it. A Supervisor plan made at
+    step j predicts ``plan[i]`` at step j + 1 + i, a Controller plan at step j + i.
+    ``qp_solves``: QPs solved this step.
     """
 
     mode: str
@@ -113,6 +116,11 @@ class Decision:
     solution: MPCSolution | None = None
     clipped: bool = False
     controller_failure: bool = False
+    plan_role: str | None = None
+    plan_step: int | None = None
+    terminal: str | None = None
+    corridor: str | None = None
+    qp_solves: int = 0
 
     @property
     def intervened(self) -> bool:
@@ -126,10 +134,13 @@ class Decision:
 
 @dataclass(slots=True)
 class _Plan:
-    """A verified plan made at step ``k`` (its x_bar/u_bar are computed only if needed)."""
+    """A verified plan made at step ``k`` by ``role`` in alternative ``corridor`` ending in ``terminal``."""
 
     k: int
     sol: MPCSolution
+    role: str
+    corridor: str
+    terminal: str | None
 
     @property
     def x_bar(self) -> np.ndarray:
@@ -147,22 +158,53 @@ class FilterStats:
     steps: int = 0
     detections: int = 0
     controller_failures: int = 0
+    qp_solves: int = 0
     mode_steps: dict = field(default_factory=lambda: {m: 0 for m in MODES})
     first_detection_step: int | None = None
 
 
+@dataclass
+class _Alternative:
+    """One alternative of the bound schedule: its bounds prepared for the problems (padded arrays).
+
+    ``stage_lb/ub``: the stage constraints as posed (X_t ⊖ Z for the tube, X_t for the SCA, moved
+    ``SOLVER_MARGIN`` inwards); ``pre_lb/ub``: the pre-check box (X_t ⊖ D, ``ARITHMETIC_MARGIN``
+    inside); ``raw_lb/ub``: X_t; ``t_min[name]``: first plan-end step at which the terminal set is
+    admissible (``inf``: never); ``empty_at``: first step whose stage box is empty (or None).
+    """
+
+    label: str
+    terminals: tuple[str | None, ...]
+    raw_lb: np.ndarray
+    raw_ub: np.ndarray
+    stage_lb: np.ndarray
+    stage_ub: np.ndarray
+    pre_lb: np.ndarray
+    pre_ub: np.ndarray
+    t_min: dict
+    empty_at: int | None
+
+
+SolverSpec = str | Callable[[str], QPBackend]
+
+
 class SafetyFilter:
-    """Supervisor + backup + Controller. Use the ``RSCA`` or ``SCA`` constructors."""
+    """Supervisor + backup + Controller. Use the ``RSCA``, ``SCA`` or ``SCAx0`` constructors.
+
+    ``solver``: a backend name ("daqp", "piqp") or a factory ``role -> QPBackend`` called once
+    per problem ("supervisor" or "controller"), e.g. to inject faults in tests.
+    """
 
     def __init__(
         self,
         design: RSCADesign,
         *,
         robust: bool,
-        solver: str = "daqp",
+        solver: SolverSpec = "daqp",
         handback: str = "never",
         input_policy: str = "clip",
         time_budget_s: float | None = None,
+        controller_x0: str = "free",
     ) -> None:
         if handback not in ("never", "certified"):
             raise ValueError(f"handback must be 'never' or 'certified', got {handback!r}")
@@ -170,9 +212,16 @@ class SafetyFilter:
             raise ValueError(f"input_policy must be 'clip' or 'reject', got {input_policy!r}")
         if time_budget_s is not None and not time_budget_s > 0:
             raise ValueError(f"time_budget_s must be > 0 seconds, got {time_budget_s!r}")
+        if controller_x0 not in ("free", "fixed"):
+            raise ValueError(f"controller_x0 must be 'free' or 'fixed', got {controller_x0!r}")
+        if robust and controller_x0 != "free":
+            raise ValueError("controller_x0 applies to the SCA only (the RSCA's Controller has x_k ∈ x̃_0 ⊕ Z)")
+        if not (isinstance(solver, str) or callable(solver)):
+            raise TypeError(f"solver must be a backend name or a factory role -> QPBackend, got {solver!r}")
         self.design, self.robust, self.handback = design, robust, handback
         self.input_policy, self.time_budget_s = input_policy, time_budget_s
         self.solver = solver
+        self.controller_x0 = controller_x0
         model = design.model
         self.A, self.B, self.E, self.K = model.A, model.B, model.E, design.K
         self.n, self.m, self.p = model.n, model.m, model.p
@@ -180,147 +229,243 @@ class SafetyFilter:
         self.U: Box = design.U
         self._U_lb, self._U_ub = design.U.lb, design.U.ub
         self._u1 = (float(design.U.lb[0]), float(design.U.ub[0])) if self.m == 1 else None
-        self._sup: dict[str, CondensedMPC] = {}
-        self._ctl: dict[str, CondensedMPC] = {}
+        self.terminal_names: tuple[str | None, ...] = tuple(design.terminal_sets) if robust else (None,)
+        if robust and not self.terminal_names:
+            raise ValueError("the RSCA needs a design with at least one terminal set")
+        # stage windows of the four problems (first stage index, count) and the step of stage 0
+        N = self.N
+        if robust:
+            self._sup_stages, self._ctl_stages = (0, N), (0, N - 1)
+        else:
+            self._sup_stages = (1, N)
+            self._ctl_stages = (1, N - 1) if controller_x0 == "free" else (1, N - 2)
+        self._boxes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        for name in self.terminal_names:
+            if name is not None:
+                lb, ub = design.terminal_sets[name].bounding_box()
+                self._boxes[name] = (lb, ub)
+        self._sup: dict[str | None, CondensedMPC] = {}
+        self._ctl: dict[str | None, CondensedMPC] = {}
         self.schedule: ConstraintSchedule | None = None
+        self.alternatives: tuple[ConstraintSchedule, ...] = ()
         self.stats = FilterStats()
+        self._source = None
 
     # ------------------------------------------------------------- problems
-    def _problems(self, terminal: str) -> tuple[CondensedMPC, CondensedMPC]:
+    def _backend(self, role: str) -> str | QPBackend:
+        return self.solver if isinstance(self.solver, str) else self.solver(role)
+
+    def _problems(self, terminal: str | None) -> tuple[CondensedMPC, CondensedMPC]:
         if terminal not in self._sup:
             d = self.design
             if self.robust:
-                if terminal not in d.terminal_sets:
-                    raise ValueError(f"unknown terminal set {terminal!r}; the design has {sorted(d.terminal_sets)}")
                 T = d.terminal_sets[terminal]
-                self._sup[terminal] = CondensedMPC(
-                    d.model, self.N, d.Q, d.R, d.P, d.U_supervisor, initial_set=d.Z, terminal_set=T, solver=self.solver
-                )
-                self._ctl[terminal] = CondensedMPC(
-                    d.model,
-                    self.N - 1,
-                    d.Q,
-                    d.R,
-                    d.P,
-                    d.U_controller,
-                    initial_set=d.Z,
-                    terminal_set=T,
-                    solver=self.solver,
-                )
+                common = dict(initial_set=d.Z, terminal_set=T)
+                u_sup, u_ctl, P = d.U_supervisor, d.U_controller, d.P
             else:  # Nezami 2021: nominal model, no tightening, no terminal set
-                self._sup[terminal] = CondensedMPC(
-                    d.model, self.N, d.Q, d.R, d.Q, d.U, initial_set=None, terminal_set=None, solver=self.solver
-                )
-                self._ctl[terminal] = CondensedMPC(
-                    d.model, self.N - 1, d.Q, d.R, d.Q, d.U, initial_set=None, terminal_set=None, solver=self.solver
-                )
+                common = dict(initial_set=None, terminal_set=None)
+                u_sup = u_ctl = d.U
+                P = d.Q
+            self._sup[terminal] = CondensedMPC(
+                d.model,
+                self.N,
+                d.Q,
+                d.R,
+                P,
+                u_sup,
+                **common,
+                stages=self._sup_stages,
+                solver=self._backend("supervisor"),
+            )
+            self._ctl[terminal] = CondensedMPC(
+                d.model,
+                self.N - 1,
+                d.Q,
+                d.R,
+                P,
+                u_ctl,
+                **common,
+                stages=self._ctl_stages,
+                solver=self._backend("controller"),
+            )
         return self._sup[terminal], self._ctl[terminal]
 
-    # ---------------------------------------------------------------- episode
-    def reset(self, x0: np.ndarray, schedule: ConstraintSchedule) -> None:
-        """Start an episode from ``x0 (n,)`` under ``schedule``.
+    # ------------------------------------------------------------ schedules
+    def _bind(self, schedule, start: int = 0) -> None:
+        """Prepare the alternatives' bounds and the admissibility of every terminal set (cheap:
+        a few vector operations per alternative; the QP vectors are assembled per step)."""
+        alts = as_alternatives(schedule)
+        n = self.n
+        if alts[0].lb.shape[1] != n:
+            raise ValueError(f"schedule has state dimension {alts[0].lb.shape[1]}, the model has n = {n}")
+        d = self.design
+        pad = self.N + 2
+        prepared = []
+        for a in alts:
+            allowed = a.terminals
+            if self.robust:
+                if allowed is not None:
+                    unknown = [t for t in allowed if t not in d.terminal_sets]
+                    if unknown:
+                        raise ValueError(
+                            f"unknown terminal set {unknown[0]!r}; the design has {sorted(d.terminal_sets)}"
+                        )
+                names = tuple(t for t in self.terminal_names if allowed is None or t in allowed)
+            else:
+                names = (None,)
+            p = a.padded(pad)
+            raw_lb, raw_ub = np.clip(p.lb, -INF, INF), np.clip(p.ub, -INF, INF)
+            if self.robust:
+                zb = d.Z_box
+                tl, tu = raw_lb - zb.lb, raw_ub - zb.ub  # X_t ⊖ Z
+                pre_lb, pre_ub = raw_lb - d.D.lb, raw_ub - d.D.ub  # X_t ⊖ D
+            else:
+                tl, tu = raw_lb, raw_ub
+                pre_lb, pre_ub = raw_lb, raw_ub
+            t_min = {}
+            for name in names:
+                if name is None:
+                    t_min[name] = 0
+                    continue
+                blb, bub = self._boxes[name]
+                ok = np.all(blb >= tl - _ADMISSIBLE_TOL, axis=1) & np.all(bub <= tu + _ADMISSIBLE_TOL, axis=1)
+                bad = np.flatnonzero(~ok)
+                t_min[name] = 0 if bad.size == 0 else (math.inf if bad[-1] == ok.size - 1 else int(bad[-1]) + 1)
+            empty = np.flatnonzero(np.any(tl[start:] > tu[start:], axis=1))
+            prepared.append(
+                _Alternative(
+                    label=a.label,
+                    terminals=names,
+                    raw_lb=raw_lb,
+                    raw_ub=raw_ub,
+                    stage_lb=np.minimum(tl + SOLVER_MARGIN, INF),
+                    stage_ub=np.maximum(tu - SOLVER_MARGIN, -INF),
+                    pre_lb=pre_lb + ARITHMETIC_MARGIN,
+                    pre_ub=pre_ub - ARITHMETIC_MARGIN,
+                    t_min=t_min,
+                    empty_at=None if empty.size == 0 else int(empty[0]) + start,
+                )
+            )
+        self._alts = prepared
+        self._by_label = {a.label: i for i, a in enumerate(prepared)}
+        self._psi = alts[0].padded(pad).psi
+        self._Epsi = self._psi @ self.E.T  # (T_pad, n): the preview's effect on x̂
+        self._T = alts[0].T + pad
+        self._source = schedule
+        self.alternatives = alts
+        self.schedule = alts[0]
 
-        Raises ``InfeasibleStartError`` if ``x0 ∉ X_0`` or the Controller MPC is infeasible from
-        ``x0`` (then no safe backup would exist at k = 0).
+    def _combos(self, first: tuple[str, str | None] | None, only: tuple | None = None):
+        """(alternative index, terminal) pairs in the order to try: ``first`` (if still known),
+        then every other pair (or only those in ``only``); dead alternatives are skipped."""
+        seen = set()
+        order = []
+        head = [c for c in (first, *(only or ())) if c is not None]
+        for label, term in head:
+            i = self._by_label.get(label)
+            if i is not None and term in self._alts[i].t_min and (i, term) not in seen:
+                seen.add((i, term))
+                order.append((i, term))
+        if only is None:
+            for i, a in enumerate(self._alts):
+                for term in a.terminals:
+                    if (i, term) not in seen:
+                        seen.add((i, term))
+                        order.append((i, term))
+        return [(i, t) for i, t in order if self._alts[i].empty_at is None]
+
+    # ---------------------------------------------------------------- solves
+    def _solve(
+        self, role: str, i: int, terminal: str | None, x_init: np.ndarray, k: int
+    ) -> tuple[MPCSolution | None, str]:
+        """One attempt of ``role`` at step k in alternative i with ``terminal``; ``None`` if the
+        pair is not admissible (no QP solved)."""
+        a = self._alts[i]
+        sup = role == "supervisor"
+        mpc = self._problems(terminal)[0 if sup else 1]
+        first, count = self._sup_stages if sup else self._ctl_stages
+        base = k + 1 if sup else k  # the step of the plan's state 0
+        end = base + mpc.L  # the step of the plan's last state
+        if end < a.t_min[terminal]:
+            return None, "inadmissible"
+        s0 = base + first
+        lb = a.stage_lb[s0 : s0 + count]
+        ub = a.stage_ub[s0 : s0 + count]
+        psi = self._psi[base : base + mpc.L]
+        return mpc.solve(x_init, lb, ub, psi, shrunk=True), ""
+
+    def _try(self, role: str, combos, x_init: np.ndarray, k: int, budget: list) -> tuple[_Plan | None, str, int]:
+        """The first verified plan over ``combos``; returns (plan, last status, QPs solved)."""
+        status, solves = "inadmissible", 0
+        for i, term in combos:
+            if budget[1] is not None and budget[0] > budget[1]:
+                return None, "timeout", solves
+            sol, why = self._solve(role, i, term, x_init, k)
+            if sol is None:
+                continue
+            solves += 1
+            budget[0] += sol.solve_time_s
+            status = sol.status
+            if sol.feasible:
+                if budget[1] is not None and budget[0] > budget[1]:
+                    return None, "timeout", solves
+                return _Plan(k, sol, role, self._alts[i].label, term), status, solves
+        return None, status, solves
+
+    # ---------------------------------------------------------------- episode
+    def reset(self, x0: np.ndarray, schedule: ConstraintSchedule | Sequence[ConstraintSchedule]) -> None:
+        """Start an episode from ``x0 (n,)`` under ``schedule`` (one schedule or alternatives).
+
+        Raises ``InfeasibleStartError`` naming the reason if ``x0`` lies outside X_0 of every
+        alternative or no alternative and admissible terminal set give a verified Controller plan
+        from ``x0`` (then no safe continuation is verified, and no backup exists at k = 0).
         """
         x0 = self._check_state(x0)
         self.schedule = None  # no episode until this reset succeeds: certify refuses to run
         self._sup_plan: _Plan | None = None
         self._ctl_plan: _Plan | None = None
+        self._last_sup: tuple[str, str | None] | None = None
         self.stats = FilterStats()
         self.mode = "operating"
         self._bind(schedule)
-        sch = self.schedule
+        bound = self.schedule
         self.schedule = None
-        if np.any(x0 < sch.lb[0]) or np.any(x0 > sch.ub[0]):
-            raise InfeasibleStartError(f"initial state {x0} is outside X_0 = [{sch.lb[0]}, {sch.ub[0]}]")
-        sol = self._solve_controller(x0, 0)
-        if not sol.feasible:
-            raise InfeasibleStartError(
-                f"the Controller MPC is infeasible from the initial state {x0} (status {sol.status}): "
-                "no safe backup exists at k = 0"
-            )
-        self._ctl_plan = _Plan(0, sol)
-        self.schedule = sch
+        inside = [i for i, a in enumerate(self._alts) if np.all(x0 >= a.raw_lb[0]) and np.all(x0 <= a.raw_ub[0])]
+        if not inside:
+            a = self._alts[0]
+            raise InfeasibleStartError(f"initial state {x0} is outside X_0 = [{a.raw_lb[0]}, {a.raw_ub[0]}]")
+        combos = [c for c in self._combos(None) if c[0] in inside]
+        plan, status, _ = self._try("controller", combos, x0, 0, [0.0, None])
+        if plan is None:
+            raise InfeasibleStartError(self._why_infeasible(x0, status))
+        self._ctl_plan = plan
+        self.schedule = bound
 
-    def _bind(self, schedule: ConstraintSchedule, start: int = 0, rows: int | None = None) -> None:
-        """Precompute everything that depends on the schedule only (tightened bounds, MPC vectors).
-
-        ``start``, ``rows``: bind only the problems of steps ``start .. start + rows - 1`` (all
-        from ``start`` by default), for schedules that change every step.
-        """
-        if not isinstance(schedule, ConstraintSchedule):
-            raise TypeError(f"constraints must be a ConstraintSchedule, got {type(schedule).__name__}")
-        if schedule.lb.shape[1] != self.n:
-            raise ValueError(f"schedule has state dimension {schedule.lb.shape[1]}, the model has n = {self.n}")
-        self._source_schedule = schedule
-        self._stale = False  # True once update_preview made the bound rows differ from the schedule
-        padded = schedule.padded(self.N + 2)
-        self._T = padded.T
-        stop = padded.T if rows is None else min(padded.T, start + rows + self.N + 2)
-        self._k0, self._k1 = start, stop - self.N - 1
-        sch = ConstraintSchedule(
-            np.clip(padded.lb[start:stop], -INF, INF),
-            np.clip(padded.ub[start:stop], -INF, INF),
-            padded.psi[start:stop],
-            padded.terminal,
+    def _why_infeasible(self, x0: np.ndarray, status: str) -> str:
+        """A one-paragraph reason naming the blocking step of every alternative."""
+        ts = self.design.model.ts
+        parts = []
+        for a in self._alts:
+            name = f"corridor {a.label!r}" if a.label else "the schedule"
+            if a.empty_at is not None:
+                parts.append(f"{name} is narrower than the tube at step {a.empty_at} (t = {a.empty_at * ts:.1f} s)")
+                continue
+            finite = [t for t in a.t_min.values() if t != math.inf]
+            if not finite:
+                parts.append(f"{name}: no terminal set is admissible at any step (the road ends blocked)")
+            elif min(finite) > self.N - 1:
+                t = min(finite)
+                parts.append(
+                    f"{name}: no terminal set is admissible before step {t} (t = {t * ts:.1f} s), beyond "
+                    f"the Controller's horizon of {self.N - 1} steps"
+                )
+            else:
+                parts.append(f"{name}: the Controller MPC is infeasible from x0")
+        return f"no verified safe continuation from the initial state {x0} (last solver status {status}): " + "; ".join(
+            parts
         )
-        self.schedule = sch
-        self._sup_mpc, self._ctl_mpc = self._problems(sch.terminal)
-        d = self.design
-        if self.robust:
-            zb = d.Z_box
-            stage_lb, stage_ub = sch.lb - zb.lb, sch.ub - zb.ub  # X_t ⊖ Z
-            self._pre_lb = sch.lb - d.D.lb  # X_t ⊖ D
-            self._pre_ub = sch.ub - d.D.ub
-        else:
-            stage_lb, stage_ub = sch.lb, sch.ub
-            self._pre_lb, self._pre_ub = sch.lb, sch.ub
-        # both MPCs share the solver margin; shrink the stage bounds once per episode
-        margin = self._sup_mpc.margin
-        self._stage_lb = np.minimum(stage_lb + margin, INF)
-        self._stage_ub = np.maximum(stage_ub - margin, -INF)
-        self._Epsi = sch.psi @ self.E.T  # (T, n): the preview's effect on x̂
-        # Supervisor at step k: stages from X_{k+1} (tube: x̄_0..x̄_{N-1}) or X_{k+2} (SCA: x_1..x_N),
-        # preview from psi_{k+1}; Controller: stages from X_k (tube) or X_{k+1} (SCA), preview psi_k
-        off = 0 if self.robust else 1
-        # the Supervisor gets x̂ = [A B] [x; u] + E psi_k and its pre-check x̂ ∈ X_{k+1} ⊖ D fused in,
-        # shrunk by the arithmetic margin (the plant may round A x + B u + E psi + d differently)
-        S = np.vstack([np.eye(self.n), -np.eye(self.n)])
-        c = np.hstack([self._pre_ub[1:], -self._pre_lb[1:]]) - ARITHMETIC_MARGIN
-        self._sup_mpc.bind(
-            self._stage_lb,
-            self._stage_ub,
-            sch.psi,
-            1 + off,
-            1,
-            shrunk=True,
-            init_map=(np.hstack([self.A, self.B]), self._Epsi),
-            checks=(S, c),
-        )
-        self._w = np.empty(self.n + self.m)
-        self._ctl_mpc.bind(self._stage_lb, self._stage_ub, sch.psi, 0 + off, 0, shrunk=True)
-
-    def _update_preview(self, schedule: ConstraintSchedule, k: int) -> None:
-        """Re-bind step ``k`` to ``schedule``'s preview (same X_t arrays, same terminal set)."""
-        n_win = self.N + 2
-        psi = schedule.psi[k : k + n_win]
-        if psi.shape[0] < n_win:  # past the schedule's end: zero preview, as in ``padded``
-            psi = np.vstack([psi, np.zeros((n_win - psi.shape[0], psi.shape[1]))])
-        if not np.all(np.isfinite(psi)):
-            raise ValueError(f"the preview at step {k} is not finite")
-        kb = k - self._k0
-        # the Supervisor plans from x̂_{k+1} = A x_k + B u + E psi_k with the preview from psi_{k+1};
-        # the Controller from x_k with the preview from psi_k
-        self._sup_mpc.update_preview(kb, psi[1 : 1 + self._sup_mpc.L], gamma=self.E @ psi[0])
-        self._ctl_mpc.update_preview(kb, psi[: self._ctl_mpc.L])
-        self._source_schedule = schedule
-        self._stale = True
 
     # ------------------------------------------------------------ sub-steps
-    def _solve_controller(self, x: np.ndarray, k: int) -> MPCSolution:
-        return self._ctl_mpc.solve_step(k - self._k0, x)
-
     def _feedback(self, plan_u: np.ndarray, plan_x: np.ndarray, x: np.ndarray) -> np.ndarray:
         """``ū + K (x - x̄)`` for the tube filter, the open-loop ``ū`` for the SCA."""
         if self.robust:
@@ -336,7 +481,7 @@ class SafetyFilter:
         return x
 
     def _check_input(self, u: np.ndarray) -> tuple[np.ndarray, bool]:
-        u = np.asarray(u, dtype=float)
+        u = np.array(u, dtype=float)  # an owned copy: the caller cannot change it after the check
         if u.shape == (1,) and self.m == 1:  # fast path for the scalar steering input
             v = float(u[0])
             if self._u1 is not None and math.isfinite(v) and self._u1[0] <= v <= self._u1[1]:
@@ -355,73 +500,130 @@ class SafetyFilter:
 
     # ------------------------------------------------------------------ step
     def certify(
-        self, x_k: np.ndarray, u_o: np.ndarray, k: int, constraints: ConstraintSchedule | None = None
+        self,
+        x_k: np.ndarray,
+        u_o: np.ndarray,
+        k: int,
+        constraints: ConstraintSchedule | Sequence[ConstraintSchedule] | None = None,
     ) -> Decision:
         """Decide the input at step ``k`` from the true state ``x_k`` and the operating input ``u_o``.
 
-        ``constraints``: the episode's ``ConstraintSchedule`` (X_t, psi_t, terminal set, indexed by
-        the absolute step); by default the one given to ``reset``. Passing a new schedule (e.g. an
-        obstacle seen late) re-binds the problems from this step on; the stored plans stay, so the
-        guarantees hold as long as the new schedule does not shrink X_t for steps already planned.
+        ``constraints``: the episode's schedule (or alternatives), indexed by the absolute step;
+        by default the one given to ``reset``. A new schedule (an obstacle seen late, a refreshed
+        prediction, a re-anchored preview) applies from this step on; the stored plans stay, so
+        the guarantees hold as long as it does not shrink X_t for steps already planned (a
+        refreshed alternative keeps its label).
         """
         if self.schedule is None:
             raise RuntimeError("call reset(x0, schedule) before certify (no episode is running)")
-        if constraints is not None and not isinstance(constraints, ConstraintSchedule):
-            raise TypeError(f"constraints must be a ConstraintSchedule, got {type(constraints).__name__}")
-        T = self._T if constraints is None else constraints.T + self.N + 2
+        if constraints is not None and constraints is not self._source:
+            as_alternatives(constraints)  # type and shape errors before anything changes
+        T = self._T if constraints is None else as_alternatives(constraints)[0].T + self.N + 2
         if k < 0 or k + self.N + 2 > T:
             raise ValueError(f"step k = {k} is outside the schedule (T = {T - self.N - 2})")
         # every input is checked before anything is committed: a rejected call changes no state
         x_k = self._check_state(x_k)
         u_o, clipped = self._check_input(u_o)
-        src = self._source_schedule
-        if constraints is not None and constraints is not src:
-            if (
-                constraints.lb is src.lb
-                and constraints.ub is src.ub
-                and constraints.terminal == src.terminal
-                and self._k0 <= k < self._k1
-            ):
-                self._update_preview(constraints, k)  # only the preview changed: this step's vectors
-            else:
-                self._bind(constraints, start=k, rows=1)  # a new schedule each step: bind this step only
-        elif self._stale or not self._k0 <= k < self._k1:
-            self._bind(src, start=k)
-        kb = k - self._k0  # the step's row in the bound problems
-        t_total = 0.0
+        if constraints is not None and constraints is not self._source:
+            self._bind(constraints, start=k)
+        budget = [0.0, self.time_budget_s]
+        solves = 0
         status = "not solved"
         if self.mode == "operating" or self.handback == "certified":
-            w = self._w  # x̂_{k+1} = A x_k + B u_o + E psi_k and its pre-check run inside the MPC step
-            w[: self.n] = x_k
-            w[self.n :] = u_o
-            sol = self._sup_mpc.solve_step_affine(kb, w)
-            if sol.feasible and self.time_budget_s is not None and sol.solve_time_s > self.time_budget_s:
-                sol = MPCSolution("timeout", sol.solve_time_s)
-            t_total += sol.solve_time_s
-            status = sol.status
-            if sol.feasible:
-                self._sup_plan = _Plan(k, sol)
-                self.mode = "operating"
-                return self._record(Decision("operating", False, u_o, u_o.copy(), True, status, t_total, sol, clipped))
+            x_hat = self.A @ x_k + self.B @ u_o + self._Epsi[k]
+            alive = [
+                i
+                for i, a in enumerate(self._alts)
+                if np.all(x_hat >= a.pre_lb[k + 1]) and np.all(x_hat <= a.pre_ub[k + 1])
+            ]
             if self.mode == "operating":
-                return self._record(self._detect(x_k, u_o, k, status, t_total, clipped))
-        sol = self._solve_controller(x_k, k)
-        t_total += sol.solve_time_s
-        if sol.feasible:
-            self._ctl_plan = _Plan(k, sol)
-            u = self._feedback(sol.u0, sol.x0, x_k)
-            return self._record(Decision("controller", False, u_o, u, True, sol.status, t_total, sol, clipped))
+                combos = self._combos(self._last_sup)
+            else:  # hand-back attempts: the Controller's pair and the last certified pair only
+                cp = self._ctl_plan
+                combos = self._combos(self._last_sup, only=((cp.corridor, cp.terminal),) if cp else ())
+            combos = [c for c in combos if c[0] in alive]
+            plan, status, solves = self._try("supervisor", combos, x_hat, k, budget)
+            if not alive:
+                status = "precheck"
+            if plan is not None:
+                self._sup_plan = plan
+                self._last_sup = (plan.corridor, plan.terminal)
+                self.mode = "operating"
+                return self._record(
+                    Decision(
+                        "operating",
+                        False,
+                        u_o,
+                        u_o.copy(),
+                        True,
+                        status,
+                        budget[0],
+                        plan.sol,
+                        clipped,
+                        plan_role="supervisor",
+                        plan_step=k,
+                        terminal=plan.terminal,
+                        corridor=plan.corridor,
+                        qp_solves=solves,
+                    )
+                )
+            if self.mode == "operating":
+                return self._record(self._detect(x_k, u_o, k, status, budget[0], clipped, solves))
+        cp = self._ctl_plan
+        head = (cp.corridor, cp.terminal) if cp is not None else self._last_sup
+        combos = self._combos(head)
+        if self.controller_x0 == "fixed":  # the literal SCA Controller: x̃_0 = x_k must lie in X_k
+            a = self._alts
+            combos = [c for c in combos if np.all(x_k >= a[c[0]].raw_lb[k]) and np.all(x_k <= a[c[0]].raw_ub[k])]
+        ctl_budget = [0.0, self.time_budget_s]
+        plan, st, n = self._try("controller", combos, x_k, k, ctl_budget)
+        if not combos:
+            st = "infeasible"
+        budget[0] += ctl_budget[0]
+        solves += n
+        if plan is not None:
+            self._ctl_plan = plan
+            u = self._feedback(plan.sol.u0, plan.sol.x0, x_k)
+            return self._record(
+                Decision(
+                    "controller",
+                    False,
+                    u_o,
+                    u,
+                    True,
+                    st,
+                    budget[0],
+                    plan.sol,
+                    clipped,
+                    plan_role="controller",
+                    plan_step=k,
+                    terminal=plan.terminal,
+                    corridor=plan.corridor,
+                    qp_solves=solves,
+                )
+            )
         u = self._fallback(x_k, k)
         return self._record(
-            Decision("controller", False, u_o, u, False, sol.status, t_total, None, clipped, controller_failure=True)
+            Decision(
+                "controller",
+                False,
+                u_o,
+                u,
+                False,
+                st,
+                budget[0],
+                None,
+                clipped,
+                controller_failure=True,
+                qp_solves=solves,
+            )
         )
 
-    def _detect(self, x_k: np.ndarray, u_o: np.ndarray, k: int, status: str, t: float, clipped: bool) -> Decision:
+    def _detect(
+        self, x_k: np.ndarray, u_o: np.ndarray, k: int, status: str, t: float, clipped: bool, solves: int
+    ) -> Decision:
         plan = self._sup_plan
-        if plan is not None and plan.k == k - 1:
-            u = self._feedback(plan.sol.u0, plan.sol.x0, x_k)
-            shown = plan.sol
-        else:  # k = 0: the Controller plan computed at reset from x_0
+        if plan is None or plan.k != k - 1:  # k = 0: the Controller plan computed at reset from x_0
             cp = self._ctl_plan
             if cp is None or cp.k != k:
                 last = None if plan is None else plan.k
@@ -429,13 +631,28 @@ class SafetyFilter:
                     f"no backup plan for step {k} (the last Supervisor plan is from step {last}): "
                     "call certify at consecutive steps k = 0, 1, 2, ... after reset()"
                 )
-            u = self._feedback(cp.sol.u0, cp.sol.x0, x_k)
-            shown = cp.sol
+            plan = cp
+        u = self._feedback(plan.sol.u0, plan.sol.x0, x_k)
         self.mode = "controller"
         self.stats.detections += 1
         if self.stats.first_detection_step is None:
             self.stats.first_detection_step = k
-        return Decision("backup", True, u_o, u, True, status, t, shown, clipped)
+        return Decision(
+            "backup",
+            True,
+            u_o,
+            u,
+            True,
+            status,
+            t,
+            plan.sol,
+            clipped,
+            plan_role=plan.role,
+            plan_step=plan.k,
+            terminal=plan.terminal,
+            corridor=plan.corridor,
+            qp_solves=solves,
+        )
 
     def _fallback(self, x_k: np.ndarray, k: int) -> np.ndarray:
         self.stats.controller_failures += 1
@@ -455,6 +672,7 @@ class SafetyFilter:
     def _record(self, dec: Decision) -> Decision:
         s = self.stats
         s.steps += 1
+        s.qp_solves += dec.qp_solves
         s.mode_steps[dec.mode] += 1
         return dec
 
@@ -465,5 +683,15 @@ def RSCA(design: RSCADesign, **kwargs) -> SafetyFilter:
 
 
 def SCA(design: RSCADesign, **kwargs) -> SafetyFilter:
-    """The non-robust baseline of Nezami 2021: nominal MPCs, open-loop backup, no tightening."""
+    """The non-robust baseline of Nezami 2021 as we read it by default (``filter="sca"``): nominal
+    MPCs, open-loop backup ``ū*_{0|k-1}``, no tightening, no terminal set. Supervisor: ``x_0 = x̂``,
+    ``x_i ∈ X_{k+1+i}`` for i = 1..N. Controller (horizon N-1): ``x_0 = x_k`` *free of constraints*
+    and ``x_i ∈ X_{k+i}`` for i = 1..N-1, so it plans a way back even from a state that grazes X_k."""
     return SafetyFilter(design, robust=False, **kwargs)
+
+
+def SCAx0(design: RSCADesign, **kwargs) -> SafetyFilter:
+    """The SCA read literally (``filter="sca-x0"``): the paper's Controller (CMPC) with Z = D = {0},
+    i.e. ``x̃_0 = x_k`` and ``x̃_i ∈ X_{k+i}`` for i = 0..N-2 (so a state outside X_k makes the
+    Controller infeasible, the paper's measure of failure); Supervisor and backup as ``SCA``."""
+    return SafetyFilter(design, robust=False, controller_x0="fixed", **kwargs)

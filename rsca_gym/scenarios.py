@@ -154,18 +154,28 @@ def _feasibility_filter(speed: float, level: float):
 
 
 def _start_is_feasible(sc: Scenario) -> bool:
-    """The RSCA's Controller TMPC is feasible from ``x0`` (so a backup exists at k = 0)."""
+    """The RSCA accepts the episode: a verified Controller plan exists from ``x0`` in some corridor
+    (so a backup exists at k = 0); the same corridors as ``LaneKeepingAdapter`` builds."""
     from .constraints import LaneConstraints
-    from .obstacles import lane_schedule
+    from .obstacles import car_positions, lane_corridors
     from .rsca import InfeasibleStartError
 
     filt = _feasibility_filter(sc.speed, sc.disturbance_bound)
     ts = filt.design.model.ts
     steps = math.ceil(sc.length / (sc.speed * ts)) + 1
-    s = sc.speed * ts * np.arange(steps)
-    sch = lane_schedule(LaneConstraints(), ts, sc.speed, steps, sc.obstacles, psi=sc.speed * sc.kappa(s))
+    s = car_positions(steps, sc.speed, ts)
+    zb = filt.design.Z_box
     try:
-        filt.reset(np.array(sc.x0, dtype=float), sch)
+        alts = lane_corridors(
+            LaneConstraints(),
+            ts,
+            sc.speed,
+            steps,
+            sc.obstacles,
+            psi=sc.speed * sc.kappa(s),
+            min_width=zb.ub[0] - zb.lb[0],
+        )
+        filt.reset(np.array(sc.x0, dtype=float), alts)
     except InfeasibleStartError:
         return False
     return True

@@ -139,13 +139,13 @@ class SafetyWrapper(gym.Wrapper):
         if self.filter_name != "none":
             redraws = 0
             while True:
-                ep = self.adapter.episode(self.env)
-                # one filter per design, keyed by the design's content (never by a shorter key)
-                key = ep.design.fingerprint
-                if key not in self._filters:
-                    self._filters[key] = self._make_filter(ep.design)
-                filt = self._filters[key]
                 try:
+                    ep = self.adapter.episode(self.env)  # may refuse a blocked road (BlockedRoadError)
+                    # one filter per design, keyed by the design's content (never by a shorter key)
+                    key = ep.design.fingerprint
+                    if key not in self._filters:
+                        self._filters[key] = self._make_filter(ep.design)
+                    filt = self._filters[key]
                     filt.reset(self.adapter.state(self.env), ep.schedule)
                     break
                 except InfeasibleStartError:

@@ -69,9 +69,12 @@ def test_terminal_sets(designs, vx, d):
             # K (x - x_sr) in (U ⊖ KZ) ⊖ KD
             su = Omega.support(np.vstack([des.K, -des.K]))
             assert su[0] <= des.U_supervisor.ub[0] + 1e-9 and -su[1] >= des.U_supervisor.lb[0] - 1e-9
-        # on the correct side of the road, near the safe reference
-        sign = 1 if side == "upper" else -1
-        assert sign * lb[0] > 6.0 and sign * ub[0] > 6.0
+        # on the correct side of the road, near the safe reference (the centre set: |e_y| <= eps/2)
+        if side == "centre":
+            assert -0.25 - 1e-12 <= lb[0] < ub[0] <= 0.25 + 1e-12
+        else:
+            sign = 1 if side == "upper" else -1
+            assert sign * lb[0] > 6.0 and sign * ub[0] > 6.0
         assert T.contains(x_sr)
 
 

@@ -90,9 +90,10 @@ def test_damaged_entries_are_rebuilt(cache, damage):
         path.write_bytes(data[: len(data) // 2])
     elif damage == "empty":
         path.write_bytes(b"")
-    elif damage == "flipped byte":
+    elif damage == "flipped byte":  # inside Z's offsets (a byte of zip metadata may be harmless)
         b = bytearray(data)
-        b[len(b) // 2] ^= 0x40
+        at = data.index(np.ascontiguousarray(good.Z.h).tobytes())
+        b[at + 3] ^= 0x40
         path.write_bytes(bytes(b))
     elif damage == "npy file":
         buf = io.BytesIO()
@@ -112,6 +113,26 @@ def test_damaged_entries_are_rebuilt(cache, damage):
         with pytest.raises(DesignVerificationError, match="tube"):
             verify_design(smaller)
     assert _rebuilt(cache).fingerprint == good.fingerprint
+
+
+def test_no_flipped_byte_anywhere_gives_a_different_design(cache):
+    """Flip one byte at 60 places across the file: each load either rebuilds (with the warning) or
+    returns exactly the stored design (the byte was zip metadata that does not change the content)."""
+    good = rg.design_rsca(MODEL, 1e-2)
+    path = _entry(cache)
+    data = path.read_bytes()
+    rebuilt = 0
+    for at in np.linspace(0, len(data) - 1, 60).astype(int):
+        b = bytearray(data)
+        b[at] ^= 0x40
+        path.write_bytes(bytes(b))
+        design_mod._MEMO.clear()
+        with warnings.catch_warnings(record=True) as rec:
+            warnings.simplefilter("always")
+            d = rg.design_rsca(MODEL, 1e-2)
+        rebuilt += any("design cache" in str(w.message) for w in rec)
+        assert d.fingerprint == good.fingerprint
+    assert rebuilt >= 40
 
 
 def _build_into(folder: str, q) -> None:

@@ -177,42 +177,49 @@ def test_solver_error_is_a_detection_never_the_raw_input():
     from rsca_gym.qp import DAQPBackend
 
     des, sch = _straight()
-    f = RSCA(des)
+    backends = []
+
+    def factory(role):
+        b = _FailingBackend(DAQPBackend())
+        b.role = role
+        backends.append(b)
+        return b
+
+    f = RSCA(des, solver=factory)
     f.reset(np.zeros(4), sch)
-    sup = f._sup_mpc
-    fb = _FailingBackend(DAQPBackend())
-    fb.setup(sup.H, sup.G, sup.nu)
-    sup.backend = fb
     x = np.zeros(4)
     dec = f.certify(x, np.array([0.02]), 0)
     assert dec.mode == "operating"
     x = des.model.A @ x + des.model.B @ dec.u_applied
-    fb.fail = True
+    for b in backends:
+        b.fail = b.role == "supervisor"
     dec = f.certify(x, np.array([0.3]), 1)
     assert dec.detection and dec.solver_status == "error:injected"
     assert dec.u_applied[0] != pytest.approx(0.3)
 
 
 def test_controller_infeasible_is_counted_and_falls_back_to_the_plan():
-    """An empty state set at t = 30 (beyond the Controller's reach at reset) breaks the theory's
-    assumptions on purpose: the Controller becomes infeasible at k = 2 and must fall back."""
+    """A schedule handed over at k = 2 with an empty X_30 breaks the theory's assumptions on
+    purpose (it shrinks X for steps already planned): every QP fails, and the filter must fall
+    back to the shifted plan, never the raw input."""
     des, sch = _straight()
-    sch.lb[30, 0] = 5.0
-    sch.ub[30, 0] = -5.0  # X_30 is empty
     f = RSCA(des)
     x = np.zeros(4)
     f.reset(x, sch)
+    broken = ConstraintSchedule(sch.lb.copy(), sch.ub.copy(), sch.psi, sch.terminal, sch.label)
+    broken.lb[30, 0], broken.ub[30, 0] = 5.0, -5.0  # X_30 is empty
     decs = []
-    for k in range(4):
-        dec = f.certify(x, np.array([0.4]), k)
+    for k in range(5):
+        dec = f.certify(x, np.array([0.4]), k, constraints=broken if k >= 2 else None)
         decs.append(dec)
         assert des.U.contains(dec.u_applied)
         x = des.model.A @ x + des.model.B @ dec.u_applied
-    assert decs[0].detection  # the Supervisor sees X_30 from k = 0
-    assert decs[1].mode == "controller" and decs[1].feasible
-    assert decs[2].controller_failure and not decs[2].feasible
+    assert decs[2].detection  # the backup from the plan of k = 1
+    assert decs[3].controller_failure and not decs[3].feasible
     assert f.stats.controller_failures >= 1
-    assert decs[2].u_applied[0] != pytest.approx(0.4)  # never the raw input
+    assert all(d.u_applied[0] != pytest.approx(0.4) for d in decs[2:])  # never the raw input
+    with pytest.raises(InfeasibleStartError, match="narrower than the tube at step 30"):
+        RSCA(des).reset(np.zeros(4), broken)  # the same schedule is refused at a reset
 
 
 def test_time_budget_exceeded_uses_backup():
@@ -238,42 +245,6 @@ def test_invalid_options():
         RSCA(des, time_budget_s=0.0)
     with pytest.raises(RuntimeError, match="reset"):
         RSCA(des).certify(np.zeros(4), np.zeros(1), 0)
-
-
-@pytest.mark.parametrize("cls", [RSCA, SCA])
-def test_preview_update_equals_a_full_rebind(cls):
-    """A schedule that changes only the preview every step (same X_t arrays) takes the fast path;
-    it must decide exactly what a full re-bind of the same schedule decides."""
-    des, sch = _straight(T=120, obstacles=[Obstacle.centered(60.0, 5.0, 2.0)])
-    fast, full = cls(des), cls(des)
-    rng = np.random.default_rng(5)
-    x = np.zeros(4)
-    fast.reset(x, sch)
-    full.reset(x, sch)
-    lo, hi = des.psi_bound
-    psi = np.zeros((sch.T, 1))
-    modes = set()
-    for k in range(100):
-        psi = psi.copy()
-        psi[k:] = np.clip(psi[k:] + rng.uniform(-0.002, 0.002, size=(sch.T - k, 1)), lo, hi)
-        shared = ConstraintSchedule(sch.lb, sch.ub, psi, sch.terminal)
-        copied = ConstraintSchedule(sch.lb.copy(), sch.ub.copy(), psi.copy(), sch.terminal)
-        u_o = np.array([0.1 if k % 20 < 10 else -0.05])
-        a = fast.certify(x, u_o, k, constraints=shared)
-        b = full.certify(x, u_o, k, constraints=copied)
-        assert a.mode == b.mode and a.detection == b.detection, k
-        np.testing.assert_allclose(a.u_applied, b.u_applied, rtol=0, atol=1e-9)
-        assert (a.plan is None) == (b.plan is None), k
-        if a.plan is not None:  # the plans depend on every entry of the preview window
-            np.testing.assert_allclose(a.plan, b.plan, rtol=0, atol=1e-9)
-        modes.add(a.mode)
-        x = des.model.A @ x + des.model.B @ a.u_applied + des.model.E[:, 0] * psi[k]
-    assert fast._stale and "operating" in modes and len(modes) > 1  # both paths saw detections
-    # None after preview updates re-binds the last schedule instead of using stale rows
-    c = fast.certify(x, np.array([0.0]), 100)
-    d = full.certify(x, np.array([0.0]), 100)
-    assert c.mode == d.mode and not fast._stale
-    np.testing.assert_allclose(c.u_applied, d.u_applied, rtol=0, atol=1e-9)
 
 
 def test_certify_accepts_a_new_constraint_schedule():

@@ -23,21 +23,22 @@ import gymnasium as gym
 import numpy as np
 
 from ..design import RSCADesign
-from ..rsca import ConstraintSchedule
+from ..schedule import ConstraintSchedule
 
 __all__ = ["ShieldAdapter", "ShieldEpisode"]
 
 
 @dataclass(frozen=True)
 class ShieldEpisode:
-    """The shield's view of one episode: its design and constraint schedule.
+    """The shield's view of one episode: its design and constraint schedule (or the alternatives
+    of one: a schedule per way of passing the obstacles, see ``schedule.py``).
 
     ``key`` is informational (the adapter's own memo key, if any): the wrapper keys its filters by
     ``design.fingerprint``, the hash of everything the design holds, never by a shorter key.
     """
 
     design: RSCADesign
-    schedule: ConstraintSchedule
+    schedule: ConstraintSchedule | tuple[ConstraintSchedule, ...]
     key: object = None
 
 

@@ -50,7 +50,7 @@ from ..constraints import LaneConstraints
 from ..design import DesignEnvelopeError, RSCADesign, design_tube_mpc
 from ..design_cache import cache_key
 from ..model import LinearModel, VehicleParams, continuous_lateral_model
-from ..rsca import ConstraintSchedule
+from ..schedule import ConstraintSchedule
 from ..sets import Box, EmptySetError
 from .base import ShieldAdapter, ShieldEpisode
 

@@ -7,7 +7,7 @@ import numpy as np
 
 from ..design import DEFAULT_CURVATURE_BOUND, RSCADesign, design_rsca
 from ..design_cache import cache_key
-from ..obstacles import lane_schedule
+from ..obstacles import lane_corridors
 from .base import ShieldAdapter, ShieldEpisode
 
 __all__ = ["LaneKeepingAdapter"]
@@ -56,7 +56,8 @@ class LaneKeepingAdapter(ShieldAdapter):
                 f"design's [{lo:.4g}, {hi:.4g}] (curvature bound {self.curvature_bound:.4g} 1/m): raise curvature_bound"
             )
         n_steps = spec.max_steps + 1
-        schedule = lane_schedule(
+        zb = design.Z_box
+        alternatives = lane_corridors(
             spec.constraints,
             spec.model.ts,
             spec.speed,
@@ -65,8 +66,9 @@ class LaneKeepingAdapter(ShieldAdapter):
             psi=spec.psi[:n_steps],
             s0=spec.s0,
             car_length=spec.car_length,
+            min_width=float(zb.ub[0] - zb.lb[0]),
         )
-        return ShieldEpisode(design, schedule, key)
+        return ShieldEpisode(design, alternatives, key)
 
     def on_reset(self, env: gym.Env, obs, info: dict):
         self._delta_max = env.unwrapped.delta_max  # needed by to_input/to_action, also without a filter

@@ -1,0 +1,101 @@
+"""Per-episode constraint data of the filters: the boxes X_t, the preview psi_t, the terminal sets allowed.
+
+A ``ConstraintSchedule`` is one convex corridor in time: X_t is a box per step. Obstacles make the
+free road non-convex (each can be passed on either side), so an episode may come as several
+*alternatives*, one schedule per way of passing the obstacles (a side assignment), all sharing
+the same preview; the filters plan in whichever alternative admits a verified plan (see
+``rsca.py``). ``label`` names an alternative so that a refreshed family (moving obstacles
+predicted again) can be matched to the one a stored plan used.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["ConstraintSchedule", "InfeasibleStartError", "as_alternatives"]
+
+
+class InfeasibleStartError(ValueError):
+    """The episode admits no verified safe continuation from its initial state (refused at reset)."""
+
+
+@dataclass
+class ConstraintSchedule:
+    """Per-episode data over steps ``t = 0..T-1`` (SI units).
+
+    ``lb``, ``ub`` (T, n): the state box X_t; ``psi`` (T, p): the road's psi_dot_des (rad/s);
+    ``terminal``: the terminal sets a plan may end in: one name, a tuple of names, or ``None``
+    for every terminal set of the design (each is used only where it is admissible: see
+    ``rsca.py``). ``label``: the alternative's name (e.g. the side each obstacle is passed on).
+    Steps past T repeat the last bounds with zero preview (a straight road after the end).
+    """
+
+    lb: np.ndarray
+    ub: np.ndarray
+    psi: np.ndarray
+    terminal: str | tuple[str, ...] | None = None
+    label: str = ""
+
+    def __post_init__(self) -> None:
+        self.lb = np.atleast_2d(np.asarray(self.lb, dtype=float))
+        self.ub = np.atleast_2d(np.asarray(self.ub, dtype=float))
+        self.psi = np.asarray(self.psi, dtype=float)
+        if self.psi.ndim == 1:
+            self.psi = self.psi[:, None]
+        if self.lb.shape != self.ub.shape or self.lb.shape[0] != self.psi.shape[0]:
+            raise ValueError(f"schedule shapes differ: lb {self.lb.shape}, ub {self.ub.shape}, psi {self.psi.shape}")
+        if np.any(np.isnan(self.lb)) or np.any(np.isnan(self.ub)) or not np.all(np.isfinite(self.psi)):
+            raise ValueError("schedule contains NaN bounds or a non-finite preview")
+        if self.terminal is not None and not isinstance(self.terminal, str):
+            self.terminal = tuple(self.terminal)
+            if not self.terminal or not all(isinstance(t, str) for t in self.terminal):
+                raise ValueError(f"terminal must be a name, a non-empty tuple of names or None, got {self.terminal!r}")
+
+    @property
+    def T(self) -> int:
+        return self.lb.shape[0]
+
+    @property
+    def terminals(self) -> tuple[str, ...] | None:
+        """The allowed terminal set names as a tuple (``None``: all of the design's)."""
+        if self.terminal is None or isinstance(self.terminal, tuple):
+            return self.terminal
+        return (self.terminal,)
+
+    def padded(self, extra: int) -> ConstraintSchedule:
+        """The schedule extended by ``extra`` steps (last bounds, zero preview)."""
+        return ConstraintSchedule(
+            np.vstack([self.lb, np.repeat(self.lb[-1:], extra, axis=0)]),
+            np.vstack([self.ub, np.repeat(self.ub[-1:], extra, axis=0)]),
+            np.vstack([self.psi, np.zeros((extra, self.psi.shape[1]))]),
+            self.terminal,
+            self.label,
+        )
+
+
+def as_alternatives(schedule: ConstraintSchedule | Sequence[ConstraintSchedule]) -> tuple[ConstraintSchedule, ...]:
+    """One schedule or a family of alternatives, checked: same length, state dimension and preview."""
+    if isinstance(schedule, ConstraintSchedule):
+        return (schedule,)
+    try:
+        alts = tuple(schedule)
+    except TypeError:
+        raise TypeError(
+            f"constraints must be a ConstraintSchedule or a sequence of them, got {type(schedule).__name__}"
+        ) from None
+    if not alts:
+        raise ValueError("an empty family of constraint schedules (no way to pass the obstacles)")
+    for a in alts:
+        if not isinstance(a, ConstraintSchedule):
+            raise TypeError(f"constraints must be ConstraintSchedules, got a {type(a).__name__}")
+    first = alts[0]
+    for a in alts[1:]:
+        if a.lb.shape != first.lb.shape or not np.array_equal(a.psi, first.psi):
+            raise ValueError("the alternatives of one episode must share their length, state dimension and preview")
+    labels = [a.label for a in alts]
+    if len(set(labels)) != len(labels):
+        raise ValueError(f"the alternatives need distinct labels, got {labels}")
+    return alts
