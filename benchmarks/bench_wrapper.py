@@ -13,8 +13,8 @@ import time
 
 import numpy as np
 
-from agents import PurePursuit
 from rsca_gym import SafetyWrapper
+from rsca_gym.agents import PurePursuit
 from rsca_gym.envs import LaneKeepingEnv
 from rsca_gym.scenarios import PaperScenarioSampler
 

@@ -64,6 +64,9 @@ class EpisodeRow:
     speed: float
     obstacle_width: float | None
     obstacle_length: float | None
+    refused: bool = False
+    layout: str | None = None
+    obstacles: int = 1
     solve_times_s: list = field(default_factory=list, repr=False)
 
     def to_json(self) -> dict:
@@ -74,7 +77,7 @@ class EpisodeRow:
 
 def make_controller(name: str, seed: int):
     """An operating controller by name: "pure-pursuit", "random", "adversarial" or "ppo:PATH"."""
-    from agents import AdversarialDriver, PurePursuit, RandomDriver
+    from .agents import AdversarialDriver, PurePursuit, RandomDriver
 
     if name == "pure-pursuit":
         return PurePursuit(lookahead_time=0.5)
@@ -83,7 +86,7 @@ def make_controller(name: str, seed: int):
     if name == "adversarial":
         return AdversarialDriver(+1)
     if name.startswith("ppo:"):
-        from agents.loading import load_policy
+        from .agents.loading import load_policy
 
         return load_policy(name[4:])
     raise ValueError(f"unknown controller {name!r}; choose from {', '.join(CONTROLLER_NAMES)}")
@@ -95,6 +98,7 @@ _POLICY_CACHE: dict[str, object] = {}
 def run_job(job: Job, env_cache: dict | None = None) -> EpisodeRow:
     """Run one episode; ``env_cache`` (per process) keeps wrappers and their filters alive."""
     from .envs import LaneKeepingEnv
+    from .schedule import InfeasibleStartError
     from .wrappers import SafetyWrapper
 
     cache = env_cache if env_cache is not None else {}
@@ -111,7 +115,35 @@ def run_job(job: Job, env_cache: dict | None = None) -> EpisodeRow:
         ctrl = _POLICY_CACHE[job.controller]
     else:
         ctrl = make_controller(job.controller, job.seed)
-    obs, _ = env.reset(seed=job.seed, options={"scenario": job.scenario})
+    sc = job.scenario
+    o = sc.obstacles[0] if sc.obstacles else None
+    common = dict(
+        scenario=job.index,
+        filter=job.filter,
+        controller=job.controller,
+        level=sc.disturbance_bound,
+        speed=sc.speed,
+        obstacle_width=None if o is None else round(o.width, 9),
+        obstacle_length=None if o is None else round(o.length, 9),
+        layout=sc.meta.get("layout"),
+        obstacles=len(sc.obstacles),
+    )
+    try:
+        obs, _ = env.reset(seed=job.seed, options={"scenario": job.scenario})
+    except InfeasibleStartError:  # the shield refuses what it cannot guarantee: a row, not a crash
+        return EpisodeRow(
+            success=False,
+            detections=0,
+            first_detection_step=None,
+            first_detection_distance_m=None,
+            violations=0,
+            max_violation_depth_m=0.0,
+            controller_failures=0,
+            intervened_steps=0,
+            steps=0,
+            refused=True,
+            **common,
+        )
     violations = 0
     depth = 0.0
     times = []
@@ -133,12 +165,7 @@ def run_job(job: Job, env_cache: dict | None = None) -> EpisodeRow:
         ep["steps"],
     )
     first_step, first_dist = ep["first_detection_step"], ep["first_detection_distance_m"]
-    sc = job.scenario
-    o = sc.obstacles[0] if sc.obstacles else None
     return EpisodeRow(
-        scenario=job.index,
-        filter=job.filter,
-        controller=job.controller,
         success=violations == 0 and failures == 0,
         detections=detections,
         first_detection_step=first_step,
@@ -148,11 +175,8 @@ def run_job(job: Job, env_cache: dict | None = None) -> EpisodeRow:
         controller_failures=failures,
         intervened_steps=intervened,
         steps=steps,
-        level=sc.disturbance_bound,
-        speed=sc.speed,
-        obstacle_width=None if o is None else round(o.width, 9),
-        obstacle_length=None if o is None else round(o.length, 9),
         solve_times_s=times,
+        **common,
     )
 
 
@@ -165,6 +189,11 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     centre = (p + z * z / (2 * n)) / denom
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
     return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def _rate(count: int, n: int) -> float | None:
+    """``count / n``, or ``None`` when nothing was counted (no accepted episode)."""
+    return count / n if n else None
 
 
 def _bin(value: float | None, bins: Sequence[tuple[float, float]]) -> str:
@@ -186,7 +215,9 @@ def _group(rows, key: Callable) -> dict:
 def summarize(rows: Sequence[EpisodeRow]) -> dict:
     """The paper's table from the per-episode rows (every number is a recount of ``rows``)."""
     summary: dict = {"by_filter_controller": {}, "earlier_intervention": {}}
-    for (flt, ctl), rs in sorted(_group(rows, lambda r: (r.filter, r.controller)).items()):
+    for (flt, ctl), all_rs in sorted(_group(rows, lambda r: (r.filter, r.controller)).items()):
+        refused = sum(r.refused for r in all_rs)
+        rs = [r for r in all_rs if not r.refused]  # every rate below is over the accepted episodes
         n = len(rs)
         succ = sum(r.success for r in rs)
         lo, hi = wilson_interval(succ, n)
@@ -208,27 +239,31 @@ def summarize(rows: Sequence[EpisodeRow]) -> dict:
         summary["by_filter_controller"][f"{flt}/{ctl}"] = {
             "filter": flt,
             "controller": ctl,
-            "scenarios": n,
+            "scenarios": len(all_rs),
+            "accepted": len(rs),
+            "refused": refused,
+            "refusal_rate": refused / len(all_rs),
+            "refusal_ci95": list(wilson_interval(refused, len(all_rs))),
             "successes": succ,
-            "success_rate": succ / n,
+            "success_rate": _rate(succ, n),
             "success_ci95": [lo, hi],
-            "failures": n - succ,
+            "failures": len(rs) - succ,
             "failures_by_level": by_level,
             "failures_by_obstacle_width": by_width,
             "failures_by_obstacle_length": by_length,
             "intervened_share": sum(r.intervened_steps for r in rs) / max(steps, 1),
-            "detections_per_scenario": sum(r.detections for r in rs) / n,
+            "detections_per_scenario": _rate(sum(r.detections for r in rs), n),
             "scenarios_with_detection": sum(r.detections > 0 for r in rs),
             "first_detection_distance_m_median": float(np.median(dists)) if dists else None,
             "violations": sum(r.violations for r in rs),
             "violation_depth_m_median": float(np.median(depths)) if depths else 0.0,
             "violation_depth_m_max": float(np.max(depths)) if depths else 0.0,
-            "controller_feasible_rate": paper_succ / n,  # the paper's measure of success
+            "controller_feasible_rate": _rate(paper_succ, n),  # the paper's measure of success
             "controller_feasible_ci95": list(wilson_interval(paper_succ, n)),
             "controller_failures": sum(r.controller_failures for r in rs),
         }
     # RSCA vs SCA: how often and by how many steps the robust Supervisor intervened earlier
-    index = {(r.scenario, r.filter, r.controller): r for r in rows}
+    index = {(r.scenario, r.filter, r.controller): r for r in rows if not r.refused}
     for ctl in sorted({r.controller for r in rows}):
         pairs = [
             (index[(s, "rsca", ctl)], index[(s, "sca", ctl)])

@@ -25,8 +25,7 @@ def showcase_figure(path: Path, disturbance: float = 1e-2, seed: int = 0) -> dic
     plan behind the backup input, and the tube (Z's e_y extent) around it. Returns the numbers
     shown (detection position and distance to the obstacle).
     """
-    from agents import PurePursuit
-
+    from .agents import PurePursuit
     from .envs import LaneKeepingEnv
     from .scenarios import showcase_scenario
     from .wrappers import SafetyWrapper
@@ -65,6 +64,21 @@ def showcase_figure(path: Path, disturbance: float = 1e-2, seed: int = 0) -> dic
     for o in sc.obstacles:
         ax.add_patch(plt.Rectangle((o.s, o.y_min), o.length, o.width, color="tab:red", alpha=0.8, label="obstacle"))
     ax.plot(path_s, path_y, color="tab:blue", lw=1.8, label="car (CoG)")
+    # the car's footprint (the box the constraints are written for) every 1.5 s along its path
+    L, w = env.unwrapped.car_length, c.vehicle_width
+    for j in range(0, len(path_s), 15):
+        ax.add_patch(
+            plt.Rectangle(
+                (path_s[j] - L / 2, path_y[j] - w / 2),
+                L,
+                w,
+                fill=False,
+                ec="tab:blue",
+                lw=0.8,
+                alpha=0.7,
+                label="car footprint" if j == 0 else None,
+            )
+        )
     if det is not None and det["plan"] is not None:
         plan = det["plan"]
         vx, ts = sc.speed, design.model.ts
@@ -93,37 +107,73 @@ def showcase_figure(path: Path, disturbance: float = 1e-2, seed: int = 0) -> dic
 
 
 def success_bars(summary: dict, path: Path) -> None:
-    """Success rate per filter and disturbance level (bars), from ``evaluation.summarize``."""
+    """Success rate per filter and disturbance level (bars with 95 % Wilson intervals and n)."""
+    from .evaluation import wilson_interval
+
     plt = _plt()
     entries = summary["by_filter_controller"]
     levels = sorted({lvl for e in entries.values() for lvl in e["failures_by_level"]}, key=float, reverse=True)
-    fig, ax = plt.subplots(figsize=(7, 3.5))
+    fig, ax = plt.subplots(figsize=(7, 3.8))
     width = 0.8 / max(len(entries), 1)
     for j, (name, e) in enumerate(entries.items()):
-        rates = [
-            1 - e["failures_by_level"][lv]["failures"] / e["failures_by_level"][lv]["n"]
-            if lv in e["failures_by_level"]
-            else np.nan
-            for lv in levels
-        ]
-        ax.bar(np.arange(len(levels)) + j * width, 100 * np.array(rates), width, label=name)
+        x = np.arange(len(levels)) + j * width
+        rates, lo, hi, ns = [], [], [], []
+        for lv in levels:
+            g = e["failures_by_level"].get(lv)
+            if g is None or g["n"] == 0:
+                rates.append(np.nan)
+                lo.append(np.nan)
+                hi.append(np.nan)
+                ns.append(0)
+                continue
+            ok = g["n"] - g["failures"]
+            a, b = wilson_interval(ok, g["n"])
+            rates.append(ok / g["n"])
+            lo.append(a)
+            hi.append(b)
+            ns.append(g["n"])
+        rates, lo, hi = (100 * np.array(v) for v in (rates, lo, hi))
+        ax.bar(x, rates, width, label=name, yerr=[rates - lo, hi - rates], capsize=3, error_kw={"lw": 0.8})
+        for xi, n, top in zip(x, ns, hi, strict=True):
+            if n:
+                ax.text(xi, top + 1.5, f"n={n}", ha="center", va="bottom", fontsize=6, color="0.25")
     ax.set_xticks(np.arange(len(levels)) + width * (len(entries) - 1) / 2, [f"d = {lv}" for lv in levels])
-    ax.set(ylabel="success (%)", ylim=(0, 105), title="success rate per filter and disturbance level")
-    ax.legend(fontsize=8)
+    ax.set(
+        ylabel="success (%)",
+        ylim=(0, 112),
+        title="success rate per filter and disturbance level (95 % Wilson intervals)",
+    )
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=max(len(entries), 1), frameon=False)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
 def detection_histogram(rows, path: Path) -> None:
-    """Histogram of the distance to the obstacle at the first detection, per filter."""
+    """Histogram of the distance to the obstacle at the first detection, per filter (outlines, so
+    overlapping bins stay readable; integer counts)."""
+    from matplotlib.ticker import MaxNLocator
+
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 3.5))
-    for flt in sorted({r.filter for r in rows}):
-        d = [r.first_detection_distance_m for r in rows if r.filter == flt and r.first_detection_distance_m is not None]
+    dists = {
+        flt: [
+            r.first_detection_distance_m for r in rows if r.filter == flt and r.first_detection_distance_m is not None
+        ]
+        for flt in sorted({r.filter for r in rows})
+    }
+    every = [v for d in dists.values() for v in d]
+    bins = np.histogram_bin_edges(every, bins=20) if every else 20
+    for flt, d in dists.items():
         if d:
-            ax.hist(d, bins=20, alpha=0.6, label=flt)
-    ax.set(xlabel="distance from the car's front to the obstacle at the first detection (m)", ylabel="scenarios")
+            ax.hist(d, bins=bins, histtype="step", lw=1.8, label=f"{flt} (n = {len(d)})")
+            ax.hist(d, bins=bins, alpha=0.2)
+    ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set(
+        xlabel="distance from the car's front to the obstacle at the first detection (m)",
+        ylabel="scenarios",
+        title="first detections (outlined per filter; where they overlap the fills add up)",
+    )
     ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=110)

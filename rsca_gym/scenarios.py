@@ -8,13 +8,23 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from .obstacles import Obstacle
 
-__all__ = ["PAPER_LEVELS", "Scenario", "paper_scenarios", "sample_paper_scenario", "showcase_scenario"]
+__all__ = [
+    "LAYOUTS",
+    "PAPER_LEVELS",
+    "Scenario",
+    "multi_obstacle_scenarios",
+    "paper_scenarios",
+    "sample_multi_obstacle_scenario",
+    "sample_paper_scenario",
+    "showcase_scenario",
+]
 
 PAPER_LEVELS = (1e-2, 1e-3, 1e-4)
 
@@ -115,9 +125,11 @@ def sample_paper_scenario(rng: np.random.Generator, level: float, speed_resoluti
 class PaperScenarioSampler:
     """``sampler(rng) -> Scenario`` for ``LaneKeepingEnv(scenario_sampler=...)`` (training, tests).
 
-    Draws the paper's distribution; ``level`` fixes the disturbance level (default: one of the
-    three at random), ``speeds`` restricts the speed to a finite set, ``speed_range`` (lo, hi)
-    replaces U(5, 20); speeds are rounded to ``speed_resolution`` (m/s) so designs are shared.
+    Draws the paper's distribution (``family="paper"``) or another family of this module
+    ("multi": ``sample_multi_obstacle_scenario``); ``level`` fixes the disturbance level (default:
+    one of the three at random), ``speeds`` restricts the speed to a finite set, ``speed_range``
+    (lo, hi) replaces U(5, 20); speeds are rounded to ``speed_resolution`` (m/s) so designs are
+    shared.
     """
 
     def __init__(
@@ -126,15 +138,18 @@ class PaperScenarioSampler:
         speeds: tuple[float, ...] | None = None,
         speed_resolution: float = 0.1,
         speed_range: tuple[float, float] | None = None,
+        family: str = "paper",
     ):
         if speed_range is not None and not (0 < speed_range[0] <= speed_range[1]):
             raise ValueError(f"speed_range must be (lo, hi) with 0 < lo <= hi, got {speed_range!r}")
+        if family not in SAMPLERS:
+            raise ValueError(f"family must be one of {sorted(SAMPLERS)}, got {family!r}")
         self.level, self.speeds, self.speed_resolution = level, speeds, speed_resolution
-        self.speed_range = speed_range
+        self.speed_range, self.family = speed_range, family
 
     def __call__(self, rng: np.random.Generator) -> Scenario:
         level = self.level if self.level is not None else float(rng.choice(PAPER_LEVELS))
-        sc = sample_paper_scenario(rng, level, self.speed_resolution)
+        sc = SAMPLERS[self.family](rng, level, self.speed_resolution)
         if self.speeds is not None:
             sc = replace(sc, speed=float(rng.choice(self.speeds)))
         elif self.speed_range is not None:
@@ -181,13 +196,22 @@ def _start_is_feasible(sc: Scenario) -> bool:
     return True
 
 
-def paper_scenarios(n: int = 120, seed: int = 0, *, check_feasible: bool = True, speed_resolution: float = 0.1):
+def paper_scenarios(
+    n: int = 120,
+    seed: int = 0,
+    *,
+    check_feasible: bool = True,
+    speed_resolution: float = 0.1,
+    callback: Callable[[int], None] | None = None,
+):
     """``n`` scenarios of the paper's Sec. VI: disturbance levels 1e-2 / 1e-3 / 1e-4 in equal thirds.
 
     With ``check_feasible`` each draw is kept only if the RSCA is feasible at k = 0 (the paper's
     "initial conditions are selected such that the MPC at k = 0 is feasible"); rejected draws are
     redrawn from the same stream, so the result is a deterministic function of ``(n, seed)``.
     Each scenario's ``meta`` holds its index, level, obstacle size and the number of redraws.
+    ``callback(i)`` is called after scenario ``i`` is drawn (a progress bar; drawing 10,000 takes
+    minutes, mostly the shield's check of each start).
     """
     if not (isinstance(n, int) and n > 0):
         raise ValueError(f"n must be a positive integer, got {n!r}")
@@ -206,4 +230,105 @@ def paper_scenarios(n: int = 120, seed: int = 0, *, check_feasible: bool = True,
         out.append(
             replace(sc, name=f"paper-{seed}-{i}", meta={**sc.meta, "index": i, "level": level, "redraws": redraws})
         )
+        if callback is not None:
+            callback(i)
     return out
+
+
+LAYOUTS = ("both-sides", "edge-hugging", "staggered", "gap")
+_HALF = 8.0  # m, the road's half width (LaneConstraints().road_half_width)
+
+
+def _lateral(rng: np.random.Generator, width: float, side: float) -> float:
+    """An offset (m) on ``side`` (+1 left, -1 right) keeping the obstacle on the road."""
+    return side * float(rng.uniform(width / 2 + 0.5, _HALF - width / 2))
+
+
+def sample_multi_obstacle_scenario(
+    rng: np.random.Generator, level: float, speed_resolution: float = 0.1, layout: str | None = None
+) -> Scenario:
+    """One layout of 2-4 obstacles (widths U(0.5, 2.5) m, lengths U(1, 10) m), speed U(5, 20) m/s.
+
+    ``layout`` (random when ``None``):
+
+    - "both-sides": obstacles alternating left and right of the centre line, 15-60 m apart;
+    - "edge-hugging": one obstacle touching a road edge and a centred one beside or after it;
+    - "staggered": obstacles whose longitudinal extents overlap, offset on both sides;
+    - "gap": two obstacles side by side leaving a gap of U(1.5, 7) m between them (narrow gaps
+      are refused), plus 0-2 more further on.
+
+    The first obstacle starts U(40, 80) m ahead of the car (on the centre line).
+    """
+    kind = str(rng.choice(LAYOUTS)) if layout is None else layout
+    if kind not in LAYOUTS:
+        raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
+    speed = _round_speed(float(rng.uniform(5.0, 20.0)), speed_resolution, 5.0, 20.0)
+    s = float(rng.uniform(40.0, 80.0))
+    n = int(rng.integers(2, 5))
+    obs: list[Obstacle] = []
+
+    def size() -> tuple[float, float]:
+        return float(rng.uniform(0.5, 2.5)), float(rng.uniform(1.0, 10.0))
+
+    if kind == "both-sides":
+        side = float(rng.choice([-1.0, 1.0]))
+        for _ in range(n):
+            w, length = size()
+            obs.append(Obstacle.centered(s, length, w, _lateral(rng, w, side)))
+            s += length + float(rng.uniform(15.0, 60.0))
+            side = -side
+    elif kind == "edge-hugging":
+        w, length = size()
+        side = float(rng.choice([-1.0, 1.0]))
+        obs.append(Obstacle.centered(s, length, w, side * (_HALF - w / 2)))
+        for _ in range(n - 1):
+            w2, length2 = size()
+            s2 = s + float(rng.uniform(-length2, length + 30.0))
+            obs.append(Obstacle.centered(s2, length2, w2, float(rng.uniform(-1.0, 1.0))))
+            s = max(s, s2)
+    elif kind == "staggered":
+        side = float(rng.choice([-1.0, 1.0]))
+        for _ in range(n):
+            w, length = size()
+            obs.append(Obstacle.centered(s, length, w, _lateral(rng, w, side)))
+            s += float(rng.uniform(0.3, 1.0)) * length  # the next one starts before this one ends
+            side = -side
+    else:  # "gap"
+        gap = float(rng.uniform(1.5, 7.0))
+        centre = float(rng.uniform(-(_HALF - gap / 2 - 1.0), _HALF - gap / 2 - 1.0))
+        w1, l1 = size()
+        w2, _ = size()
+        obs.append(Obstacle(s, l1, centre + gap / 2, min(centre + gap / 2 + w1, _HALF)))
+        obs.append(Obstacle(s, l1, max(centre - gap / 2 - w2, -_HALF), centre - gap / 2))
+        s += l1
+        for _ in range(n - 2):
+            w, length = size()
+            s += float(rng.uniform(15.0, 60.0))
+            obs.append(Obstacle.centered(s, length, w, _lateral(rng, w, float(rng.choice([-1.0, 1.0])))))
+            s += length
+    return Scenario(
+        speed=speed,
+        disturbance_bound=level,
+        obstacles=tuple(obs),
+        meta={"layout": kind, "obstacles": len(obs)},
+    )
+
+
+def multi_obstacle_scenarios(n: int = 120, seed: int = 0, *, speed_resolution: float = 0.1) -> list[Scenario]:
+    """``n`` multi-obstacle layouts (``sample_multi_obstacle_scenario``), levels 1e-2 / 1e-3 / 1e-4
+    in equal thirds, layouts drawn uniformly. Not filtered: the shield refuses what it cannot
+    guarantee (a blocked road, a gap narrower than the tube), and evaluations report that rate.
+    Each scenario's ``meta`` holds its index, level, layout and number of obstacles.
+    """
+    if not (isinstance(n, int) and n > 0):
+        raise ValueError(f"n must be a positive integer, got {n!r}")
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        level = PAPER_LEVELS[min(3 * i // n, 2)]
+        sc = sample_multi_obstacle_scenario(rng, level, speed_resolution)
+        out.append(replace(sc, name=f"multi-{seed}-{i}", meta={**sc.meta, "index": i, "level": level}))
+    return out
+
+
+SAMPLERS = {"paper": sample_paper_scenario, "multi": sample_multi_obstacle_scenario}

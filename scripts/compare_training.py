@@ -1,6 +1,7 @@
 """Plot two train.py runs side by side (intervention rate and cumulative violations over steps).
 
-Run: ``python scripts/compare_training.py runs/ppo_rsca runs/ppo_none --out docs/training_comparison.png``
+Run: ``python scripts/compare_training.py runs/ppo_rsca runs/ppo_none`` (writes
+``runs/training_comparison.png``, next to the runs; ``--out PATH`` to put it elsewhere).
 """
 
 from __future__ import annotations
@@ -26,8 +27,13 @@ def load(run: Path) -> tuple[str, list[dict]]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("runs", type=Path, nargs="+", help="train.py output folders")
-    ap.add_argument("--out", type=Path, default=Path("docs/training_comparison.png"))
+    ap.add_argument("--out", type=Path, default=None, help="figure path (default: next to the first run)")
     a = ap.parse_args()
+    for run in a.runs:
+        if not (run / "training_log.csv").exists():
+            ap.error(f"{run} is not a train.py output folder (no training_log.csv)")
+    if a.out is None:
+        a.out = a.runs[0].resolve().parent / "training_comparison.png"
     fig, ax = plt.subplots(1, 3, figsize=(13, 3.4))
     for run in a.runs:
         name, rows = load(run)

@@ -6,7 +6,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import rsca_gym
-from agents import AdversarialDriver, PurePursuit, RandomDriver
+from rsca_gym.agents import AdversarialDriver, PurePursuit, RandomDriver
 from rsca_gym.envs import ENV_ID, LaneKeepingEnv
 from rsca_gym.obstacles import Obstacle
 from rsca_gym.scenarios import Scenario, paper_scenarios, showcase_scenario

@@ -2,7 +2,7 @@ import json
 
 import pytest
 
-import evaluate
+from rsca_gym.cli import evaluate
 from rsca_gym.evaluation import Job, run_job, summarize, wilson_interval
 from rsca_gym.obstacles import Obstacle
 from rsca_gym.scenarios import Scenario
@@ -78,14 +78,17 @@ def test_wilson_interval_known_values():
         (["--filters", "cbf"], "unknown filter"),
         (["--controllers", "joystick"], "unknown controller"),
         (["--controllers", "ppo:/nonexistent/run"], "no trained policy"),
-        (["--n", "0"], "--n must be"),
+        (["--n", "0"], "--n"),
         (["--workers", "0"], "--workers"),
+        (["--plots", "README.md"], "--plots README.md is a file"),
     ],
 )
 def test_bad_input(argv, msg, capsys):
     with pytest.raises(SystemExit) as exc:
         evaluate.main(argv)
-    assert msg in str(exc.value)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and msg in err[0] and err[0].startswith("rsca-evaluate: error:"), err
 
 
 def test_plots_are_written(tmp_path):

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 import rsca_gym as rg
-from agents import AdversarialDriver, RandomDriver
 from rsca_gym import SafetyWrapper
 from rsca_gym.adapters import LaneKeepingAdapter
+from rsca_gym.agents import AdversarialDriver, RandomDriver
 from rsca_gym.constraints import LaneConstraints
 from rsca_gym.envs import LaneKeepingEnv
 from rsca_gym.model import VehicleParams

@@ -3,8 +3,8 @@ import json
 import numpy as np
 import pytest
 
-import train as train_mod
-from agents.loading import load_policy
+from rsca_gym.agents.loading import load_policy
+from rsca_gym.cli import train as train_mod
 
 
 def _args(tmp_path, *extra):
@@ -40,11 +40,9 @@ def test_shield_prevents_violations_during_training(tmp_path):
 
 
 def test_bad_flags(tmp_path):
-    with pytest.raises(SystemExit):
-        train_mod.build_parser().parse_args(["--speed", "fast"])
-    with pytest.raises(SystemExit):
-        train_mod.build_parser().parse_args(["--filter", "cbf"])
-    with pytest.raises(ValueError, match="timesteps"):
-        train_mod.train(_args(tmp_path, "--timesteps", "0"))
+    for argv in (["--speed", "fast"], ["--filter", "cbf"], ["--timesteps", "0"], ["--n-envs", "0"]):
+        with pytest.raises(SystemExit) as exc:
+            train_mod.build_parser().parse_args(argv)
+        assert exc.value.code == 2
     with pytest.raises(FileNotFoundError, match="no trained policy"):
         load_policy(tmp_path / "missing")

@@ -4,8 +4,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import rsca_gym
-from agents import AdversarialDriver, PurePursuit, RandomDriver
 from rsca_gym import SafetyWrapper
+from rsca_gym.agents import AdversarialDriver, PurePursuit, RandomDriver
 from rsca_gym.envs import ENV_ID, LaneKeepingEnv
 from rsca_gym.scenarios import PaperScenarioSampler, Scenario, showcase_scenario
 

@@ -1,0 +1,317 @@
+"""Run the paper's scenario experiment (Sec. VI) under any filters and operating controllers.
+
+Every filter runs on the same scenarios with the same disturbance sequences (common random
+numbers), and the table reports what the paper reports: success rates with 95 % Wilson
+intervals, failures by disturbance level and obstacle size, intervention statistics, how often
+(and by how many steps) the RSCA intervened earlier than the SCA, and certify solve times.
+
+    rsca-evaluate                                        # the paper's 120 scenarios, Pure Pursuit
+    rsca-evaluate --n 10000 --seed 1 --workers 2         # a larger set
+    rsca-evaluate --scenarios multi --filters rsca,sca,none   # 2-4 obstacles per layout
+    rsca-evaluate --controllers pure-pursuit,ppo:runs/ppo_rsca --plots figures/
+
+(``python evaluate.py`` and ``python -m rsca_gym.evaluate`` are the same command.)
+Success = no constraint violation and the Controller MPC feasible after every detection, over
+the episodes the shield accepted; an episode the shield refuses at reset (no verified safe
+continuation: a blocked road, a gap narrower than the tube) is counted as refused.
+The JSON (``--json PATH``) holds ``"summary"`` and ``"scenarios"`` (one row per scenario, filter
+and controller) and no wall-clock numbers, so the same seed gives byte-identical JSON whatever
+``--workers`` or ``--backend``; solve times are printed in the table only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+from rsca_gym.cli._args import CLIParser, positive_int
+
+SCENARIO_FAMILIES = ("paper", "multi")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from rsca_gym.wrappers import FILTERS
+
+    ap = CLIParser(prog="rsca-evaluate", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--filters", default="rsca,sca", help=f"comma-separated: {', '.join(FILTERS)} (default rsca,sca)")
+    ap.add_argument(
+        "--controllers",
+        default="pure-pursuit",
+        help="comma-separated: pure-pursuit, random, adversarial, ppo:PATH (default pure-pursuit)",
+    )
+    ap.add_argument(
+        "--scenarios",
+        choices=SCENARIO_FAMILIES,
+        default="paper",
+        help="scenario family: the paper's Sec. VI (default) or multi-obstacle layouts; --n and --seed size it",
+    )
+    ap.add_argument("--n", type=positive_int, default=120, help="number of scenarios (default 120, the paper's)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the scenario set and the disturbances (default 0)")
+    ap.add_argument(
+        "--disturbance-mode",
+        choices=["uniform", "vertex"],
+        default="uniform",
+        help="disturbance sampler (default uniform, the paper)",
+    )
+    ap.add_argument(
+        "--handback",
+        choices=["never", "certified"],
+        default="never",
+        help="Controller hand-back policy (default never, the paper)",
+    )
+    ap.add_argument("--workers", type=positive_int, default=1, help="local worker processes (default 1)")
+    ap.add_argument("--backend", choices=["local", "ray"], default="local", help="execution backend (default local)")
+    ap.add_argument("--ray-address", default=None, help="Ray cluster address (default: a local Ray)")
+    ap.add_argument("--json", type=Path, default=None, help="write summary and per-scenario rows to this JSON file")
+    ap.add_argument("--csv", type=Path, default=None, help="write the per-scenario rows to this CSV file")
+    ap.add_argument("--plots", type=Path, default=None, help="write the figures (PNG) to this folder")
+    ap.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    return ap
+
+
+def _parse_list(text: str, what: str, allowed=None) -> list[str]:
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    if not items:
+        raise ValueError(f"--{what} is empty")
+    for it in items:
+        if allowed is not None and it not in allowed:
+            raise ValueError(f"--{what}: unknown {what[:-1]} {it!r}; choose from {', '.join(allowed)}")
+    return items
+
+
+def _check_controllers(names: list[str]) -> None:
+    for c in names:
+        if c in ("pure-pursuit", "random", "adversarial"):
+            continue
+        if c.startswith("ppo:"):
+            p = Path(c[4:])
+            if not (p / "model.zip").exists() and not (p.is_file() and p.suffix == ".zip"):
+                raise ValueError(f"--controllers: no trained policy at {p} (expected {p / 'model.zip'})")
+            continue
+        raise ValueError(
+            f"--controllers: unknown controller {c!r}; choose from pure-pursuit, random, adversarial, ppo:PATH"
+        )
+
+
+def _check_outputs(args) -> None:
+    if args.plots is not None and args.plots.exists() and not args.plots.is_dir():
+        raise ValueError(f"--plots {args.plots} is a file: give a folder for the figures")
+    for flag in ("json", "csv"):
+        path = getattr(args, flag)
+        if path is not None and path.is_dir():
+            raise ValueError(f"--{flag} {path} is a folder: give a file name")
+
+
+_ENV_CACHE: dict = {}
+
+
+def _run_local(job):
+    from rsca_gym.evaluation import run_job
+
+    return run_job(job, _ENV_CACHE)
+
+
+def _run_chunk(jobs):
+    return [_run_local(j) for j in jobs]
+
+
+def execute(jobs, workers: int, backend: str, ray_address: str | None, progress: bool):
+    """Run the jobs; the result order is the job order whatever the backend."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(jobs), desc="episodes", disable=not progress, file=sys.stderr)
+    results = []
+    if backend == "ray":
+        try:
+            import ray
+        except ImportError:
+            raise ValueError("--backend ray needs Ray: pip install 'rsca-gym[ray]'") from None
+        ray.init(address=ray_address, ignore_reinit_error=True, include_dashboard=False, log_to_driver=False)
+        remote = ray.remote(_run_chunk)
+        chunks = [jobs[i : i + 20] for i in range(0, len(jobs), 20)]
+        refs = [remote.remote(c) for c in chunks]
+        by_ref = dict(zip(refs, range(len(refs)), strict=True))
+        done_chunks: dict = {}
+        pending = list(refs)
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            for r in ready:
+                done_chunks[by_ref[r]] = ray.get(r)
+                bar.update(len(done_chunks[by_ref[r]]))
+        for i in range(len(chunks)):
+            results.extend(done_chunks[i])
+    elif workers > 1:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("forkserver")
+        with ctx.Pool(workers) as pool:
+            for r in pool.imap(_run_local, jobs, chunksize=4):
+                results.append(r)
+                bar.update(1)
+    else:
+        for j in jobs:
+            results.append(_run_local(j))
+            bar.update(1)
+    bar.close()
+    return results
+
+
+def _pct(v: float | None, digits: int = 2) -> str:
+    return "n/a" if v is None else f"{100 * v:.{digits}f}%"
+
+
+def _mm(v: float) -> str:
+    return f"{1000 * v:.2f} mm"
+
+
+LEGEND = """columns: n = scenarios; refused = episodes the shield refused at reset (no verified safe
+continuation); success = share of the accepted episodes with no constraint violation and the
+Controller feasible after every detection, with its 95 % Wilson interval; fail 1e-2/1e-3/1e-4 =
+failed accepted episodes per disturbance level; intervened = share of all steps on which the
+applied input was not the controller's; det/scen = detections per accepted episode; dist@det =
+median distance from the car's front to the next obstacle at the first detection."""
+
+
+def format_table(summary: dict, timing: dict) -> str:
+    lines = []
+    head = (
+        f"{'filter/controller':28s} {'n':>5s} {'refused':>7s} {'success':>8s} {'95% CI':>17s} "
+        f"{'fail 1e-2/1e-3/1e-4':>20s} {'intervened':>10s} {'det/scen':>8s} {'dist@det':>9s}"
+    )
+    lines.append(head)
+    lines.append("-" * len(head))
+    for name, e in summary["by_filter_controller"].items():
+        fl = e["failures_by_level"]
+        fails = "/".join(str(fl[k]["failures"]) if k in fl else "-" for k in ("0.01", "0.001", "0.0001"))
+        lo, hi = e["success_ci95"]
+        ci = "n/a" if e["success_rate"] is None else f"[{100 * lo:6.2f}, {100 * hi:6.2f}]%"
+        dist = e["first_detection_distance_m_median"]
+        dps = e["detections_per_scenario"]
+        lines.append(
+            f"{name:28s} {e['scenarios']:5d} {e['refused']:7d} {_pct(e['success_rate']):>8s} {ci:>17s} "
+            f"{fails:>20s} {_pct(e['intervened_share'], 1):>10s} {'n/a' if dps is None else f'{dps:.2f}':>8s} "
+            f"{'-' if dist is None else f'{dist:.2f} m':>9s}"
+        )
+    lines.append(LEGEND)
+    lines.append("")
+    lines.append("the paper's measure (Controller MPC feasible after every detection) and violation depth:")
+    for name, e in summary["by_filter_controller"].items():
+        if e["filter"] == "none":
+            feasible = "n/a (no shield)"
+        else:
+            lo, hi = e["controller_feasible_ci95"]
+            feasible = f"{_pct(e['controller_feasible_rate'], 1)} [{100 * lo:.1f}, {100 * hi:.1f}]%"
+        depth = (
+            "no violations"
+            if not e["violations"]
+            else f"{e['violations']} violating steps, depth median {_mm(e['violation_depth_m_median'])}, "
+            f"max {_mm(e['violation_depth_m_max'])}"
+        )
+        lines.append(f"  {name:26s} controller feasible {feasible}; {depth}")
+    lines.append("")
+    lines.append("failures (of accepted episodes) by obstacle width / length:")
+    for name, e in summary["by_filter_controller"].items():
+        w = ", ".join(f"{b}: {v['failures']}/{v['n']}" for b, v in e["failures_by_obstacle_width"].items())
+        ln = ", ".join(f"{b}: {v['failures']}/{v['n']}" for b, v in e["failures_by_obstacle_length"].items())
+        lines.append(f"  {name:26s} width {w}; length {ln}")
+    for ctl, e in summary["earlier_intervention"].items():
+        lines.append("")
+        shares = ", ".join(f"{k}: {100 * v:.0f}%" for k, v in e["rsca_earlier_level_shares"].items())
+        lines.append(
+            f"RSCA intervened earlier than SCA ({ctl}): {e['rsca_earlier']}/{e['scenarios_compared']} scenarios "
+            f"({100 * e['rsca_earlier_share']:.1f}%), by steps {e['rsca_earlier_by_steps']}; share by level {shares}; "
+            f"same step {e['same_step']}, later {e['rsca_later']}"
+        )
+    if timing:
+        lines.append("")
+        lines.append(
+            "solve time per step (wall clock, this run): "
+            + "; ".join(f"{f}: median {t['median_us']:.0f} us, p99 {t['p99_us']:.0f} us" for f, t in timing.items())
+        )
+    return "\n".join(lines)
+
+
+def _scenarios(args):
+    from tqdm import tqdm
+
+    from rsca_gym.scenarios import multi_obstacle_scenarios, paper_scenarios
+
+    desc = "drawing scenarios" + (" (each start checked by the shield)" if args.scenarios == "paper" else "")
+    with tqdm(total=args.n, desc=desc, disable=args.no_progress, file=sys.stderr) as bar:
+        if args.scenarios == "paper":
+            return paper_scenarios(n=args.n, seed=args.seed, callback=lambda i: bar.update(1))
+        out = multi_obstacle_scenarios(n=args.n, seed=args.seed)
+        bar.update(args.n)
+        return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    from rsca_gym.wrappers import FILTERS
+
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    try:
+        filters = _parse_list(args.filters, "filters", FILTERS)
+        controllers = _parse_list(args.controllers, "controllers")
+        _check_controllers(controllers)
+        _check_outputs(args)
+    except ValueError as exc:
+        ap.error(str(exc))
+
+    from rsca_gym.evaluation import Job, summarize, timing_summary
+
+    scenarios = _scenarios(args)
+    base = 1_000_003 * args.seed
+    jobs = [
+        Job(i, sc, f, c, seed=base + i, disturbance_mode=args.disturbance_mode, handback=args.handback)
+        for i, sc in enumerate(scenarios)
+        for f in filters
+        for c in controllers
+    ]
+    try:
+        rows = execute(jobs, args.workers, args.backend, args.ray_address, not args.no_progress)
+    except ValueError as exc:
+        ap.error(str(exc))
+    summary = summarize(rows)
+    summary["config"] = {
+        "n": args.n,
+        "seed": args.seed,
+        "scenarios": args.scenarios,
+        "filters": filters,
+        "controllers": controllers,
+        "disturbance_mode": args.disturbance_mode,
+        "handback": args.handback,
+    }
+    print(format_table(summary, timing_summary(rows)))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(
+            json.dumps({"summary": summary, "scenarios": [r.to_json() for r in rows]}, indent=1, sort_keys=True)
+        )
+        print(f"\nwrote {args.json} (summary and {len(rows)} rows)")
+    if args.csv:
+        args.csv.parent.mkdir(parents=True, exist_ok=True)
+        with open(args.csv, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(rows[0].to_json()))
+            w.writeheader()
+            w.writerows(r.to_json() for r in rows)
+        print(f"wrote {args.csv} ({len(rows)} rows)")
+    if args.plots:
+        from rsca_gym.plots import detection_histogram, showcase_figure, success_bars
+
+        args.plots.mkdir(parents=True, exist_ok=True)
+        info = showcase_figure(args.plots / "showcase.png")
+        success_bars(summary, args.plots / "success_rates.png")
+        detection_histogram(rows, args.plots / "detection_distances.png")
+        print(
+            f"wrote showcase.png, success_rates.png, detection_distances.png in {args.plots}/ "
+            f"(showcase: detection {info['first_detection_distance_m']:.2f} m before the obstacle)"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

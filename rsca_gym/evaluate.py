@@ -1,0 +1,8 @@
+"""``python -m rsca_gym.evaluate``: the same job as ``rsca-evaluate`` (see ``rsca_gym.cli.evaluate``)."""
+
+import sys
+
+from rsca_gym.cli.evaluate import main
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,87 @@
+"""The command-line jobs: one clear line and exit code 2 on bad input, nothing written, and the
+same behaviour from every entry point (checkout script, ``python -m``, console script)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(args: list[str], cwd: Path = ROOT, timeout: int = 600) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    return subprocess.run(args, cwd=cwd, capture_output=True, text=True, timeout=timeout, env=env)
+
+
+def _script(name: str) -> str:
+    """The console script installed next to this interpreter (an editable or wheel install)."""
+    path = Path(sys.executable).parent / name
+    found = str(path) if path.exists() else shutil.which(name)
+    if found is None:
+        pytest.fail(f"console script {name} is not installed: pip install -e . creates it")
+    return found
+
+
+@pytest.mark.parametrize(
+    "flags, names",
+    [
+        (["--speed", "50"], "--speed"),
+        (["--speed", "5:50", "--speed-resolution", "15"], "--speed"),
+        (["--disturbance", "1"], "--disturbance"),
+        (["--disturbance", "-1"], "--disturbance"),
+        (["--timesteps", "0"], "--timesteps"),
+        (["--n-envs", "0"], "--n-envs"),
+    ],
+)
+def test_train_refuses_bad_flags_in_one_line_before_writing(tmp_path, flags, names):
+    out = tmp_path / "run"
+    p = _run([sys.executable, "train.py", "--out", str(out), "--no-progress-bar", *flags])
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("rsca-train: error:") and names in lines[0], p.stderr
+    assert not out.exists()  # nothing written, no worker started
+
+
+def test_train_refuses_to_overwrite_a_run(tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "model.zip").write_text("an earlier run")
+    p = _run([sys.executable, "train.py", "--out", str(out), "--filter", "none", "--timesteps", "64"])
+    assert p.returncode == 2 and "--overwrite" in p.stderr
+    assert (out / "model.zip").read_text() == "an earlier run"
+
+
+def test_design_printer_refuses_bad_flags_in_one_line():
+    for flags in (["--speed", "50"], ["--curvature", "0.1"], ["--speed", "-3"]):
+        p = _run([sys.executable, "-m", "rsca_gym", *flags])
+        assert p.returncode == 2, p.stderr
+        assert len(p.stderr.strip().splitlines()) == 1 and "error" in p.stderr
+
+
+@pytest.mark.parametrize("job", ["train", "evaluate"])
+def test_every_entry_point_has_the_same_help(job):
+    texts = {
+        "checkout": _run([sys.executable, f"{job}.py", "--help"]).stdout,
+        "module": _run([sys.executable, "-m", f"rsca_gym.{job}", "--help"]).stdout,
+        "script": _run([_script(f"rsca-{job}"), "--help"]).stdout,
+    }
+    assert texts["checkout"].startswith(f"usage: rsca-{job}")
+    assert texts["checkout"] == texts["module"] == texts["script"]
+
+
+def test_every_entry_point_writes_the_same_json(tmp_path):
+    flags = ["--n", "2", "--seed", "4", "--no-progress"]
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    pa = _run([sys.executable, "evaluate.py", *flags, "--json", str(a)])
+    pb = _run([_script("rsca-evaluate"), *flags, "--json", str(b)], cwd=tmp_path)
+    assert pa.returncode == 0 and pb.returncode == 0, pa.stderr + pb.stderr
+    assert a.read_bytes() == b.read_bytes()
+    assert f"wrote {b}" in pb.stdout
+    assert len(json.loads(a.read_text())["scenarios"]) == 4
