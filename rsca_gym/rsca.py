@@ -374,6 +374,14 @@ class SafetyFilter:
                         order.append((i, term))
         return [(i, t) for i, t in order if self._alts[i].empty_at is None]
 
+    def admissible_from(self, corridor: str, terminal: str | None) -> float:
+        """The first plan-end step at which ``terminal`` is admissible in the alternative labelled
+        ``corridor`` of the bound schedule (``inf``: never; 0 for the SCA, which has no terminal set)."""
+        i = self._by_label.get(corridor)
+        if i is None:
+            raise KeyError(f"no alternative labelled {corridor!r}; the schedule has {sorted(self._by_label)}")
+        return self._alts[i].t_min[terminal]
+
     # ---------------------------------------------------------------- solves
     def _solve(
         self, role: str, i: int, terminal: str | None, x_init: np.ndarray, k: int

@@ -41,11 +41,11 @@ import numpy as np
 
 from .adapters.base import ShieldAdapter
 from .adapters.lane_keeping import LaneKeepingAdapter
-from .rsca import MODES, RSCA, SCA, InfeasibleStartError, SafetyFilter
+from .rsca import MODES, RSCA, SCA, InfeasibleStartError, SafetyFilter, SCAx0
 
 __all__ = ["FILTERS", "SafetyWrapper"]
 
-FILTERS = ("rsca", "sca", "none")
+FILTERS = ("rsca", "sca", "sca-x0", "none")
 
 
 class SafetyWrapper(gym.Wrapper):
@@ -53,7 +53,9 @@ class SafetyWrapper(gym.Wrapper):
 
     Args:
         env: the environment to shield.
-        filter: "rsca" (robust, the paper), "sca" (the non-robust baseline) or "none".
+        filter: "rsca" (robust, the paper), "sca" (the non-robust baseline, its Controller's first
+            state free), "sca-x0" (the SCA read literally: its Controller starts from x_k ∈ X_k) or
+            "none".
         handback: "certified" (give control back once the Supervisor certifies the agent again)
             or "never" (the paper: the Controller keeps control for the rest of the episode).
         adapter: a ``ShieldAdapter``; ``LaneKeepingAdapter()`` by default.
@@ -113,7 +115,7 @@ class SafetyWrapper(gym.Wrapper):
         self._running = False
 
     def _make_filter(self, design) -> SafetyFilter:
-        cls = RSCA if self.filter_name == "rsca" else SCA
+        cls = {"rsca": RSCA, "sca": SCA, "sca-x0": SCAx0}[self.filter_name]
         return cls(
             design,
             solver=self.solver,
