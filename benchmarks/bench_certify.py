@@ -21,7 +21,8 @@ import numpy as np
 
 import rsca_gym as rg
 from rsca_gym.constraints import LaneConstraints
-from rsca_gym.obstacles import Obstacle, lane_schedule
+from rsca_gym.corridors import lane_schedule
+from rsca_gym.obstacles import Obstacle
 from rsca_gym.qp import DAQPBackend, PIQPBackend
 from rsca_gym.rsca import RSCA
 

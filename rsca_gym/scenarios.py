@@ -172,7 +172,8 @@ def _start_is_feasible(sc: Scenario) -> bool:
     """The RSCA accepts the episode: a verified Controller plan exists from ``x0`` in some corridor
     (so a backup exists at k = 0); the same corridors as ``LaneKeepingAdapter`` builds."""
     from .constraints import LaneConstraints
-    from .obstacles import car_positions, lane_corridors
+    from .corridors import lane_corridors
+    from .obstacles import car_positions
     from .rsca import InfeasibleStartError
 
     filt = _feasibility_filter(sc.speed, sc.disturbance_bound)

@@ -8,7 +8,8 @@ import numpy as np
 
 import rsca_gym as rg
 from rsca_gym.constraints import LaneConstraints
-from rsca_gym.obstacles import Obstacle, lane_schedule
+from rsca_gym.corridors import lane_schedule
+from rsca_gym.obstacles import Obstacle
 from rsca_gym.rsca import InfeasibleStartError, SafetyFilter
 
 SPEEDS = (5.0, 8.0, 12.0, 16.0, 20.0)

@@ -15,10 +15,11 @@ from rsca_gym import SafetyWrapper
 from rsca_gym.adapters import LaneKeepingAdapter
 from rsca_gym.agents import AdversarialDriver, RandomDriver
 from rsca_gym.constraints import LaneConstraints
+from rsca_gym.corridors import lane_schedule
 from rsca_gym.envs import LaneKeepingEnv
 from rsca_gym.model import VehicleParams
 from rsca_gym.mpc import ARITHMETIC_MARGIN
-from rsca_gym.obstacles import Obstacle, lane_schedule, passing_bounds
+from rsca_gym.obstacles import Obstacle, passing_bounds
 from rsca_gym.rsca import RSCA, InfeasibleStartError
 from rsca_gym.scenarios import PaperScenarioSampler, Scenario, showcase_scenario
 

@@ -13,8 +13,9 @@ import rsca_gym as rg
 from rsca_gym import SafetyWrapper
 from rsca_gym.agents import AdversarialDriver, PurePursuit, RandomDriver
 from rsca_gym.constraints import LaneConstraints
+from rsca_gym.corridors import BlockedRoadError, lane_corridors
 from rsca_gym.envs import LaneKeepingEnv
-from rsca_gym.obstacles import BlockedRoadError, Obstacle, lane_corridors
+from rsca_gym.obstacles import Obstacle
 from rsca_gym.rsca import RSCA, InfeasibleStartError
 from rsca_gym.scenarios import Scenario, multi_obstacle_scenarios
 

@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 
 from rsca_gym.constraints import LaneConstraints
-from rsca_gym.obstacles import Obstacle, choose_side, collides, ey_bounds, lane_schedule
+from rsca_gym.corridors import choose_side, ey_bounds, lane_schedule
+from rsca_gym.obstacles import Obstacle, collides
 
 C = LaneConstraints()
 

@@ -10,8 +10,9 @@ from scipy.optimize import linprog
 
 import rsca_gym as rg
 from rsca_gym.constraints import LaneConstraints
+from rsca_gym.corridors import lane_schedule
 from rsca_gym.mpc import CondensedMPC
-from rsca_gym.obstacles import Obstacle, lane_schedule
+from rsca_gym.obstacles import Obstacle
 
 C = LaneConstraints()
 

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 import rsca_gym as rg
-from rsca_gym.obstacles import Obstacle, lane_schedule
+from rsca_gym.corridors import lane_schedule
+from rsca_gym.obstacles import Obstacle
 from rsca_gym.qp import QPResult
 from rsca_gym.rsca import RSCA, SCA, ConstraintSchedule, InfeasibleStartError
 

@@ -9,8 +9,9 @@ import pytest
 
 import rsca_gym as rg
 from rsca_gym.constraints import LaneConstraints
+from rsca_gym.corridors import lane_corridors
 from rsca_gym.mpc import SOLVER_MARGIN, CondensedMPC
-from rsca_gym.obstacles import Obstacle, lane_corridors
+from rsca_gym.obstacles import Obstacle
 from rsca_gym.qp import INF, DAQPBackend, QPResult
 from rsca_gym.rsca import RSCA, SCA, ConstraintSchedule, SCAx0
 from rsca_gym.sets import Box, HPolytope, Zonotope

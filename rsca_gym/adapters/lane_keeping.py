@@ -5,9 +5,9 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
+from ..corridors import lane_corridors
 from ..design import DEFAULT_CURVATURE_BOUND, RSCADesign, design_rsca
 from ..design_cache import cache_key
-from ..obstacles import lane_corridors
 from .base import ShieldAdapter, ShieldEpisode
 
 __all__ = ["LaneKeepingAdapter"]
