@@ -36,7 +36,11 @@ __all__ = [
 
 DEFAULT_CURVATURE_BOUND = 1.0 / 500.0  # 1/m
 EDGE_TERMINALS = ("upper", "lower")  # the paper's safe references, next to the road edges
-DEFAULT_TERMINAL_FAMILY = ("upper", "lower", "centre")  # + the centre line's band (issue 12)
+# bands of width epsilon around these e_y (m); measured on 300 multi-obstacle layouts (seed 0), the
+# share refused at reset: 20.0 % with the edge bands only, 4.7 % + "centre", 1.7 % + the ±2 m
+# bands (3.3 % with ±4 m instead; 0 % of 300 traffic scenarios in every case)
+BAND_TERMINALS = {"centre": 0.0, "upper-2m": 2.0, "lower-2m": -2.0}
+DEFAULT_TERMINAL_FAMILY = ("upper", "lower", "centre", "upper-2m", "lower-2m")
 
 
 class DesignEnvelopeError(EmptySetError):
@@ -456,9 +460,10 @@ def design_rsca(
 
     ``terminal_family``: the terminal sets to compute, by name: "upper" and "lower" (the paper's
     edge bands), "centre" (the band ``|e_y| <= epsilon/2`` around the centre line, which lets a
-    plan end between obstacles on both sides), and any name of ``terminal_references``
-    (``{name: e_y}``, a band of width epsilon around that e_y in m). Each is the maximal RPI
-    set under the same conditions; which one a plan may end in is decided per step (``rsca.py``).
+    plan end between obstacles on both sides), "upper-2m" / "lower-2m" (the same band around
+    e_y = ±2 m), and any name of ``terminal_references`` (``{name: e_y}``, a band of width epsilon
+    around that e_y in m). Each is the maximal RPI set under the same conditions; which one a plan
+    may end in is decided per step (``rsca.py``).
     """
     if not isinstance(model, LinearModel):
         raise TypeError(f"model must be a LinearModel, got {type(model).__name__}")
@@ -499,14 +504,15 @@ def design_rsca(
     ts = model.ts
     X = constraints.state_box(ts)
     U = constraints.input_box()
-    refs = dict(terminal_references or {})
+    refs = {**BAND_TERMINALS, **(terminal_references or {})}
     family = tuple(terminal_family)
     if not family or len(set(family)) != len(family):
         raise ValueError(f"terminal_family must name distinct terminal sets, got {terminal_family!r}")
     for name in family:
-        if name not in (*EDGE_TERMINALS, "centre", *refs):
+        if name not in (*EDGE_TERMINALS, *refs):
             raise ValueError(
-                f"unknown terminal set {name!r}: use 'upper', 'lower', 'centre' or a terminal_references name"
+                f"unknown terminal set {name!r}: use {', '.join((*EDGE_TERMINALS, *BAND_TERMINALS))} "
+                "or a terminal_references name"
             )
 
     def regions(zb: Box) -> dict[str, tuple[Box, np.ndarray]]:
@@ -518,7 +524,7 @@ def design_rsca(
                     constraints.safe_reference(name, _edge_margin(zb, name)),
                 )
             else:
-                centre = 0.0 if name == "centre" else float(refs[name])
+                centre = float(refs[name])
                 out[name] = (constraints.band_at(ts, centre), np.array([centre, 0.0, 0.0, 0.0]))
         return out
 

@@ -16,6 +16,7 @@ import numpy as np
 from .obstacles import Obstacle
 
 __all__ = [
+    "LANES",
     "LAYOUTS",
     "PAPER_LEVELS",
     "Scenario",
@@ -23,7 +24,9 @@ __all__ = [
     "paper_scenarios",
     "sample_multi_obstacle_scenario",
     "sample_paper_scenario",
+    "sample_traffic_scenario",
     "showcase_scenario",
+    "traffic_scenarios",
 ]
 
 PAPER_LEVELS = (1e-2, 1e-3, 1e-4)
@@ -170,7 +173,8 @@ def _feasibility_filter(speed: float, level: float):
 
 def _start_is_feasible(sc: Scenario) -> bool:
     """The RSCA accepts the episode: a verified Controller plan exists from ``x0`` in some corridor
-    (so a backup exists at k = 0); the same corridors as ``LaneKeepingAdapter`` builds."""
+    (so a backup exists at k = 0); the same corridors as ``LaneKeepingAdapter`` builds (moving
+    obstacles predicted from their speed ranges)."""
     from .constraints import LaneConstraints
     from .corridors import lane_corridors
     from .obstacles import car_positions
@@ -181,15 +185,10 @@ def _start_is_feasible(sc: Scenario) -> bool:
     steps = math.ceil(sc.length / (sc.speed * ts)) + 1
     s = car_positions(steps, sc.speed, ts)
     zb = filt.design.Z_box
+    obstacles = tuple(sorted(sc.obstacles, key=lambda o: o.s))  # the env's order
     try:
         alts = lane_corridors(
-            LaneConstraints(),
-            ts,
-            sc.speed,
-            steps,
-            sc.obstacles,
-            psi=sc.speed * sc.kappa(s),
-            min_width=zb.ub[0] - zb.lb[0],
+            LaneConstraints(), ts, sc.speed, steps, obstacles, psi=sc.speed * sc.kappa(s), min_width=zb.ub[0] - zb.lb[0]
         )
         filt.reset(np.array(sc.x0, dtype=float), alts)
     except InfeasibleStartError:
@@ -332,4 +331,67 @@ def multi_obstacle_scenarios(n: int = 120, seed: int = 0, *, speed_resolution: f
     return out
 
 
-SAMPLERS = {"paper": sample_paper_scenario, "multi": sample_multi_obstacle_scenario}
+LANES = (-4.0, 0.0, 4.0)  # m: the 16 m road as three 4 m lanes (the ego's in the middle) and 2 m shoulders
+CAR = (4.5, 1.8)  # m: length and width of the other cars
+
+
+def sample_traffic_scenario(rng: np.random.Generator, level: float, speed_resolution: float = 0.1) -> Scenario:
+    """1-3 slower cars ahead (4.5 m x 1.8 m boxes), one per lane of ``LANES``, the ego's lane (the
+    centre line, where Pure Pursuit drives) taken with probability 0.6. Each car's speed is a
+    fraction U(0.3, 0.9) of the ego's, with a range ±U(0.05, 0.2) of the ego's speed around it
+    (within [0, 1] x the ego's): the shield is robust to any speed history in that range. Rears
+    start U(15, 80) m ahead; the episode lasts 15 s of the ego's driving (at least 200 m).
+    """
+    speed = _round_speed(float(rng.uniform(5.0, 20.0)), speed_resolution, 5.0, 20.0)
+    n = int(rng.integers(1, 4))
+    lanes = [0.0] if rng.random() < 0.6 else []
+    lanes += [float(v) for v in rng.permutation([v for v in LANES if v not in lanes])][: n - len(lanes)]
+    cars = []
+    for lane in lanes[:n]:
+        f = float(rng.uniform(0.3, 0.9))
+        half = float(rng.uniform(0.05, 0.2))
+        lo, hi = max(0.0, f - half) * speed, min(1.0, f + half) * speed
+        cars.append(
+            Obstacle.centered(float(rng.uniform(15.0, 80.0)), *CAR, lane, speed=f * speed, speed_range=(lo, hi))
+        )
+    return Scenario(
+        speed=speed,
+        disturbance_bound=level,
+        obstacles=tuple(cars),
+        road_length=max(200.0, 15.0 * speed),
+        meta={"layout": "traffic", "obstacles": len(cars), "in_ego_lane": 0.0 in lanes[:n]},
+    )
+
+
+def traffic_scenarios(
+    n: int = 120, seed: int = 0, *, check_feasible: bool = True, speed_resolution: float = 0.1
+) -> list[Scenario]:
+    """``n`` traffic scenarios (``sample_traffic_scenario``), levels 1e-2 / 1e-3 / 1e-4 in thirds;
+    with ``check_feasible`` each is kept only where a verified safe continuation exists from the
+    start (the RSCA accepts it), redrawn from the same stream otherwise (deterministic in
+    ``(n, seed)``; ``meta["redraws"]`` counts them)."""
+    if not (isinstance(n, int) and n > 0):
+        raise ValueError(f"n must be a positive integer, got {n!r}")
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        level = PAPER_LEVELS[min(3 * i // n, 2)]
+        redraws = 0
+        while True:
+            sc = sample_traffic_scenario(rng, level, speed_resolution)
+            if not check_feasible or _start_is_feasible(sc):
+                break
+            redraws += 1
+            if redraws > 100:
+                raise RuntimeError(f"traffic scenario {i}: no feasible start in 100 draws")
+        out.append(
+            replace(sc, name=f"traffic-{seed}-{i}", meta={**sc.meta, "index": i, "level": level, "redraws": redraws})
+        )
+    return out
+
+
+SAMPLERS = {
+    "paper": sample_paper_scenario,
+    "multi": sample_multi_obstacle_scenario,
+    "traffic": sample_traffic_scenario,
+}

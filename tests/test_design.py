@@ -70,8 +70,9 @@ def test_terminal_sets(designs, vx, d):
             su = Omega.support(np.vstack([des.K, -des.K]))
             assert su[0] <= des.U_supervisor.ub[0] + 1e-9 and -su[1] >= des.U_supervisor.lb[0] - 1e-9
         # on the correct side of the road, near the safe reference (the centre set: |e_y| <= eps/2)
-        if side == "centre":
-            assert -0.25 - 1e-12 <= lb[0] < ub[0] <= 0.25 + 1e-12
+        if side in ("centre", "upper-2m", "lower-2m"):
+            c = {"centre": 0.0, "upper-2m": 2.0, "lower-2m": -2.0}[side]
+            assert c - 0.25 - 1e-12 <= lb[0] < ub[0] <= c + 0.25 + 1e-12
         else:
             sign = 1 if side == "upper" else -1
             assert sign * lb[0] > 6.0 and sign * ub[0] > 6.0

@@ -22,7 +22,7 @@ def test_short_training_writes_artefacts_and_reloads(tmp_path, n_envs):
     cfg = json.loads((tmp_path / "config.json").read_text())
     assert cfg["n_envs"] == int(n_envs) and cfg["filter"] == "rsca"
     pol = load_policy(tmp_path)
-    obs = np.linspace(-0.5, 0.5, 15).astype(np.float32)
+    obs = np.linspace(-0.5, 0.5, pol.model.observation_space.shape[0]).astype(np.float32)
     a1, _ = pol.predict(obs)
     a2, _ = load_policy(tmp_path / "model.zip").predict(obs)
     a_mem, _ = model.predict(pol.normalize(obs).astype(np.float32), deterministic=True)

@@ -8,6 +8,7 @@ import numpy as np
 from ..corridors import lane_corridors
 from ..design import DEFAULT_CURVATURE_BOUND, RSCADesign, design_rsca
 from ..design_cache import cache_key
+from ..obstacles import predict_occupancy, refresh_occupancy
 from .base import ShieldAdapter, ShieldEpisode
 
 __all__ = ["LaneKeepingAdapter"]
@@ -57,6 +58,8 @@ class LaneKeepingAdapter(ShieldAdapter):
             )
         n_steps = spec.max_steps + 1
         zb = design.Z_box
+        self._spec, self._n_steps = spec, n_steps
+        self._occupancy = predict_occupancy(spec.obstacles, n_steps, spec.model.ts)
         alternatives = lane_corridors(
             spec.constraints,
             spec.model.ts,
@@ -66,9 +69,39 @@ class LaneKeepingAdapter(ShieldAdapter):
             psi=spec.psi[:n_steps],
             s0=spec.s0,
             car_length=spec.car_length,
+            occupancy=self._occupancy,
             min_width=float(zb.ub[0] - zb.lb[0]),
         )
+        self._labels = tuple(a.label for a in alternatives)
+        # moving obstacles whose speed is not exactly known are predicted again every step
+        self._refresh = any(o.v_lo < o.v_hi for o in spec.obstacles)
+        self.breach = np.zeros(len(spec.obstacles), dtype=bool)
         return ShieldEpisode(design, alternatives, key)
+
+    def schedule(self, env: gym.Env, k: int):
+        """The alternatives predicted again from the obstacles' positions observed at step ``k``
+        (same labels; each corridor only grows, so stored plans stay feasible: ``obstacles.py``).
+        ``None`` when nothing can change (static obstacles, or exactly known speeds).
+        ``self.breach`` (M,) flags obstacles seen outside their prediction (speed out of range)."""
+        if not self._refresh or k == 0:
+            return None
+        spec = self._spec
+        self._occupancy, breach = refresh_occupancy(
+            self._occupancy, spec.obstacles, env.unwrapped.obstacle_rears, k, spec.model.ts
+        )
+        self.breach = breach
+        return lane_corridors(
+            spec.constraints,
+            spec.model.ts,
+            spec.speed,
+            self._n_steps,
+            spec.obstacles,
+            psi=spec.psi[: self._n_steps],
+            s0=spec.s0,
+            car_length=spec.car_length,
+            occupancy=self._occupancy,
+            labels=self._labels,
+        )
 
     def on_reset(self, env: gym.Env, obs, info: dict):
         self._delta_max = env.unwrapped.delta_max  # needed by to_input/to_action, also without a filter

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import ClassVar
 
 import gymnasium as gym
@@ -20,6 +20,8 @@ from .rendering import LaneRenderer
 __all__ = ["LaneEpisodeSpec", "LaneKeepingEnv"]
 
 DisturbanceSampler = Callable[[np.random.Generator, int, np.ndarray], np.ndarray]
+SpeedSampler = Callable[[np.random.Generator, int, int, Obstacle], float]
+SPEED_MODES = ("constant", "uniform")
 
 
 @dataclass(frozen=True)
@@ -50,6 +52,11 @@ class LaneKeepingEnv(gym.Env):
     rad, rad/s; e_y > 0 is left of the centre line), and a disturbance ``|d_i| <= d``
     drawn by ``disturbance_mode``: "uniform" (the paper), "vertex" (each component ±d, the worst
     case) or a callable ``(rng, k, x) -> d (4,)``. The road position advances by ``vx ts``.
+    Obstacles keep their lateral position and move along the road: each step obstacle i advances
+    by ``v_i ts`` with ``v_i`` drawn by ``obstacle_speed_mode``: "constant" (its ``speed``, the
+    default), "uniform" (U(v_lo, v_hi) of its ``speed_range`` each step) or a callable
+    ``(rng, k, i, obstacle) -> v`` (m/s); a speed outside the obstacle's range raises
+    ``ValueError``. Parked obstacles (speed 0) never move.
 
     ## Action space
     ``Box(-1, 1, (1,), float32)``: the steering angle as a fraction of delta_max = 34 deg,
@@ -57,7 +64,9 @@ class LaneKeepingEnv(gym.Env):
     (``info["action_clipped"]``); NaN/inf or a wrong shape raise ``ValueError``.
 
     ## Observation space
-    ``Box(-5, 5, (10 + preview,), float32)``, each entry normalised and clipped to [-5, 5]:
+    ``Box(-5, 5, (11 + preview,), float32)`` (``10 + preview`` with ``observe_obstacle_speed=False``),
+    each entry normalised and clipped to [-5, 5]; "next obstacle" is the first one ahead of or
+    alongside the car at its *current* position:
 
     | index | value | scale |
     |---|---|---|
@@ -72,6 +81,7 @@ class LaneKeepingEnv(gym.Env):
     | 8 | next obstacle's length | 10 m (0 if none) |
     | 9 | 1 if an obstacle lies ahead or alongside, else 0 | - |
     | 10.. | road curvature kappa at the next ``preview`` steps | 1/500 1/m |
+    | 10 + preview | next obstacle's speed minus the car's (its last step's speed; 0 if none) | 20 m/s |
 
     ## Rewards
     Per step: ``+1`` (progress at constant speed) ``- 0.5 (e_y / 7.1)^2`` (lane keeping)
@@ -91,6 +101,25 @@ class LaneKeepingEnv(gym.Env):
     into the road edge or obstacle, 0 without a violation), ``action_clipped``,
     ``disturbance`` (d_{k-1}, (4,)), ``k``.
 
+    ## Arguments
+    | argument | default | meaning |
+    |---|---|---|
+    | ``scenario`` / ``scenario_sampler`` | ``Scenario()`` | the episode, or ``sampler(rng) -> Scenario`` per reset |
+    | ``disturbance_mode`` | "uniform" | d_k: "uniform", "vertex" or ``(rng, k, x) -> d`` |
+    | ``obstacle_speed_mode`` | "constant" | obstacle speeds: "constant", "uniform" or ``(rng, k, i, o) -> v`` |
+    | ``observe_obstacle_speed`` | True | the last observation entry (False: the v0 layout) |
+    | ``constraints``, ``params``, ``ts`` | paper | road/actuator limits, vehicle, sampling time (s) |
+    | ``car_length`` | 4.5 m | the car's box length |
+    | ``preview`` | 5 | curvature entries in the observation |
+    | ``collision_penalty``, ``terminate_on_violation`` | 100, True | see Rewards and Episode end |
+
+    ## Version History
+    - v1: obstacles may move (``Obstacle.speed``, ``speed_range``; ``obstacle_speed_mode``) and the
+      observation gains the next obstacle's relative speed (``11 + preview`` entries).
+    - v0: static obstacles, ``10 + preview`` entries; ``gymnasium.make("rsca_gym/LaneKeeping-v0")``
+      still gives this layout (``observe_obstacle_speed=False``), so policies trained on it load and
+      act unchanged (``rsca_gym.agents.load_policy`` picks the layout from the saved policy).
+
     ## Scenarios
     ``reset(seed=..., options={"scenario": Scenario(...)})`` plays a scenario (its speed and
     disturbance level apply); otherwise the constructor's scenario, or a draw from
@@ -105,6 +134,8 @@ class LaneKeepingEnv(gym.Env):
         *,
         scenario_sampler: Callable[[np.random.Generator], Scenario] | None = None,
         disturbance_mode: str | DisturbanceSampler = "uniform",
+        obstacle_speed_mode: str | SpeedSampler = "constant",
+        observe_obstacle_speed: bool = True,
         constraints: LaneConstraints = LaneConstraints(),
         params: VehicleParams = VehicleParams(),
         ts: float = 0.1,
@@ -118,6 +149,12 @@ class LaneKeepingEnv(gym.Env):
             disturbance_mode
         ):
             raise ValueError(f"disturbance_mode must be 'uniform', 'vertex' or a callable, got {disturbance_mode!r}")
+        if not (isinstance(obstacle_speed_mode, str) and obstacle_speed_mode in SPEED_MODES) and not callable(
+            obstacle_speed_mode
+        ):
+            raise ValueError(
+                f"obstacle_speed_mode must be 'constant', 'uniform' or a callable, got {obstacle_speed_mode!r}"
+            )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
         if not (isinstance(preview, int) and preview >= 0):
@@ -125,6 +162,8 @@ class LaneKeepingEnv(gym.Env):
         self.default_scenario = scenario if scenario is not None else Scenario()
         self.scenario_sampler = scenario_sampler
         self.disturbance_mode = disturbance_mode
+        self.obstacle_speed_mode = obstacle_speed_mode
+        self.observe_obstacle_speed = bool(observe_obstacle_speed)
         self.constraints, self.params, self.ts = constraints, params, float(ts)
         self.car_length, self.preview = float(car_length), preview
         self.collision_penalty = float(collision_penalty)
@@ -132,7 +171,8 @@ class LaneKeepingEnv(gym.Env):
         self.render_mode = render_mode
         self.delta_max = constraints.max_steering
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
-        self.observation_space = spaces.Box(-5.0, 5.0, shape=(10 + preview,), dtype=np.float32)
+        n_obs = 10 + preview + (1 if self.observe_obstacle_speed else 0)
+        self.observation_space = spaces.Box(-5.0, 5.0, shape=(n_obs,), dtype=np.float32)
         self._X = constraints.state_box(self.ts)
         self._models: dict[float, LinearModel] = {}
         self._renderer: LaneRenderer | None = None
@@ -168,6 +208,10 @@ class LaneKeepingEnv(gym.Env):
         self._kappa = sc.kappa(s)
         self._psi = vx * self._kappa
         self._obstacles = tuple(sorted(sc.obstacles, key=lambda o: o.s))
+        self._start = np.array([o.s for o in self._obstacles], dtype=float)  # rears at step 0 (m)
+        self.obstacle_rears = self._start.copy()  # rears now (m)
+        self._obs_speed = np.array([o.speed for o in self._obstacles], dtype=float)  # last step's speeds
+        self._moving = any(o.moving for o in self._obstacles)
         self._precompute_episode(s)
         self.x = np.array(sc.x0, dtype=float)
         self.k = 0
@@ -201,6 +245,8 @@ class LaneKeepingEnv(gym.Env):
         self._last_d = d
         self.k = k + 1
         self.s = self.vx * self.ts * self.k  # the float of obstacles.car_positions (s0 = 0)
+        if self._moving:
+            self._move_obstacles(k)
         self._path.append((self.s, self.x[0]))
         viol = self._violation()
         ey = self.x[0] / self.constraints.edge_limit
@@ -238,7 +284,8 @@ class LaneKeepingEnv(gym.Env):
             return None
         if self._renderer is None:
             self._renderer = LaneRenderer(self.constraints, self.car_length)
-        frame = self._renderer.draw(self.s, self.x[0], self._obstacles, self._path)
+        now = tuple(replace(o, s=float(r)) for o, r in zip(self._obstacles, self.obstacle_rears, strict=True))
+        frame = self._renderer.draw(self.s, self.x[0], now, self._path)
         if self.render_mode == "rgb_array":
             return frame
         self._renderer.show(frame)
@@ -260,6 +307,40 @@ class LaneKeepingEnv(gym.Env):
         if d.shape != (4,) or not np.all(np.isfinite(d)):
             raise ValueError(f"the disturbance callable must return 4 finite numbers, got {d!r}")
         return d
+
+    def _move_obstacles(self, k: int) -> None:
+        """Advance every obstacle from step k to k + 1 by its speed of step k (m/s)."""
+        mode = self.obstacle_speed_mode
+        for i, o in enumerate(self._obstacles):
+            if not o.moving:
+                continue
+            if mode == "constant":
+                v = o.speed
+            elif mode == "uniform":
+                v = float(self.np_random.uniform(o.v_lo, o.v_hi))
+            else:
+                v = float(mode(self.np_random, k, i, o))
+                if not (math.isfinite(v) and o.v_lo <= v <= o.v_hi):
+                    raise ValueError(
+                        f"obstacle {i}: speed {v!r} m/s at step {k} is outside its range [{o.v_lo}, {o.v_hi}]"
+                    )
+            self._obs_speed[i] = v
+        if mode == "constant":  # the same floats as the shield's prediction (obstacles.predict_occupancy)
+            self.obstacle_rears = self._start + self._obs_speed * (self.k * self.ts)
+        else:
+            self.obstacle_rears = self.obstacle_rears + self._obs_speed * self.ts
+
+    def _overlapping_now(self) -> tuple[tuple[float, float], ...]:
+        """``passing_bounds`` of the obstacles the car overlaps at the current step."""
+        if not self._moving:
+            return self._overlapping[min(self.k, len(self._overlapping) - 1)]
+        half = self.car_length / 2
+        w = self.constraints.vehicle_width
+        return tuple(
+            passing_bounds(o, w)
+            for o, rear in zip(self._obstacles, self.obstacle_rears, strict=True)
+            if self.s + half > rear and self.s - half < rear + o.length
+        )
 
     def _precompute_episode(self, s: np.ndarray) -> None:
         """Everything that depends on the step only: obstacle overlaps, observation tail, E psi."""
@@ -293,17 +374,15 @@ class LaneKeepingEnv(gym.Env):
         xs = self.x.tolist()  # plain floats: faster than numpy for four comparisons
         if any(not abs(v) <= b for v, b in zip(xs, self._x_ub_list, strict=True)):  # NaN counts as a violation
             return True
-        k = min(self.k, len(self._overlapping) - 1)
         e_y = xs[0]
-        return any(below < e_y < above for below, above in self._overlapping[k])
+        return any(below < e_y < above for below, above in self._overlapping_now())
 
     def _violation_depth(self) -> float:
         """How far the car is inside a forbidden region (m): past the road edge or into an obstacle
         (lateral penetration); for the other state bounds, the excess in that state's units."""
         xs = self.x.tolist()
         depth = max(abs(v) - b for v, b in zip(xs, self._x_ub_list, strict=True))
-        k = min(self.k, len(self._overlapping) - 1)
-        for below, above in self._overlapping[k]:
+        for below, above in self._overlapping_now():
             depth = max(depth, min(xs[0] - below, above - xs[0]))
         return float(depth)
 
@@ -313,8 +392,34 @@ class LaneKeepingEnv(gym.Env):
         np.maximum(t, -5.0, out=t)
         np.minimum(t, 5.0, out=t)
         obs[:4] = t
-        obs[4:] = self._obs_tail[min(self.k, self.max_steps)]
+        n_tail = 6 + self.preview
+        obs[4 : 4 + n_tail] = self._obs_tail[min(self.k, self.max_steps)]
+        if self._moving:
+            self._next_obstacle_entries(obs)
+        if self.observe_obstacle_speed:
+            i = self._next_obstacle()
+            obs[4 + n_tail] = 0.0 if i is None else np.clip((self._obs_speed[i] - self.vx) / 20.0, -5.0, 5.0)
         return obs
+
+    def _next_obstacle(self) -> int | None:
+        """Index of the first obstacle ahead of or alongside the car now (by its current rear)."""
+        back = self.s - self.car_length / 2
+        best = None
+        for i, (o, rear) in enumerate(zip(self._obstacles, self.obstacle_rears, strict=True)):
+            if rear + o.length > back and (best is None or rear < self.obstacle_rears[best]):
+                best = i
+        return best
+
+    def _next_obstacle_entries(self, obs: np.ndarray) -> None:
+        """Entries 5-9 from the obstacles' current positions (moving obstacles)."""
+        i = self._next_obstacle()
+        half = self.constraints.road_half_width
+        if i is None:
+            obs[5:10] = (1.0, 0.0, 0.0, 0.0, 0.0)
+            return
+        o = self._obstacles[i]
+        gap = max(self.obstacle_rears[i] - (self.s + self.car_length / 2), 0.0)
+        obs[5:10] = np.clip((gap / 100.0, o.y_min / half, o.y_max / half, o.length / 10.0, 1.0), -5.0, 5.0)
 
     def _info(self, delta: float, viol: bool, clipped: bool) -> dict:
         return {
