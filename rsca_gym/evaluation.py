@@ -42,6 +42,7 @@ class Job:
     seed: int
     disturbance_mode: str = "uniform"
     handback: str = "never"
+    obstacle_speed_mode: str = "uniform"
 
 
 @dataclass
@@ -102,19 +103,26 @@ def run_job(job: Job, env_cache: dict | None = None) -> EpisodeRow:
     from .wrappers import SafetyWrapper
 
     cache = env_cache if env_cache is not None else {}
-    key = (job.filter, job.disturbance_mode, job.handback)
-    if key not in cache:
-        # violations are counted, not ended: the whole manoeuvre is followed (the Controller's
-        # feasibility after a detection is the paper's measure of success)
-        env = LaneKeepingEnv(disturbance_mode=job.disturbance_mode, terminate_on_violation=False)
-        cache[key] = SafetyWrapper(env, filter=job.filter, handback=job.handback)
-    env = cache[key]
     if job.controller.startswith("ppo:"):
         if job.controller not in _POLICY_CACHE:
             _POLICY_CACHE[job.controller] = make_controller(job.controller, job.seed)
         ctrl = _POLICY_CACHE[job.controller]
+        observe_speed = ctrl.obs_dim != 15  # a policy trained on the v0 observation gets the v0 layout
     else:
         ctrl = make_controller(job.controller, job.seed)
+        observe_speed = True
+    key = (job.filter, job.disturbance_mode, job.handback, job.obstacle_speed_mode, observe_speed)
+    if key not in cache:
+        # violations are counted, not ended: the whole manoeuvre is followed (the Controller's
+        # feasibility after a detection is the paper's measure of success)
+        env = LaneKeepingEnv(
+            disturbance_mode=job.disturbance_mode,
+            obstacle_speed_mode=job.obstacle_speed_mode,
+            observe_obstacle_speed=observe_speed,
+            terminate_on_violation=False,
+        )
+        cache[key] = SafetyWrapper(env, filter=job.filter, handback=job.handback)
+    env = cache[key]
     sc = job.scenario
     o = sc.obstacles[0] if sc.obstacles else None
     common = dict(

@@ -364,7 +364,12 @@ def sample_traffic_scenario(rng: np.random.Generator, level: float, speed_resolu
 
 
 def traffic_scenarios(
-    n: int = 120, seed: int = 0, *, check_feasible: bool = True, speed_resolution: float = 0.1
+    n: int = 120,
+    seed: int = 0,
+    *,
+    check_feasible: bool = True,
+    speed_resolution: float = 0.1,
+    callback: Callable[[int], None] | None = None,
 ) -> list[Scenario]:
     """``n`` traffic scenarios (``sample_traffic_scenario``), levels 1e-2 / 1e-3 / 1e-4 in thirds;
     with ``check_feasible`` each is kept only where a verified safe continuation exists from the
@@ -387,6 +392,8 @@ def traffic_scenarios(
         out.append(
             replace(sc, name=f"traffic-{seed}-{i}", meta={**sc.meta, "index": i, "level": level, "redraws": redraws})
         )
+        if callback is not None:
+            callback(i)
     return out
 
 

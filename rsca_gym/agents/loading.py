@@ -19,6 +19,11 @@ class LoadedPolicy:
         self.model, self.obs_rms, self.clip_obs, self.epsilon = model, obs_rms, clip_obs, epsilon
         self.config = config or {}
 
+    @property
+    def obs_dim(self) -> int:
+        """Length of the observation the policy was trained on (16: LaneKeeping-v1, 15: v0)."""
+        return int(self.model.observation_space.shape[0])
+
     def normalize(self, obs: np.ndarray) -> np.ndarray:
         if self.obs_rms is None:
             return obs

@@ -8,6 +8,7 @@ intervals, failures by disturbance level and obstacle size, intervention statist
     rsca-evaluate                                        # the paper's 120 scenarios, Pure Pursuit
     rsca-evaluate --n 10000 --seed 1 --workers 2         # a larger set
     rsca-evaluate --scenarios multi --filters rsca,sca,none   # 2-4 obstacles per layout
+    rsca-evaluate --scenarios traffic --filters rsca,sca,none # slower cars with uncertain speeds
     rsca-evaluate --controllers pure-pursuit,ppo:runs/ppo_rsca --plots figures/
 
 (``python evaluate.py`` and ``python -m rsca_gym.evaluate`` are the same command.)
@@ -29,7 +30,7 @@ from pathlib import Path
 
 from rsca_gym.cli._args import CLIParser, positive_int
 
-SCENARIO_FAMILIES = ("paper", "multi")
+SCENARIO_FAMILIES = ("paper", "multi", "traffic")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -46,7 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--scenarios",
         choices=SCENARIO_FAMILIES,
         default="paper",
-        help="scenario family: the paper's Sec. VI (default) or multi-obstacle layouts; --n and --seed size it",
+        help="scenario family: the paper's Sec. VI (default), multi-obstacle layouts, or traffic (1-3 slower "
+        "cars in three lanes); --n and --seed size it",
     )
     ap.add_argument("--n", type=positive_int, default=120, help="number of scenarios (default 120, the paper's)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the scenario set and the disturbances (default 0)")
@@ -55,6 +57,12 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["uniform", "vertex"],
         default="uniform",
         help="disturbance sampler (default uniform, the paper)",
+    )
+    ap.add_argument(
+        "--obstacle-speed-mode",
+        choices=["uniform", "constant"],
+        default="uniform",
+        help="moving obstacles' speeds: drawn in their range each step (default) or constant",
     )
     ap.add_argument(
         "--handback",
@@ -237,12 +245,15 @@ def format_table(summary: dict, timing: dict) -> str:
 def _scenarios(args):
     from tqdm import tqdm
 
-    from rsca_gym.scenarios import multi_obstacle_scenarios, paper_scenarios
+    from rsca_gym.scenarios import multi_obstacle_scenarios, paper_scenarios, traffic_scenarios
 
-    desc = "drawing scenarios" + (" (each start checked by the shield)" if args.scenarios == "paper" else "")
+    checked = args.scenarios in ("paper", "traffic")
+    desc = "drawing scenarios" + (" (each start checked by the shield)" if checked else "")
     with tqdm(total=args.n, desc=desc, disable=args.no_progress, file=sys.stderr) as bar:
         if args.scenarios == "paper":
             return paper_scenarios(n=args.n, seed=args.seed, callback=lambda i: bar.update(1))
+        if args.scenarios == "traffic":
+            return traffic_scenarios(n=args.n, seed=args.seed, callback=lambda i: bar.update(1))
         out = multi_obstacle_scenarios(n=args.n, seed=args.seed)
         bar.update(args.n)
         return out
@@ -266,7 +277,16 @@ def main(argv: list[str] | None = None) -> int:
     scenarios = _scenarios(args)
     base = 1_000_003 * args.seed
     jobs = [
-        Job(i, sc, f, c, seed=base + i, disturbance_mode=args.disturbance_mode, handback=args.handback)
+        Job(
+            i,
+            sc,
+            f,
+            c,
+            seed=base + i,
+            disturbance_mode=args.disturbance_mode,
+            handback=args.handback,
+            obstacle_speed_mode=args.obstacle_speed_mode,
+        )
         for i, sc in enumerate(scenarios)
         for f in filters
         for c in controllers
@@ -283,6 +303,7 @@ def main(argv: list[str] | None = None) -> int:
         "filters": filters,
         "controllers": controllers,
         "disturbance_mode": args.disturbance_mode,
+        "obstacle_speed_mode": args.obstacle_speed_mode,
         "handback": args.handback,
     }
     print(format_table(summary, timing_summary(rows)))

@@ -31,7 +31,7 @@ from pathlib import Path
 
 from rsca_gym.cli._args import CLIParser, nonneg_float, positive_float, positive_int
 
-SCENARIO_FAMILIES = ("paper", "showcase", "multi")
+SCENARIO_FAMILIES = ("paper", "showcase", "multi", "traffic")
 
 
 def parse_speed(text: str) -> tuple[float, float]:
@@ -91,8 +91,8 @@ def build_parser() -> argparse.ArgumentParser:
         dest="scenarios",
         choices=SCENARIO_FAMILIES,
         default="paper",
-        help="obstacles per episode: the paper's random obstacle (default), the fixed showcase, or "
-        "multi-obstacle layouts",
+        help="obstacles per episode: the paper's random obstacle (default), the fixed showcase, "
+        "multi-obstacle layouts, or traffic (1-3 slower cars with uncertain speeds, drawn per step)",
     )
     ap.add_argument(
         "--intervention-penalty",
@@ -170,7 +170,11 @@ def make_env_fn(args, rank: int):
                 speed_resolution=args.speed_resolution,
                 family=args.scenarios,
             )
-            env = LaneKeepingEnv(scenario_sampler=sampler, disturbance_mode=args.disturbance_mode)
+            env = LaneKeepingEnv(
+                scenario_sampler=sampler,
+                disturbance_mode=args.disturbance_mode,
+                obstacle_speed_mode="uniform" if args.scenarios == "traffic" else "constant",
+            )
         env = SafetyWrapper(
             env,
             filter=args.filter,
