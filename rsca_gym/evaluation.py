@@ -22,6 +22,7 @@ __all__ = [
     "Job",
     "make_controller",
     "run_job",
+    "showcase_sweep",
     "summarize",
     "wilson_interval",
 ]
@@ -269,41 +270,64 @@ def summarize(rows: Sequence[EpisodeRow]) -> dict:
             "controller_feasible_rate": _rate(paper_succ, n),  # the paper's measure of success
             "controller_feasible_ci95": list(wilson_interval(paper_succ, n)),
             "controller_failures": sum(r.controller_failures for r in rs),
+            # the two measures of failure side by side, each per level and obstacle width
+            "controller_infeasible": _measure(rs, lambda r: r.controller_failures > 0),
+            "violated": _measure(rs, lambda r: r.violations > 0),
         }
-    # RSCA vs SCA: how often and by how many steps the robust Supervisor intervened earlier
+    # RSCA vs each SCA reading: how often and by how many steps the robust Supervisor intervened earlier
     index = {(r.scenario, r.filter, r.controller): r for r in rows if not r.refused}
-    for ctl in sorted({r.controller for r in rows}):
-        pairs = [
-            (index[(s, "rsca", ctl)], index[(s, "sca", ctl)])
-            for (s, f, c) in index
-            if f == "rsca" and c == ctl and (s, "sca", ctl) in index
-        ]
-        both = [(a, b) for a, b in pairs if a.first_detection_step is not None and b.first_detection_step is not None]
-        if not pairs:
-            continue
-        earlier = [
-            (a, b.first_detection_step - a.first_detection_step)
-            for a, b in both
-            if b.first_detection_step > a.first_detection_step
-        ]
-        by_steps: dict = {}
-        for _, d in earlier:
-            by_steps[str(d) if d <= 2 else ">2"] = by_steps.get(str(d) if d <= 2 else ">2", 0) + 1
-        by_level = {
-            f"{lvl:g}": sum(1 for a, _ in earlier if a.level == lvl) for lvl in sorted({a.level for a, _ in pairs})
-        }
-        summary["earlier_intervention"][ctl] = {
-            "scenarios_compared": len(pairs),
-            "both_detected": len(both),
-            "rsca_earlier": len(earlier),
-            "rsca_earlier_share": len(earlier) / len(pairs),
-            "rsca_earlier_by_steps": dict(sorted(by_steps.items())),
-            "rsca_earlier_by_level": by_level,
-            "rsca_earlier_level_shares": {k: (v / len(earlier) if earlier else 0.0) for k, v in by_level.items()},
-            "same_step": sum(1 for a, b in both if a.first_detection_step == b.first_detection_step),
-            "rsca_later": sum(1 for a, b in both if b.first_detection_step < a.first_detection_step),
-        }
+    for sca in ("sca", "sca-x0"):
+        for ctl in sorted({r.controller for r in rows}):
+            pairs = [
+                (index[(s, "rsca", ctl)], index[(s, sca, ctl)])
+                for (s, f, c) in index
+                if f == "rsca" and c == ctl and (s, sca, ctl) in index
+            ]
+            if pairs:
+                summary["earlier_intervention"][f"{sca}/{ctl}"] = _earlier(pairs, sca)
     return summary
+
+
+def _measure(rows: Sequence[EpisodeRow], failed: Callable[[EpisodeRow], bool]) -> dict:
+    """Count, rate and 95 % Wilson interval of ``failed`` over ``rows``, also per level and width."""
+
+    def one(g) -> dict:
+        k = sum(failed(r) for r in g)
+        return {"n": len(g), "count": k, "rate": _rate(k, len(g)), "ci95": list(wilson_interval(k, len(g)))}
+
+    out = one(rows)
+    out["by_level"] = {f"{lvl:g}": one(g) for lvl, g in sorted(_group(rows, lambda r: r.level).items())}
+    out["by_obstacle_width"] = {
+        b: one(g) for b, g in sorted(_group(rows, lambda r: _bin(r.obstacle_width, WIDTH_BINS)).items())
+    }
+    return out
+
+
+def _earlier(pairs, sca: str) -> dict:
+    """Earlier-intervention statistics of (rsca row, sca row) pairs of the same scenarios."""
+    both = [(a, b) for a, b in pairs if a.first_detection_step is not None and b.first_detection_step is not None]
+    earlier = [
+        (a, b.first_detection_step - a.first_detection_step)
+        for a, b in both
+        if b.first_detection_step > a.first_detection_step
+    ]
+    by_steps: dict = {}
+    for _, d in earlier:
+        by_steps[str(d) if d <= 2 else ">2"] = by_steps.get(str(d) if d <= 2 else ">2", 0) + 1
+    by_level = {f"{lvl:g}": sum(1 for a, _ in earlier if a.level == lvl) for lvl in sorted({a.level for a, _ in pairs})}
+    return {
+        "against": sca,
+        "scenarios_compared": len(pairs),
+        "both_detected": len(both),
+        "rsca_earlier": len(earlier),
+        "rsca_earlier_share": len(earlier) / len(pairs),
+        "rsca_earlier_ci95": list(wilson_interval(len(earlier), len(pairs))),
+        "rsca_earlier_by_steps": dict(sorted(by_steps.items())),
+        "rsca_earlier_by_level": by_level,
+        "rsca_earlier_level_shares": {k: (v / len(earlier) if earlier else 0.0) for k, v in by_level.items()},
+        "same_step": sum(1 for a, b in both if a.first_detection_step == b.first_detection_step),
+        "rsca_later": sum(1 for a, b in both if b.first_detection_step < a.first_detection_step),
+    }
 
 
 def timing_summary(rows: Sequence[EpisodeRow]) -> dict:
@@ -317,4 +341,51 @@ def timing_summary(rows: Sequence[EpisodeRow]) -> dict:
                 "p99_us": 1e6 * float(np.percentile(t, 99)),
                 "steps": int(t.size),
             }
+    return out
+
+
+def showcase_sweep(
+    widths: Sequence[float] = (0.5, 1.0, 1.5, 2.0, 2.5),
+    car_lengths: Sequence[float] = (0.0, 2.0, 4.5, 6.0),
+    disturbance: float = 1e-2,
+    obstacle_length: float = 5.0,
+    seed: int = 0,
+) -> list[dict]:
+    """The paper's showcase (12 m/s, obstacle 50 m ahead on the centre line, Pure Pursuit, RSCA)
+    for each obstacle width and car length: the step of the first detection and the distance to
+    the obstacle then, from the CoG and from the front bumper (m). Detections fall on a grid of
+    ``vx ts`` = 1.2 m, so 11.3 m (the paper's) can only be matched up to that grid."""
+    from .agents import PurePursuit
+    from .envs import LaneKeepingEnv
+    from .obstacles import Obstacle
+    from .scenarios import Scenario
+    from .wrappers import SafetyWrapper
+
+    out = []
+    for L in car_lengths:
+        for w in widths:
+            sc = Scenario(
+                speed=12.0, disturbance_bound=disturbance, obstacles=(Obstacle.centered(50.0, obstacle_length, w),)
+            )
+            env = SafetyWrapper(LaneKeepingEnv(sc, car_length=L), filter="rsca", handback="never")
+            obs, _ = env.reset(seed=seed)
+            pp, done, k_det, s_det, violations = PurePursuit(), False, None, None, 0
+            while not done:
+                s_now = env.unwrapped.s
+                obs, _, term, trunc, info = env.step(pp.predict(obs)[0])
+                violations += bool(info["constraint_violation"])
+                if info["shield"]["detection"] and k_det is None:
+                    k_det, s_det = info["shield"]["k"], s_now
+                done = term or trunc
+            cog = None if s_det is None else 50.0 - s_det
+            out.append(
+                {
+                    "obstacle_width_m": w,
+                    "car_length_m": L,
+                    "detection_step": k_det,
+                    "cog_distance_m": cog,
+                    "front_distance_m": None if cog is None else cog - L / 2,
+                    "violations": violations,
+                }
+            )
     return out

@@ -193,6 +193,13 @@ class SafetyFilter:
 
     ``solver``: a backend name ("daqp", "piqp") or a factory ``role -> QPBackend`` called once
     per problem ("supervisor" or "controller"), e.g. to inject faults in tests.
+
+    Readings of the SCA, for the reproduction experiments (``scripts/sca_readings.py``; the
+    defaults are the paper's): ``controller_x0`` "free" (``x_0 = x_k`` unconstrained) or "fixed"
+    (``x_k ∈ X_k`` required, ``SCAx0``); ``controller_horizon`` (default N - 1); ``backup_step``:
+    the backup applies input ``backup_step`` of the last Supervisor plan (0: ``ū*_{0|k-1}``, 1: the
+    off-by-one reading ``ū*_{1|k-1}``); ``nominal_terminal``: the SCA's plans end in the
+    design's terminal sets too.
     """
 
     def __init__(
@@ -205,6 +212,9 @@ class SafetyFilter:
         input_policy: str = "clip",
         time_budget_s: float | None = None,
         controller_x0: str = "free",
+        controller_horizon: int | None = None,
+        backup_step: int = 0,
+        nominal_terminal: bool = False,
     ) -> None:
         if handback not in ("never", "certified"):
             raise ValueError(f"handback must be 'never' or 'certified', got {handback!r}")
@@ -214,14 +224,21 @@ class SafetyFilter:
             raise ValueError(f"time_budget_s must be > 0 seconds, got {time_budget_s!r}")
         if controller_x0 not in ("free", "fixed"):
             raise ValueError(f"controller_x0 must be 'free' or 'fixed', got {controller_x0!r}")
-        if robust and controller_x0 != "free":
-            raise ValueError("controller_x0 applies to the SCA only (the RSCA's Controller has x_k ∈ x̃_0 ⊕ Z)")
+        if robust and (controller_x0 != "free" or backup_step != 0 or nominal_terminal):
+            raise ValueError("controller_x0, backup_step and nominal_terminal are readings of the SCA only")
+        N = design.horizon
+        L_ctl = N - 1 if controller_horizon is None else int(controller_horizon)
+        if not 2 <= L_ctl <= N:
+            raise ValueError(f"controller_horizon must be in [2, N = {N}], got {controller_horizon!r}")
+        if backup_step not in (0, 1):
+            raise ValueError(f"backup_step must be 0 (the paper) or 1, got {backup_step!r}")
         if not (isinstance(solver, str) or callable(solver)):
             raise TypeError(f"solver must be a backend name or a factory role -> QPBackend, got {solver!r}")
         self.design, self.robust, self.handback = design, robust, handback
         self.input_policy, self.time_budget_s = input_policy, time_budget_s
         self.solver = solver
-        self.controller_x0 = controller_x0
+        self.controller_x0, self.backup_step, self.nominal_terminal = controller_x0, backup_step, nominal_terminal
+        self._L_ctl = L_ctl
         model = design.model
         self.A, self.B, self.E, self.K = model.A, model.B, model.E, design.K
         self.n, self.m, self.p = model.n, model.m, model.p
@@ -229,16 +246,17 @@ class SafetyFilter:
         self.U: Box = design.U
         self._U_lb, self._U_ub = design.U.lb, design.U.ub
         self._u1 = (float(design.U.lb[0]), float(design.U.ub[0])) if self.m == 1 else None
-        self.terminal_names: tuple[str | None, ...] = tuple(design.terminal_sets) if robust else (None,)
-        if robust and not self.terminal_names:
+        with_terminal = robust or nominal_terminal
+        self.terminal_names: tuple[str | None, ...] = tuple(design.terminal_sets) if with_terminal else (None,)
+        if with_terminal and not self.terminal_names:
             raise ValueError("the RSCA needs a design with at least one terminal set")
         # stage windows of the four problems (first stage index, count) and the step of stage 0
-        N = self.N
         if robust:
-            self._sup_stages, self._ctl_stages = (0, N), (0, N - 1)
+            self._sup_stages, self._ctl_stages = (0, N), (0, L_ctl)
         else:
-            self._sup_stages = (1, N)
-            self._ctl_stages = (1, N - 1) if controller_x0 == "free" else (1, N - 2)
+            end = 1 if nominal_terminal else 0  # with a terminal set the last state is not a stage
+            self._sup_stages = (1, N - end)
+            self._ctl_stages = (1, L_ctl - end) if controller_x0 == "free" else (1, L_ctl - 1 - end)
         self._boxes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         for name in self.terminal_names:
             if name is not None:
@@ -262,10 +280,11 @@ class SafetyFilter:
                 T = d.terminal_sets[terminal]
                 common = dict(initial_set=d.Z, terminal_set=T)
                 u_sup, u_ctl, P = d.U_supervisor, d.U_controller, d.P
-            else:  # Nezami 2021: nominal model, no tightening, no terminal set
-                common = dict(initial_set=None, terminal_set=None)
+            else:  # Nezami 2021: nominal model, no tightening, no terminal set (unless read so)
+                T = None if terminal is None else d.terminal_sets[terminal]
+                common = dict(initial_set=None, terminal_set=T)
                 u_sup = u_ctl = d.U
-                P = d.Q
+                P = d.Q if T is None else d.P
             self._sup[terminal] = CondensedMPC(
                 d.model,
                 self.N,
@@ -279,7 +298,7 @@ class SafetyFilter:
             )
             self._ctl[terminal] = CondensedMPC(
                 d.model,
-                self.N - 1,
+                self._L_ctl,
                 d.Q,
                 d.R,
                 P,
@@ -303,7 +322,7 @@ class SafetyFilter:
         prepared = []
         for a in alts:
             allowed = a.terminals
-            if self.robust:
+            if self.robust or self.nominal_terminal:
                 if allowed is not None:
                     unknown = [t for t in allowed if t not in d.terminal_sets]
                     if unknown:
@@ -461,11 +480,11 @@ class SafetyFilter:
             finite = [t for t in a.t_min.values() if t != math.inf]
             if not finite:
                 parts.append(f"{name}: no terminal set is admissible at any step (the road ends blocked)")
-            elif min(finite) > self.N - 1:
+            elif min(finite) > self._L_ctl:
                 t = min(finite)
                 parts.append(
                     f"{name}: no terminal set is admissible before step {t} (t = {t * ts:.1f} s), beyond "
-                    f"the Controller's horizon of {self.N - 1} steps"
+                    f"the Controller's horizon of {self._L_ctl} steps"
                 )
             else:
                 parts.append(f"{name}: the Controller MPC is infeasible from x0")
@@ -640,7 +659,8 @@ class SafetyFilter:
                     "call certify at consecutive steps k = 0, 1, 2, ... after reset()"
                 )
             plan = cp
-        u = self._feedback(plan.sol.u0, plan.sol.x0, x_k)
+        j = self.backup_step if plan.role == "supervisor" else 0
+        u = self._feedback(plan.u_bar[j], plan.x_bar[j], x_k)
         self.mode = "controller"
         self.stats.detections += 1
         if self.stats.first_detection_step is None:

@@ -68,6 +68,8 @@ class SafetyWrapper(gym.Wrapper):
         infeasible_start: when no safe backup exists from the initial state (``InfeasibleStartError``),
             "resample" draws a new episode (``env.reset()`` without a seed, at most 100 times;
             never when ``options["scenario"]`` was given) or "raise".
+        filter_options: extra keyword arguments of the filter (e.g. the SCA readings of
+            ``rsca.SafetyFilter``: ``controller_horizon``, ``backup_step``, ``nominal_terminal``).
         timing: report measured solve times in ``info["shield"]["solve_time_s"]`` (default). Wall
             times differ between runs; ``timing=False`` reports 0.0 so that infos are bit-for-bit
             reproducible for a seed (what Gymnasium's ``check_env`` demands).
@@ -87,6 +89,7 @@ class SafetyWrapper(gym.Wrapper):
         input_policy: str = "clip",
         timing: bool = True,
         infeasible_start: str = "resample",
+        filter_options: dict[str, Any] | None = None,
     ) -> None:
         super().__init__(env)
         self.timing = bool(timing)
@@ -108,6 +111,7 @@ class SafetyWrapper(gym.Wrapper):
         self.solver, self.time_budget_s, self.input_policy = solver, time_budget_s, input_policy
         self.intervention_penalty = float(intervention_penalty)
         self.intervention_step_penalty = float(intervention_step_penalty)
+        self.filter_options = dict(filter_options or {})
         self._filters: dict[tuple, SafetyFilter] = {}
         self.filter: SafetyFilter | None = None
         self.last_decision = None  # the filter's full Decision of the last step (plans for plotting)
@@ -122,6 +126,7 @@ class SafetyWrapper(gym.Wrapper):
             handback=self.handback,
             time_budget_s=self.time_budget_s,
             input_policy=self.input_policy,
+            **self.filter_options,
         )
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):

@@ -76,6 +76,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--json", type=Path, default=None, help="write summary and per-scenario rows to this JSON file")
     ap.add_argument("--csv", type=Path, default=None, help="write the per-scenario rows to this CSV file")
     ap.add_argument("--plots", type=Path, default=None, help="write the figures (PNG) to this folder")
+    ap.add_argument(
+        "--showcase-sweep",
+        action="store_true",
+        help="print the showcase's detection distance (CoG and front) against obstacle width and car length, then exit",
+    )
     ap.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     return ap
 
@@ -225,12 +230,28 @@ def format_table(summary: dict, timing: dict) -> str:
         w = ", ".join(f"{b}: {v['failures']}/{v['n']}" for b, v in e["failures_by_obstacle_width"].items())
         ln = ", ".join(f"{b}: {v['failures']}/{v['n']}" for b, v in e["failures_by_obstacle_length"].items())
         lines.append(f"  {name:26s} width {w}; length {ln}")
-    for ctl, e in summary["earlier_intervention"].items():
+    lines.append("")
+    lines.append("failure measures side by side (share of accepted episodes, 95 % Wilson interval; by level):")
+    for name, e in summary["by_filter_controller"].items():
+        parts = []
+        for key, what in (
+            ("controller_infeasible", "Controller infeasible after a detection"),
+            ("violated", "any violation"),
+        ):
+            m = e[key]
+            lv = " / ".join(f"{v['count']}" for v in m["by_level"].values())
+            parts.append(
+                f"{what} {m['count']}/{m['n']} = {_pct(m['rate'], 1)} [{100 * m['ci95'][0]:.1f}, {100 * m['ci95'][1]:.1f}]% ({lv})"
+            )
+        lines.append(f"  {name:26s} " + "; ".join(parts))
+    for key, e in summary["earlier_intervention"].items():
         lines.append("")
         shares = ", ".join(f"{k}: {100 * v:.0f}%" for k, v in e["rsca_earlier_level_shares"].items())
+        lo, hi = e["rsca_earlier_ci95"]
         lines.append(
-            f"RSCA intervened earlier than SCA ({ctl}): {e['rsca_earlier']}/{e['scenarios_compared']} scenarios "
-            f"({100 * e['rsca_earlier_share']:.1f}%), by steps {e['rsca_earlier_by_steps']}; share by level {shares}; "
+            f"RSCA intervened earlier than {key}: {e['rsca_earlier']}/{e['scenarios_compared']} scenarios "
+            f"({100 * e['rsca_earlier_share']:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}]%; paper: 13 %), by steps "
+            f"{e['rsca_earlier_by_steps']}; share by level {shares} (paper: 75 / 19 / 6 %); "
             f"same step {e['same_step']}, later {e['rsca_later']}"
         )
     if timing:
@@ -239,6 +260,27 @@ def format_table(summary: dict, timing: dict) -> str:
             "solve time per step (wall clock, this run): "
             + "; ".join(f"{f}: median {t['median_us']:.0f} us, p99 {t['p99_us']:.0f} us" for f, t in timing.items())
         )
+    return "\n".join(lines)
+
+
+def format_sweep(rows: list[dict]) -> str:
+    """The showcase sweep as a Markdown table: CoG / front distance (m) at the first detection."""
+    lengths = sorted({r["car_length_m"] for r in rows})
+    widths = sorted({r["obstacle_width_m"] for r in rows})
+    cell = {(r["car_length_m"], r["obstacle_width_m"]): r for r in rows}
+    lines = [
+        "first detection before the obstacle, CoG / front bumper (m); 12 m/s, obstacle 50 m ahead, d = 1e-2, "
+        "Pure Pursuit (paper: 11.3 m)",
+        "| car length \\ obstacle width | " + " | ".join(f"{w:g} m" for w in widths) + " |",
+        "|---|" + "---|" * len(widths),
+    ]
+    for L in lengths:
+        cells = []
+        for w in widths:
+            r = cell[(L, w)]
+            cog = r["cog_distance_m"]
+            cells.append("no detection" if cog is None else f"{cog:.2f} / {r['front_distance_m']:.2f}")
+        lines.append(f"| {L:g} m | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -272,7 +314,11 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         ap.error(str(exc))
 
-    from rsca_gym.evaluation import Job, summarize, timing_summary
+    from rsca_gym.evaluation import Job, showcase_sweep, summarize, timing_summary
+
+    if args.showcase_sweep:
+        print(format_sweep(showcase_sweep()))
+        return 0
 
     scenarios = _scenarios(args)
     base = 1_000_003 * args.seed
