@@ -47,7 +47,6 @@ __all__ = [
     "passing_bounds",
     "predict_occupancy",
     "refresh_occupancy",
-    "static_occupancy",
 ]
 
 DEFAULT_CAR_LENGTH = 4.5  # m
@@ -151,23 +150,23 @@ class Occupancy:
     """Where each obstacle may be along the road: ``rear``, ``front`` (M, T) in m at steps 0..T-1.
 
     Obstacle i may occupy ``(rear[i, t], front[i, t])`` at step t (a superset of its true extent
-    while its speeds stay in range). ``t0``: the step of the observation it was predicted from.
+    while its speeds stay in range); its rear itself lies in ``[rear[i, t], rear_max[i, t]]``
+    (kept separately: ``front - length`` may round below the rear). ``t0``: the step of the
+    observation it was predicted from.
     """
 
     rear: np.ndarray
     front: np.ndarray
+    rear_max: np.ndarray
     t0: int = 0
+
+    def contains_rears(self, rears: np.ndarray, t: int) -> np.ndarray:
+        """``(M,)``: does each observed rear (m) lie in its predicted interval at step t."""
+        return (rears >= self.rear[:, t]) & (rears <= self.rear_max[:, t])
 
     def overlaps(self, s_car: np.ndarray, car_length: float) -> np.ndarray:
         """``(M, T)``: the car (CoG at ``s_car[t]``) may overlap obstacle i at step t."""
         return (s_car + car_length / 2 > self.rear) & (s_car - car_length / 2 < self.front)
-
-
-def static_occupancy(obstacles: Sequence[Obstacle], n_steps: int) -> Occupancy:
-    """The occupancy of obstacles that do not move (their boxes at every step)."""
-    rear = np.array([[o.s] * n_steps for o in obstacles], dtype=float).reshape(len(obstacles), n_steps)
-    front = np.array([[o.s + o.length] * n_steps for o in obstacles], dtype=float).reshape(len(obstacles), n_steps)
-    return Occupancy(rear, front, 0)
 
 
 def predict_occupancy(
@@ -193,9 +192,10 @@ def predict_occupancy(
     length = np.array([o.length for o in obstacles], dtype=float)[:, None]
     moving = (v_hi > 0)[:, 0]
     pad = np.where(moving, margin, 0.0)[:, None]
-    rear = rears[:, None] + v_lo * dt[None, :] - pad
-    front = rears[:, None] + v_hi * dt[None, :] + length + pad
-    return Occupancy(rear.reshape(M, n_steps), front.reshape(M, n_steps), t0)
+    rear = (rears[:, None] + v_lo * dt[None, :] - pad).reshape(M, n_steps)
+    rear_max = (rears[:, None] + v_hi * dt[None, :] + pad).reshape(M, n_steps)
+    front = (rear_max + length).reshape(M, n_steps)
+    return Occupancy(rear, front, rear_max, t0)
 
 
 def refresh_occupancy(
@@ -216,14 +216,12 @@ def refresh_occupancy(
     rears = np.asarray(rears, dtype=float)
     T = previous.rear.shape[1]
     fresh = predict_occupancy(obstacles, T, ts, rears=rears, t0=t1, margin=margin)
-    t = min(t1, T - 1)
-    # the previous prediction of the rear at t1: [rear, front - length] (both include the margin)
-    length = np.array([o.length for o in obstacles], dtype=float)
-    breach = (rears < previous.rear[:, t]) | (rears > previous.front[:, t] - length)
+    breach = ~previous.contains_rears(rears, min(t1, T - 1))
     keep = ~breach[:, None]
     rear = np.where(keep, np.maximum(fresh.rear, previous.rear), fresh.rear)
     front = np.where(keep, np.minimum(fresh.front, previous.front), fresh.front)
-    return Occupancy(rear, front, t1), breach
+    rear_max = np.where(keep, np.minimum(fresh.rear_max, previous.rear_max), fresh.rear_max)
+    return Occupancy(rear, front, rear_max, t1), breach
 
 
 def collides(e_y: float, s_car: float, obstacles: Sequence[Obstacle], vehicle_width: float, car_length: float) -> bool:

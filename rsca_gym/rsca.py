@@ -393,6 +393,12 @@ class SafetyFilter:
                         order.append((i, term))
         return [(i, t) for i, t in order if self._alts[i].empty_at is None]
 
+    def preview(self, k: int) -> np.ndarray:
+        """psi_k (p,): the preview of step k in the bound schedule (what x̂_{k+1} was predicted with)."""
+        if self.schedule is None:
+            raise RuntimeError("call reset(x0, schedule) first")
+        return self._psi[k]
+
     def admissible_from(self, corridor: str, terminal: str | None) -> float:
         """The first plan-end step at which ``terminal`` is admissible in the alternative labelled
         ``corridor`` of the bound schedule (``inf``: never; 0 for the SCA, which has no terminal set)."""

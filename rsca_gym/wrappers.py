@@ -22,14 +22,20 @@ solver_status       "optimal", "infeasible", "precheck", "timeout", "unverified"
 solve_time_s        wall time of the QP solves this step (s)
 clipped             the agent's input was outside U and was clipped
 controller_failure  the Controller MPC was infeasible (the fallback plan was applied)
+assumption_breach   this step left what the guarantee assumes: the one-step model residual
+                    outside D, or an obstacle outside its predicted occupancy
+                    (``monitor.AssumptionMonitor``; never on the built-in env)
 k                   step index within the episode
 episode             only on the last step: steps, interventions, detections,
-                    controller_failures, mode_steps, first_detection_step,
-                    first_detection_distance_m, intervention_rate
+                    controller_failures, assumption_breaches, mode_steps,
+                    first_detection_step, first_detection_distance_m, intervention_rate
 ==================  ======================================================================
 
 With ``filter="none"`` the wrapper passes every action through untouched (and reports
 ``mode="operating"``), so trajectories equal the raw env's.
+
+The guarantee, stated precisely: no constraint violation on any step while no assumption breach
+has been reported in the episode (the tests check exactly this on every env).
 """
 
 from __future__ import annotations
@@ -41,6 +47,7 @@ import numpy as np
 
 from .adapters.base import ShieldAdapter
 from .adapters.lane_keeping import LaneKeepingAdapter
+from .monitor import AssumptionMonitor
 from .rsca import MODES, RSCA, SCA, InfeasibleStartError, SafetyFilter, SCAx0
 
 __all__ = ["FILTERS", "SafetyWrapper"]
@@ -68,6 +75,8 @@ class SafetyWrapper(gym.Wrapper):
         infeasible_start: when no safe backup exists from the initial state (``InfeasibleStartError``),
             "resample" draws a new episode (``env.reset()`` without a seed, at most 100 times;
             never when ``options["scenario"]`` was given) or "raise".
+        monitor: the ``AssumptionMonitor`` run after every shielded step (default: one that warns
+            once per kind of breach).
         filter_options: extra keyword arguments of the filter (e.g. the SCA readings of
             ``rsca.SafetyFilter``: ``controller_horizon``, ``backup_step``, ``nominal_terminal``).
         timing: report measured solve times in ``info["shield"]["solve_time_s"]`` (default). Wall
@@ -90,6 +99,7 @@ class SafetyWrapper(gym.Wrapper):
         timing: bool = True,
         infeasible_start: str = "resample",
         filter_options: dict[str, Any] | None = None,
+        monitor: AssumptionMonitor | None = None,
     ) -> None:
         super().__init__(env)
         self.timing = bool(timing)
@@ -112,6 +122,7 @@ class SafetyWrapper(gym.Wrapper):
         self.intervention_penalty = float(intervention_penalty)
         self.intervention_step_penalty = float(intervention_step_penalty)
         self.filter_options = dict(filter_options or {})
+        self.monitor = monitor if monitor is not None else AssumptionMonitor()
         self._filters: dict[tuple, SafetyFilter] = {}
         self.filter: SafetyFilter | None = None
         self.last_decision = None  # the filter's full Decision of the last step (plans for plotting)
@@ -135,10 +146,12 @@ class SafetyWrapper(gym.Wrapper):
         obs, info = self.env.reset(seed=seed, options=options)
         obs, info = self.adapter.on_reset(self.env, obs, info)
         self._k = 0
+        self.monitor.reset()
         self._ep = {
             "interventions": 0,
             "detections": 0,
             "controller_failures": 0,
+            "assumption_breaches": 0,
             "mode_steps": dict.fromkeys(MODES, 0),
             "first_detection_step": None,
             "first_detection_distance_m": None,
@@ -208,11 +221,13 @@ class SafetyWrapper(gym.Wrapper):
                 "solve_time_s": 0.0,
                 "clipped": False,
                 "controller_failure": False,
+                "assumption_breach": False,
                 "k": k,
             }
         else:
             u_o = self.adapter.to_input(a)
-            dec = self.filter.certify(self.adapter.state(self.env), u_o, k, self.adapter.schedule(self.env, k))
+            x_k = self.adapter.state(self.env)
+            dec = self.filter.certify(x_k, u_o, k, self.adapter.schedule(self.env, k))
             self.last_decision = dec
             ep = self._ep
             if dec.detection and ep["first_detection_step"] is None:
@@ -231,6 +246,14 @@ class SafetyWrapper(gym.Wrapper):
                         f"the adapter maps the shield's input {dec.u_applied} to an action that applies {u_sent}"
                     )
             obs, reward, term, trunc, info = self.env.step(applied)
+            breach = self.monitor.check(
+                self.filter.design,
+                x_k,
+                u_sent,
+                self.filter.preview(k),
+                self.adapter.state(self.env),
+                self.adapter.assumption_breach(self.env, k + 1),
+            )
             if dec.intervened:
                 a_o = self.adapter.to_action(dec.u_operating)
                 reward = float(reward) - self.intervention_step_penalty
@@ -246,8 +269,10 @@ class SafetyWrapper(gym.Wrapper):
                 "solve_time_s": dec.solve_time_s if self.timing else 0.0,
                 "clipped": dec.clipped,
                 "controller_failure": dec.controller_failure,
+                "assumption_breach": breach,
                 "k": k,
             }
+            ep["assumption_breaches"] += breach
             ep["interventions"] += dec.intervened
             ep["detections"] += dec.detection
             ep["controller_failures"] += dec.controller_failure

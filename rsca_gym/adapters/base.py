@@ -11,7 +11,9 @@ An adapter turns one Gymnasium env into the numpy world of the RSCA core:
   back;
 - optionally ``on_reset(env, obs, info)`` to adjust a fresh episode,
   ``schedule(env, k)`` to refine the schedule during the episode (e.g. a preview re-anchored at
-  the vehicle's real position) and ``obstacle_distance(env)`` (m) for the episode statistics.
+  the vehicle's real position, or moving obstacles predicted again), ``assumption_breach(env, k)``
+  (an obstacle seen outside its prediction) and ``obstacle_distance(env)`` (m) for the episode
+  statistics.
 """
 
 from __future__ import annotations
@@ -71,6 +73,11 @@ class ShieldAdapter(ABC):
         and X_t from step ``k`` on; the mismatch this causes to plans already made must be inside
         the design's disturbance box D."""
         return None
+
+    def assumption_breach(self, env: gym.Env, k: int) -> bool:
+        """True if, at step ``k``, an obstacle the shield predicts lies outside its predicted occupancy
+        (default: the env has none). The wrapper's ``AssumptionMonitor`` adds the model residual."""
+        return False
 
     def obstacle_distance(self, env: gym.Env) -> float | None:
         """Distance (m) from the vehicle's front to the next obstacle, if the env has obstacles."""

@@ -29,6 +29,7 @@ class LaneKeepingAdapter(ShieldAdapter):
         self.design_kwargs = design_kwargs
         self._designs: dict[str, RSCADesign] = {}
         self._delta_max: float | None = None
+        self._occupancy = None
 
     def episode(self, env: gym.Env) -> ShieldEpisode:
         spec = env.unwrapped.shield_spec()
@@ -102,6 +103,13 @@ class LaneKeepingAdapter(ShieldAdapter):
             occupancy=self._occupancy,
             labels=self._labels,
         )
+
+    def assumption_breach(self, env: gym.Env, k: int) -> bool:
+        """An obstacle's rear at step ``k`` outside the occupancy predicted for it (speed out of range)."""
+        occ = self._occupancy
+        if occ is None or not self._spec.obstacles or k >= occ.rear.shape[1]:
+            return False
+        return not bool(np.all(occ.contains_rears(env.unwrapped.obstacle_rears, k)))
 
     def on_reset(self, env: gym.Env, obs, info: dict):
         self._delta_max = env.unwrapped.delta_max  # needed by to_input/to_action, also without a filter

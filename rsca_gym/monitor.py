@@ -1,0 +1,91 @@
+"""A runtime monitor of the shield's assumptions: did the world stay within what the guarantee assumes?
+
+The RSCA's guarantee is conditional: *no constraint violation while the model holds*, i.e. while
+every one-step residual ``d_k = x_{k+1} - (A x_k + B u_k + E psi_k)`` lies in the design's box D
+and every obstacle stays inside its predicted occupancy (its declared speed range and lane). On
+the built-in env both hold by construction (D is the env's own disturbance box); on another env
+(highway-env) D is a measured bound and vehicles follow their own logic, so the assumptions can
+fail, and the shield must say so rather than certify silently.
+
+``AssumptionMonitor.check`` runs after every shielded step (``SafetyWrapper`` calls it) and
+returns whether this step breached an assumption; the wrapper reports it as
+``info["shield"]["assumption_breach"]`` and counts breaches per episode. A residual counts as
+outside D only beyond ``ARITHMETIC_MARGIN`` (1e-9), the rounding the shield itself tolerates, so
+a vertex disturbance of the built-in env is not a breach. Like Gymnasium's ``PassiveEnvChecker``
+it warns once per kind (``warn=True``) and can raise instead (``raise_on_breach=True``).
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from .design import RSCADesign
+from .mpc import ARITHMETIC_MARGIN
+
+__all__ = ["AssumptionBreachError", "AssumptionMonitor"]
+
+
+class AssumptionBreachError(RuntimeError):
+    """Raised by a monitor with ``raise_on_breach=True`` when an assumption of the guarantee fails."""
+
+
+class AssumptionMonitor:
+    """Checks one step at a time that the residual lies in D and obstacles in their predictions.
+
+    Attributes after each ``check``: ``last_residual`` (n,) and ``last_excess`` (how far outside D,
+    per component, 0 inside), ``breaches`` (count since ``reset``).
+    """
+
+    def __init__(self, tol: float = ARITHMETIC_MARGIN, warn: bool = True, raise_on_breach: bool = False) -> None:
+        if not tol >= 0:
+            raise ValueError(f"tol must be >= 0, got {tol!r}")
+        self.tol, self.warn, self.raise_on_breach = float(tol), bool(warn), bool(raise_on_breach)
+        self._warned: set[str] = set()
+        self.breaches = 0
+        self.last_residual: np.ndarray | None = None
+        self.last_excess: np.ndarray | None = None
+
+    def reset(self) -> None:
+        self.breaches = 0
+        self.last_residual = self.last_excess = None
+
+    def residual(
+        self, design: RSCADesign, x_k: np.ndarray, u_k: np.ndarray, psi_k: np.ndarray, x_next: np.ndarray
+    ) -> np.ndarray:
+        """``x_{k+1} - (A x_k + B u_k + E psi_k)`` in the design's model."""
+        m = design.model
+        return np.asarray(x_next, float) - (m.A @ x_k + m.B @ np.atleast_1d(u_k) + m.E @ np.atleast_1d(psi_k))
+
+    def check(
+        self,
+        design: RSCADesign,
+        x_k: np.ndarray,
+        u_k: np.ndarray,
+        psi_k: np.ndarray,
+        x_next: np.ndarray,
+        occupancy_breach: bool = False,
+    ) -> bool:
+        """True if this step left the assumptions: the residual outside D (beyond ``tol``) or an
+        obstacle outside its predicted occupancy (``occupancy_breach``, from the adapter)."""
+        r = self.residual(design, x_k, u_k, psi_k, x_next)
+        excess = np.maximum(np.maximum(r - design.D.ub, design.D.lb - r), 0.0)
+        self.last_residual, self.last_excess = r, excess
+        kinds = []
+        if not np.all(excess <= self.tol):  # NaN counts as a breach
+            kinds.append(f"the one-step model residual {np.array2string(r, precision=4)} left D by {excess.max():.3g}")
+        if occupancy_breach:
+            kinds.append("an obstacle left its predicted occupancy (its declared speed range or lane)")
+        if not kinds:
+            return False
+        self.breaches += 1
+        message = "assumption breach: " + "; ".join(kinds) + " (the shield's guarantee does not cover this step)"
+        if self.raise_on_breach:
+            raise AssumptionBreachError(message)
+        off = not excess.max() <= self.tol  # NaN included
+        for kind in ("residual" if off else None, "occupancy" if occupancy_breach else None):
+            if self.warn and kind is not None and kind not in self._warned:
+                self._warned.add(kind)
+                warnings.warn(message, stacklevel=3)
+        return True
