@@ -40,24 +40,23 @@ The shield reads the true vehicle state (the agent's observation is noisy by the
 
 from __future__ import annotations
 
-import logging
 import math
 
 import gymnasium as gym
 import numpy as np
 
-from ..constraints import LaneConstraints
-from ..design import DesignEnvelopeError, RSCADesign, design_tube_mpc
-from ..design_cache import cache_key
-from ..model import LinearModel, VehicleParams, continuous_lateral_model
-from ..schedule import ConstraintSchedule
-from ..sets import Box, EmptySetError
-from .base import ShieldAdapter, ShieldEpisode
+from ...constraints import LaneConstraints
+from ...design import DesignEnvelopeError, RSCADesign, design_tube_mpc
+from ...design_cache import cache_key
+from ...model import LinearModel, VehicleParams, continuous_lateral_model
+from ...schedule import ConstraintSchedule
+from ...sets import Box, EmptySetError
+from ..base import ShieldEpisode
+from .common import HighwayAdapter, wrap_angle
 
-__all__ = ["ExplorationPolicy", "HighwayLaneKeepingAdapter", "estimate_disturbance_box", "highway_vehicle_params"]
+__all__ = ["ExplorationPolicy", "HighwayLaneKeepingAdapter", "LaneTable", "highway_vehicle_params"]
 
 TERMINAL = "centre"
-_log = logging.getLogger(__name__)
 
 
 def highway_vehicle_params(vehicle_cls) -> VehicleParams:
@@ -72,10 +71,6 @@ def highway_vehicle_params(vehicle_cls) -> VehicleParams:
         m=float(vehicle_cls.MASS),
         w=float(vehicle_cls.WIDTH),
     )
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def _lane_key(lane) -> tuple:
@@ -136,7 +131,7 @@ class LaneTable:
         return np.diff(headings) / ts
 
 
-class HighwayLaneKeepingAdapter(ShieldAdapter):
+class HighwayLaneKeepingAdapter(HighwayAdapter):
     """Shield ``lane-keeping-v0`` with the lateral error model of its own vehicle.
 
     Args:
@@ -170,6 +165,7 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
         max_yaw_rate: float = 0.45,
         curvature_feedforward: bool = True,
     ) -> None:
+        super().__init__()
         self.disturbance_bound = disturbance_bound
         self.start_s = (float(start_s),) * 2 if np.isscalar(start_s) else tuple(float(v) for v in start_s)
         if len(self.start_s) != 2 or not self.start_s[0] <= self.start_s[1]:
@@ -179,9 +175,7 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
         self.max_steering, self.max_heading_error = float(max_steering), float(max_heading_error)
         self.max_lateral_rate, self.max_yaw_rate = float(max_lateral_rate), float(max_yaw_rate)
         self.curvature_feedforward = bool(curvature_feedforward)
-        self._designs: dict[str, RSCADesign] = {}
         self._tables: dict[tuple, LaneTable] = {}
-        self._delta_max: float | None = None
         self._episode: ShieldEpisode | None = None
         self._fp_key: tuple | None = None
         self._table_lane, self._table = None, None
@@ -205,7 +199,17 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
         return table
 
     def _ts(self, env: gym.Env) -> float:
-        return 1.0 / float(env.unwrapped.config["policy_frequency"])
+        return self.policy_period(env)
+
+    def shield_boxes(self, env: gym.Env) -> tuple[Box, Box]:
+        c = self.constraints(env)
+        return c.state_box(self._ts(env)), c.input_box()
+
+    def exploration_policy(self, env: gym.Env, seed: int) -> ExplorationPolicy:
+        return ExplorationPolicy(self, env, seed)
+
+    def off_road(self, env: gym.Env, x: np.ndarray) -> bool:
+        return abs(float(x[0])) > self.constraints(env).road_half_width
 
     def constraints(self, env: gym.Env) -> LaneConstraints:
         """The shield's constraint set X x U for this env.
@@ -406,37 +410,12 @@ class HighwayLaneKeepingAdapter(ShieldAdapter):
     def state(self, env: gym.Env) -> np.ndarray:
         veh = env.unwrapped.vehicle
         s, lat, lane_heading = self._foot_point(env)
-        e_psi = _wrap(float(veh.heading) - lane_heading)
+        e_psi = wrap_angle(float(veh.heading) - lane_heading)
         vx, vy = float(veh.speed), float(veh.lateral_speed)
         kap = self.lane_table(env).curvature(s)
         return np.array(
             [float(lat), vx * math.sin(e_psi) + vy * math.cos(e_psi), e_psi, float(veh.yaw_rate) - vx * kap]
         )
-
-    def to_input(self, action: np.ndarray) -> np.ndarray:
-        """The steering angle (rad) highway-env applies for ``action``: its ``ContinuousAction``
-        clips to [-1, 1] and maps with ``utils.lmap`` onto the steering range; the same float
-        operations in the same order, so the certified input is exactly the applied one."""
-        lo, hi = -self._steering_range(), self._steering_range()
-        a = np.clip(np.asarray(action, dtype=np.float64).reshape(1), -1, 1)
-        return lo + (a - (-1)) * (hi - lo) / (1 - (-1))
-
-    def to_action(self, u: np.ndarray) -> np.ndarray:
-        """The action whose ``to_input`` is ``u`` (rad), up to the rounding of the map (float64)."""
-        lo, hi = -self._steering_range(), self._steering_range()
-        return np.clip((np.asarray(u, dtype=np.float64).reshape(1) - lo) * 2.0 / (hi - lo) - 1.0, -1.0, 1.0)
-
-    def _steering_range(self) -> float:
-        if self._delta_max is None:
-            raise RuntimeError("the adapter is not bound to an env yet: reset the env through the adapter first")
-        return self._delta_max
-
-    def bind(self, env: gym.Env) -> None:
-        """Read the env's steering range (called by ``on_reset``)."""
-        lo, hi = env.unwrapped.config["action"]["steering_range"]
-        if not math.isclose(-lo, hi):
-            raise ValueError(f"the adapter needs a symmetric steering range, got {lo, hi}")
-        self._delta_max = float(hi)
 
 
 class ExplorationPolicy:
@@ -484,62 +463,3 @@ class ExplorationPolicy:
             w = float(np.clip(np.max(np.abs(e) / scale), 0.0, 1.0))  # random steering only near the target
             u = (1.0 - w) * (0.5 * self._u + 0.5 * track) + w * track
         return ad.to_action(np.array([u])), None
-
-
-def estimate_disturbance_box(
-    env: gym.Env,
-    adapter: HighwayLaneKeepingAdapter,
-    policy=None,
-    episodes: int = 10,
-    seed: int = 0,
-    margin: float = 1.5,
-    floor: float = 1e-4,
-) -> Box:
-    """Measure D from one-step residuals ``d_k = x_{k+1} - (A x_k + B u_k + E psi_k)``.
-
-    Rolls out ``policy`` (SB3 ``predict`` interface; default ``ExplorationPolicy``) unshielded for
-    ``episodes`` episodes (seeds ``seed, seed + 1, ...``), with its inputs clipped to the shield's
-    U, and keeps the residuals of steps that start inside the shield's state set X (the shield
-    keeps the car there). psi_k is the shield's preview of the step, anchored at the car's foot
-    point (``HighwayLaneKeepingAdapter.schedule``). Returns the symmetric box
-    ``margin * max_k |d_k|`` (at least ``floor`` per component) and logs the residual count, the
-    raw maximum and D at INFO level (logger ``rsca_gym.adapters.highway``).
-    """
-    if not (math.isfinite(margin) and margin >= 1.0):
-        raise ValueError(f"margin must be >= 1 (a safety factor on the measured residuals), got {margin!r}")
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes!r}")
-    res = []
-    for ep in range(episodes):
-        obs, info = env.reset(seed=seed + ep)
-        obs, info = adapter.on_reset(env, obs, info)
-        pol = ExplorationPolicy(adapter, env, seed + ep) if policy is None else policy
-        model = adapter.model(env)
-        c = adapter.constraints(env)
-        X, U = c.state_box(model.ts), c.input_box()
-        x = adapter.state(env)
-        for _ in range(adapter.max_steps):
-            a, _ = pol.predict(obs, deterministic=True)
-            u = np.clip(adapter.to_input(a), U.lb, U.ub)
-            psi_k = float(adapter.preview(env, 1)[0])  # the shield's preview, anchored at the car
-            obs, _, term, trunc, _ = env.step(adapter.to_action(u))
-            x1 = adapter.state(env)
-            pred = model.A @ x + model.B @ u + model.E[:, 0] * psi_k
-            if X.contains(x, tol=0.0):
-                res.append(x1 - pred)
-            x = x1
-            if term or trunc or abs(x[0]) > c.road_half_width:
-                break
-    if not res:
-        raise RuntimeError("no residuals collected: the policy left the shield's state set at once")
-    r = np.max(np.abs(np.array(res)), axis=0)
-    D = Box.symmetric(np.maximum(margin * r, floor))
-    _log.info(
-        "estimate_disturbance_box: %d residuals from %d episodes, max |d| = %s, D = ±%s (margin %.2f)",
-        len(res),
-        episodes,
-        np.array2string(r, precision=3),
-        np.array2string(D.ub, precision=3),
-        margin,
-    )
-    return D

@@ -1,0 +1,22 @@
+"""Adapters for highway-env (https://github.com/Farama-Foundation/HighwayEnv).
+
+- ``HighwayLaneKeepingAdapter``: ``lane-keeping-v0`` (a dynamic bicycle on a sine lane);
+- ``HighwayRacetrackAdapter``: ``racetrack-v0`` (a kinematic car on a closed two-lane track, with
+  IDM traffic predicted as moving obstacles);
+- ``estimate_disturbance_box``: D measured from one-step residuals of an exploration driver.
+
+Shared pieces (the exact steering map, the policy period, the measurement) are in ``common``,
+each env's geometry and model in its own module.
+"""
+
+from .common import HighwayAdapter, estimate_disturbance_box
+from .lane_keeping import ExplorationPolicy, HighwayLaneKeepingAdapter, LaneTable, highway_vehicle_params
+
+__all__ = [
+    "ExplorationPolicy",
+    "HighwayAdapter",
+    "HighwayLaneKeepingAdapter",
+    "LaneTable",
+    "estimate_disturbance_box",
+    "highway_vehicle_params",
+]
