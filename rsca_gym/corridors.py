@@ -57,13 +57,16 @@ def choose_side(obstacles: Sequence[Obstacle], constraints: LaneConstraints) -> 
     return "upper" if gap_upper >= gap_lower else "lower"
 
 
-def _overlaps(obstacles, occupancy: Occupancy | None, s: np.ndarray, ts: float, car_length: float) -> np.ndarray:
-    """``(M, T)``: may the car overlap obstacle i at step t (its predicted occupancy)."""
+def _overlaps(obstacles, occupancy: Occupancy | None, s, ts: float, car_length: float) -> np.ndarray:
+    """``(M, T)``: may the car overlap obstacle i at step t (its predicted occupancy). ``s``: the
+    car's CoG per step (T,), or an interval ``(lo, hi)`` of them when its progress is uncertain."""
+    lo, hi = (s, s) if isinstance(s, np.ndarray) else s
+    T = lo.shape[0]
     if occupancy is None:
-        occupancy = predict_occupancy(obstacles, s.shape[0], ts)
-    if occupancy.rear.shape != (len(obstacles), s.shape[0]):
-        raise ValueError(f"occupancy has shape {occupancy.rear.shape}, expected ({len(obstacles)}, {s.shape[0]})")
-    return occupancy.overlaps(s, car_length)
+        occupancy = predict_occupancy(obstacles, T, ts)
+    if occupancy.rear.shape != (len(obstacles), T):
+        raise ValueError(f"occupancy has shape {occupancy.rear.shape}, expected ({len(obstacles)}, {T})")
+    return (hi + car_length / 2 > occupancy.rear) & (lo - car_length / 2 < occupancy.front)
 
 
 def corridor_bounds(
@@ -123,8 +126,8 @@ def ey_bounds(
     return corridor_bounds(dict.fromkeys(range(len(obstacles)), which), obstacles, on, constraints)
 
 
-def _state_bounds(constraints: LaneConstraints, ts: float, lb_e: np.ndarray, ub_e: np.ndarray):
-    X = constraints.state_box(ts)
+def _state_bounds(constraints: LaneConstraints, ts: float, lb_e: np.ndarray, ub_e: np.ndarray, X=None):
+    X = constraints.state_box(ts) if X is None else X
     n = lb_e.shape[0]
     lb, ub = np.tile(X.lb, (n, 1)), np.tile(X.ub, (n, 1))
     lb[:, 0], ub[:, 0] = lb_e, ub_e
@@ -172,6 +175,8 @@ def lane_corridors(
     labels: Sequence[str] | None = None,
     min_width: float = 0.0,
     max_alternatives: int = MAX_ALTERNATIVES,
+    car_s: tuple[np.ndarray, np.ndarray] | None = None,
+    state_box=None,
 ) -> tuple[ConstraintSchedule, ...]:
     """The alternatives of a lane-keeping episode: one ``ConstraintSchedule`` per way of passing
     the obstacles (each obstacle above or below), any terminal set allowed.
@@ -187,19 +192,23 @@ def lane_corridors(
     ``occupancy``: where the obstacles may be at each step (default: predicted from their speeds
     and ranges, ``predict_occupancy``). ``labels``: recompute exactly these assignments (a refresh
     of the episode's alternatives keeps them: corridors only grow, see ``obstacles.py``).
+    ``car_s``: an interval ``(lo, hi)`` (T,) of the car's CoG per step when its progress along the
+    road is uncertain (default ``s0 + vx t ts`` exactly); ``state_box``: the state set X whose
+    first component is e_y (default ``constraints.state_box(ts)``, the lane-keeping model's).
 
     Raises ``BlockedRoadError`` naming the blocking step and obstacles if no assignment is left.
     """
     if max_alternatives < 1:
         raise ValueError(f"max_alternatives must be >= 1, got {max_alternatives!r}")
-    s = car_positions(n_steps, vx, ts, s0)
+    s = car_positions(n_steps, vx, ts, s0) if car_s is None else car_s
     on = _overlaps(obstacles, occupancy, s, ts, car_length)
+    s = s if car_s is None else s[0]
     psi = _psi(psi, n_steps)
     if labels is not None:
         out = []
         for label in labels:
             lb_e, ub_e = corridor_bounds(parse_sides(label), obstacles, on, constraints)
-            lb, ub = _state_bounds(constraints, ts, lb_e, ub_e)
+            lb, ub = _state_bounds(constraints, ts, lb_e, ub_e, state_box)
             out.append(ConstraintSchedule(lb, ub, psi, None, label=label))
         return tuple(out)
     met = [i for i in range(len(obstacles)) if on[i].any()]
@@ -232,7 +241,7 @@ def lane_corridors(
     found.sort(key=lambda f: (-f[0], f[1]))
     out = []
     for _, _, sides, lb_e, ub_e in found[:max_alternatives]:
-        lb, ub = _state_bounds(constraints, ts, lb_e, ub_e)
+        lb, ub = _state_bounds(constraints, ts, lb_e, ub_e, state_box)
         out.append(ConstraintSchedule(lb, ub, psi.copy(), None, label=_label(dict(sorted(sides.items())))))
     return tuple(out)
 

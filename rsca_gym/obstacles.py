@@ -60,6 +60,8 @@ class Obstacle:
 
     ``speed`` (m/s, >= 0): its speed along the road; ``speed_range`` ``(v_lo, v_hi)``: the speeds the
     shield must be robust to (``None``: exactly ``speed``; the range must contain ``speed``).
+    ``clearance`` (m): how far the car's CoG must stay from it laterally (default ``None``: half the
+    car's width; 0 for a region only the CoG must avoid, e.g. a gap in the road surface).
     """
 
     s: float
@@ -68,6 +70,7 @@ class Obstacle:
     y_max: float
     speed: float = 0.0
     speed_range: tuple[float, float] | None = None
+    clearance: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("s", "length", "y_min", "y_max", "speed"):
@@ -77,6 +80,8 @@ class Obstacle:
             raise ValueError(f"Obstacle.length must be > 0, got {self.length}")
         if self.y_min > self.y_max:
             raise ValueError(f"Obstacle y_min={self.y_min} > y_max={self.y_max}")
+        if self.clearance is not None and not (math.isfinite(self.clearance) and self.clearance >= 0):
+            raise ValueError(f"Obstacle.clearance must be >= 0 m or None, got {self.clearance!r}")
         if self.speed < 0:
             raise ValueError(f"Obstacle.speed must be >= 0 m/s (along the road), got {self.speed}")
         if self.speed_range is not None:
@@ -133,7 +138,7 @@ def passing_bounds(obstacle: Obstacle, vehicle_width: float) -> tuple[float, flo
     env's collision test (``collides``, ``below < e_y < above``) use the same floats, so they
     describe the same closed set (a car exactly on the shield's bound does not collide).
     """
-    half_w = vehicle_width / 2
+    half_w = vehicle_width / 2 if obstacle.clearance is None else obstacle.clearance
     return obstacle.y_min - half_w, obstacle.y_max + half_w
 
 

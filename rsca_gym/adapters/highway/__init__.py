@@ -11,12 +11,18 @@ each env's geometry and model in its own module.
 
 from .common import HighwayAdapter, estimate_disturbance_box
 from .lane_keeping import ExplorationPolicy, HighwayLaneKeepingAdapter, LaneTable, highway_vehicle_params
+from .racetrack import DEFAULT_RACETRACK_D, HighwayRacetrackAdapter, RacetrackExploration
+from .track import Track
 
 __all__ = [
+    "DEFAULT_RACETRACK_D",
     "ExplorationPolicy",
     "HighwayAdapter",
     "HighwayLaneKeepingAdapter",
+    "HighwayRacetrackAdapter",
     "LaneTable",
+    "RacetrackExploration",
+    "Track",
     "estimate_disturbance_box",
     "highway_vehicle_params",
 ]

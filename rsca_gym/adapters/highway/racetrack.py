@@ -1,0 +1,582 @@
+"""Adapter for highway-env's ``racetrack-v0``: a kinematic car on a closed two-lane track, IDM traffic.
+
+    env = rsca_gym.SafetyWrapper(gym.make("racetrack-v0"), adapter=HighwayRacetrackAdapter())
+
+**The model.** highway-env moves its kinematic ``Vehicle`` with ``simulation_frequency /
+policy_frequency`` (15 / 5 = 3) explicit Euler steps per action: the position by
+``v [cos(psi + beta), sin(psi + beta)] dt`` with the heading before the update, then the heading
+by ``v sin(beta) / (L/2) dt``, where ``beta = atan(tan(delta) / 2)`` is the slip angle of the
+steering angle delta and L = 5 m. Relative to the track's centre line (``track.py``), with
+``x = [e_y, e_psi]`` (m, rad), these Euler steps linearised at x = 0, beta = 0 and composed over
+one policy period give ``x+ = A x + B beta + E psi_dot`` (``psi_dot`` the road's heading rate).
+
+**Steady-cornering coordinates.** On a curve of constant psi_dot the car settles at e_y = 0 with
+``e_psi* = X_psi psi_dot`` and ``beta* = U_psi psi_dot`` (``(A - I) X_psi + B U_psi = -E``). The
+shield works in the coordinates ``x~ = x - X_psi psi_k``, ``u~ = beta - U_psi psi_k``, in which
+exactly ``x~+ = A x~ + B u~ + X_psi (psi_k - psi_{k+1}) + d``: the known preview is the change of
+the road's heading rate from one step to the next, ``w_k = psi_k - psi_{k+1}``, which is small on
+a track of arcs and straights (the paper's terminal sets must be robust to an arbitrarily
+switching preview: ±0.75 rad/s of psi_dot here leaves no terminal set, ±0.15 rad/s of w does).
+The caps on |e~_psi| and |u~| bound the course angle ``e_psi + beta = e~_psi + u~`` in which
+``sin`` is nearly linear; e_y is the same in both coordinates, so the road and the other vehicles
+constrain it directly. ``state``, ``to_input`` and ``to_action`` convert with the psi_k of the
+car's current foot point; ``to_input`` goes through highway-env's own steering map and
+``beta = atan(tan(delta) / 2)``, exactly invertible. Everything the linear model misses (``sin``,
+the speed along the road ``v cos(e_psi + beta) / (1 - kappa e_y)``, the preview's own error) is
+the disturbance, measured by ``estimate_disturbance_box`` over the shield's X x U.
+
+**The preview** is re-anchored at the car every step (``schedule``): the road's heading change
+over each step's progress ``v ts / (1 - kappa e_y)`` from the car's foot point, at its current
+offset. The residual is measured against both the preview anchored at the step and the one
+anchored a step earlier (what a backup from the previous plan assumed), so D covers both.
+
+**The constraints.** The road: |e_y| <= lane width - vehicle width / 2 - the centre line's
+smoothing deviation (both lanes are drivable); |e_psi| and |beta| are capped to where the linear
+model is accurate (``max_heading_error``, ``max_slip``). Terminal sets: bands of width
+``terminal_band`` around each lane's centre and the road's centre.
+
+**Traffic.** Every other vehicle is a moving obstacle under a declared envelope: it stays in its
+lane (laterally its lane's centre ± its half width, widened by ``lateral_margin`` and by the tilt
+of a car at ``vehicle_heading_error``) and its speed stays within ``speed_margin`` (m/s) of its
+speed at the reset. Its longitudinal position along the centre line is predicted as a set and
+refreshed every step (``obstacles.refresh_occupancy``). The ego's own progress along the centre
+line is uncertain too (``v cos(e_psi + beta) / (1 - kappa e_y)`` over the shield's X x U), so the
+car's longitudinal extent at step t is the interval of every progress it can have made. A vehicle
+outside its envelope is an *assumption breach* (``assumption_breach``), reported by the wrapper.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+
+from ...constraints import LaneConstraints
+from ...corridors import lane_corridors
+from ...design import DesignEnvelopeError, RSCADesign, design_tube_mpc
+from ...design_cache import cache_key
+from ...model import LinearModel
+from ...obstacles import Obstacle, Occupancy, predict_occupancy, refresh_occupancy
+from ...sets import Box, EmptySetError
+from ..base import ShieldEpisode
+from .common import HighwayAdapter, wrap_angle
+from .track import Track
+
+__all__ = ["DEFAULT_RACETRACK_D", "HighwayRacetrackAdapter", "RacetrackExploration"]
+
+# measured by ``estimate_disturbance_box(env, HighwayRacetrackAdapter(), episodes=10, margin=1.2)`` on
+# ``racetrack-v0`` with ``policy_frequency`` 15, ``duration`` 40 s, no traffic, seed 0 (README): 1.2 x
+# the largest one-step residual, ±[0.0100 m, 0.0040 rad], rounded up; valid for that configuration only
+DEFAULT_RACETRACK_D = (0.0121, 0.0049)
+DEFAULT_D_CONFIG = {"policy_frequency": 15, "simulation_frequency": 15, "speed": 10.0}
+TERMINALS = {"lane0": -0.5, "centre": 0.0, "lane1": 0.5}  # band centres as fractions of the lane width
+
+
+@dataclass(frozen=True)
+class _Vehicle:
+    """The envelope of one other vehicle: its lane's e_y extent, its length, its speed range."""
+
+    y_min: float
+    y_max: float
+    length: float
+    speed_range: tuple[float, float]
+
+
+class HighwayRacetrackAdapter(HighwayAdapter):
+    """Shield ``racetrack-v0`` (see the module docstring).
+
+    Args:
+        disturbance_bound: D as half-widths ``(e_y, e_psi)`` (m, rad) or a ``Box``; default the
+            measured ``DEFAULT_RACETRACK_D``.
+        horizon, R: MPC horizon N (steps of the policy period) and LQR input weight (Q = I).
+        max_heading_error, max_slip: the shield's caps on |e~_psi| and |u~| (rad), the heading
+            error and slip relative to steady cornering (see the module docstring).
+        terminal_band: width (m) of the terminal sets' bands (around each lane's centre and the road's).
+        speed_margin: other vehicles' speeds are assumed within this (m/s) of their speed at reset
+            (along the centre line that is times ``1 / (1 -+ kappa e_lane)``: their lanes are off the
+            centre line, so on a curve they gain or lose on it).
+        lateral_margin: added (m) to each side of another vehicle's lateral extent.
+        progress_tolerance: relative widening of their speed range along the centre line (their
+            lateral wobble; measured 0.847-1.203 x their speed against 0.858-1.198 without it).
+        vehicle_heading_error: their heading relative to their lane is assumed below this (rad).
+        curvature_feedforward: terminal law ``K x + F psi`` (see ``design_tube_mpc``).
+    """
+
+    def __init__(
+        self,
+        disturbance_bound=DEFAULT_RACETRACK_D,
+        *,
+        horizon: int = 40,
+        R: float = 3.0,
+        max_heading_error: float = 0.25,
+        max_slip: float = 0.25,
+        terminal_band: float = 1.0,
+        speed_margin: float = 1.0,
+        lateral_margin: float = 0.2,
+        progress_tolerance: float = 0.03,
+        vehicle_heading_error: float = 0.1,
+        curvature_feedforward: bool = True,
+    ) -> None:
+        super().__init__()
+        self.disturbance_bound = disturbance_bound
+        self.horizon, self.R = int(horizon), float(R)
+        self.max_heading_error, self.max_slip = float(max_heading_error), float(max_slip)
+        self.terminal_band = float(terminal_band)
+        self.speed_margin, self.lateral_margin = float(speed_margin), float(lateral_margin)
+        self.progress_tolerance = float(progress_tolerance)
+        self.vehicle_heading_error = float(vehicle_heading_error)
+        self.curvature_feedforward = bool(curvature_feedforward)
+        for name in (
+            "max_heading_error",
+            "max_slip",
+            "terminal_band",
+            "speed_margin",
+            "lateral_margin",
+            "progress_tolerance",
+        ):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {getattr(self, name)!r}")
+        self._tracks: dict[str, Track] = {}
+        self.track: Track | None = None
+        self._env: gym.Env | None = None
+        self._X_psi, self._U_psi = np.zeros(2), 0.0
+        self._pv_key, self._pv = None, None
+        self._s: float | None = None  # the ego's unwrapped arc length at its last projection (m)
+        self._fp_key: tuple | None = None
+        self._fp = (0.0, 0.0, 0.0)
+        self._prev_preview: np.ndarray | None = None
+        self._episode: ShieldEpisode | None = None
+        self._occupancy: Occupancy | None = None
+        self.max_steps = 1500
+
+    # ------------------------------------------------------------ geometry
+    def bind(self, env: gym.Env) -> None:
+        super().bind(env)
+        u = env.unwrapped
+        if type(u.vehicle).__name__ != "Vehicle":
+            raise ValueError(
+                f"the adapter models highway-env's kinematic Vehicle, got {type(u.vehicle).__name__} "
+                "(racetrack-v0 with 'dynamical': False)"
+            )
+        net = u.road.network
+        key = repr(
+            sorted(
+                (f, t, repr(lane.to_config())) for f, ts in net.graph.items() for t, ls in ts.items() for lane in ls[:1]
+            )
+        )
+        if key not in self._tracks:
+            self._tracks[key] = Track(net)
+        self.track = self._tracks[key]
+        self._env = env
+        self._X_psi, self._U_psi = self.steady_state(env)
+        self.max_steps = math.ceil(float(u.config["duration"]) * float(u.config["policy_frequency"]))
+
+    def _foot_point(self, env: gym.Env) -> tuple[float, float, float]:
+        """``(s, e_y, heading)`` of the ego (s unwrapped over laps), memoised per position."""
+        veh = env.unwrapped.vehicle
+        key = (float(veh.position[0]), float(veh.position[1]))
+        if key != self._fp_key:
+            tr = self.track
+            s_mod, lat, head = tr.project(veh.position, None if self._s is None else self._s)
+            if self._s is None:
+                s = s_mod
+            else:  # the unwrapped arc length nearest to the last one
+                s = s_mod + round((self._s - s_mod) / tr.length) * tr.length
+            self._s = s
+            self._fp_key, self._fp = key, (s, lat, head)
+        return self._fp
+
+    # ------------------------------------------------------------ the model
+    def speed(self, env: gym.Env) -> float:
+        return float(env.unwrapped.vehicle.speed)
+
+    def road_model(self, env: gym.Env) -> LinearModel:
+        """highway-env's Euler steps of the kinematic car, linearised and composed over one policy
+        period: ``x+ = A x + B beta + E psi_dot`` (x = [e_y, e_psi], see the module docstring)."""
+        u = env.unwrapped
+        frames = int(u.config["simulation_frequency"]) // int(u.config["policy_frequency"])
+        if frames * int(u.config["policy_frequency"]) != int(u.config["simulation_frequency"]):
+            raise ValueError("simulation_frequency must be a multiple of policy_frequency")
+        v, dt = self.speed(env), 1.0 / float(u.config["simulation_frequency"])
+        L = float(type(u.vehicle).LENGTH)
+        A1 = np.array([[1.0, v * dt], [0.0, 1.0]])
+        B1 = np.array([[v * dt], [2.0 * v * dt / L]])
+        # the road bends away from a straight substep of length v dt by kappa (v dt)^2 / 2: e_y
+        # loses psi_dot v dt^2 / 2 per substep (psi_dot = kappa v), e_psi loses psi_dot dt
+        E1 = np.array([[-v * dt * dt / 2.0], [-dt]])
+        A, B, E = np.eye(2), np.zeros((2, 1)), np.zeros((2, 1))
+        for _ in range(frames):
+            A, B, E = A1 @ A, A1 @ B + B1, A1 @ E + E1
+        return LinearModel(A, B, E, ts=self.policy_period(env), vx=v)
+
+    def steady_state(self, env: gym.Env) -> tuple[np.ndarray, float]:
+        """``(X_psi (2,), U_psi)``: the steady cornering state and slip per unit psi_dot, with e_y = 0."""
+        m = self.road_model(env)
+        M = np.column_stack([(m.A - np.eye(2))[:, 1], m.B[:, 0]])
+        e_psi, beta = np.linalg.solve(M, -m.E[:, 0])
+        return np.array([0.0, e_psi]), float(beta)
+
+    def model(self, env: gym.Env) -> LinearModel:
+        """The shield's model in steady-cornering coordinates: ``x~+ = A x~ + B u~ + X_psi w`` with
+        the preview ``w_k = psi_k - psi_{k+1}`` (rad/s)."""
+        m = self.road_model(env)
+        X_psi, _ = self.steady_state(env)
+        return LinearModel(m.A, m.B, X_psi.reshape(2, 1), ts=m.ts, vx=m.vx)
+
+    def _psi_now(self, env: gym.Env) -> float:
+        """The road's heading rate (rad/s) of the step starting at the car's current foot point."""
+        return float(self._psi_preview(env, 1)[0])
+
+    def input_of(self, delta: np.ndarray) -> np.ndarray:
+        """``u~ = beta - U_psi psi_k`` with ``beta = atan(tan(delta) / 2)`` (rad)."""
+        return np.arctan(0.5 * np.tan(delta)) - self._U_psi * self._psi_now(self._env)
+
+    def steering_of(self, u: np.ndarray) -> np.ndarray:
+        """The steering angle of ``u~``: ``delta = atan(2 tan(u~ + U_psi psi_k))`` (rad)."""
+        return np.arctan(2.0 * np.tan(u + self._U_psi * self._psi_now(self._env)))
+
+    def edge_limit(self, env: gym.Env) -> float:
+        """Largest |e_y| (m): both lanes minus half the car's width and the centre line's deviation."""
+        veh = env.unwrapped.vehicle
+        return self.track.lane_width - float(type(veh).WIDTH) / 2 - self.track.deviation
+
+    def shield_boxes(self, env: gym.Env) -> tuple[Box, Box]:
+        """X over ``[e_y, e~_psi]`` and U over ``u~`` (steady-cornering coordinates). The physical
+        slip stays inside the env's range: ``|u~| + |U_psi| max|psi_dot| <= atan(tan(delta_max) / 2)``."""
+        e = self.edge_limit(env)
+        beta = float(np.arctan(0.5 * np.tan(self._steering_range())))
+        b = min(self.max_slip, beta - abs(self._U_psi) * self.psi_max(env))
+        if b <= 0:
+            raise ValueError(f"the steering range leaves no slip beyond steady cornering (|beta| <= {beta:.3f} rad)")
+        return Box([-e, -self.max_heading_error], [e, self.max_heading_error]), Box([-b], [b])
+
+    def state(self, env: gym.Env) -> np.ndarray:
+        """``x~ = [e_y, e_psi - X_psi[1] psi_k]`` (m, rad)."""
+        s, e_y, head = self._foot_point(env)
+        e_psi = wrap_angle(float(env.unwrapped.vehicle.heading) - head)
+        return np.array([e_y, e_psi - self._X_psi[1] * self._psi_now(env)])
+
+    def _psi_preview(self, env: gym.Env, n_steps: int) -> np.ndarray:
+        """psi_dot_des (rad/s) of the next ``n_steps`` steps: the road's heading change over each
+        step's progress ``v ts / (1 - kappa e_y)`` from the car's foot point at its current offset."""
+        s, e_y, _ = self._foot_point(env)
+        key = (s, e_y, n_steps)
+        if key == self._pv_key:
+            return self._pv
+        v, ts, tr = self.speed(env), self.policy_period(env), self.track
+        # the progress of each step at the current offset, with the curvature where the step starts:
+        # two vectorised passes (nominal positions, then the positions they give)
+        pos = s + v * ts * np.arange(n_steps + 1)
+        for _ in range(2):
+            step = v * ts / (1.0 - tr.curvature(pos[:-1]) * e_y)
+            pos = s + np.concatenate([[0.0], np.cumsum(step)])
+        self._pv_key, self._pv = key, np.diff(tr.heading_at(pos)) / ts
+        return self._pv
+
+    def preview(self, env: gym.Env, n_steps: int) -> np.ndarray:
+        """The shield's preview ``w_j = psi_j - psi_{j+1}`` (rad/s) of the next ``n_steps`` steps."""
+        psi = self._psi_preview(env, n_steps + 1)
+        return psi[:-1] - psi[1:]
+
+    def residual_previews(self, env: gym.Env) -> np.ndarray:
+        """This step's preview entry anchored now and the one anchored a step earlier."""
+        now = self.preview(env, 2)
+        prev, self._prev_preview = self._prev_preview, now
+        return np.array([now[0]] if prev is None else [now[0], prev[1]])
+
+    def psi_max(self, env: gym.Env) -> float:
+        """The largest |psi_dot_des| over the track at any offset the shield allows (rad/s)."""
+        e, k = self.edge_limit(env), self.track.kappa_max
+        return self.speed(env) * k / (1.0 - k * e)
+
+    def psi_bound(self, env: gym.Env) -> float:
+        """The bound (rad/s) on the preview ``w``: the largest change of psi_dot_des from one step to
+        the next along the track at any offset the shield allows, rounded up to 0.01."""
+        tr, v, ts = self.track, self.speed(env), self.policy_period(env)
+        e = self.edge_limit(env)
+        worst = 0.0
+        for off in (-e, 0.0, e):
+            s = np.arange(0.0, tr.length, 0.5)
+            step = v * ts / (1.0 - tr.curvature(s) * off)
+            psi = (tr.heading_at(s + step) - tr.heading_at(s)) / ts
+            nxt = np.interp(np.mod(s + step, tr.length), s, psi, period=tr.length)
+            worst = max(worst, float(np.max(np.abs(psi - nxt))))
+        return math.ceil(100.0 * worst + 1e-9) / 100.0
+
+    # ------------------------------------------------------------ the design
+    def check_configuration(self, env: gym.Env) -> None:
+        """The shipped ``DEFAULT_RACETRACK_D`` holds only for the configuration it was measured in:
+        refuse another one (``DesignEnvelopeError`` naming what to do) rather than certify with it."""
+        if self.disturbance_bound is not DEFAULT_RACETRACK_D:
+            return
+        cfg = env.unwrapped.config
+        have = {
+            "policy_frequency": int(cfg["policy_frequency"]),
+            "simulation_frequency": int(cfg["simulation_frequency"]),
+            "speed": round(self.speed(env), 6),
+        }
+        if have != DEFAULT_D_CONFIG:
+            raise DesignEnvelopeError(
+                f"HighwayRacetrackAdapter's default D = ±{DEFAULT_RACETRACK_D} was measured for {DEFAULT_D_CONFIG}; "
+                f"this env has {have}. At racetrack-v0's default 5 Hz policy the measured D is ±[0.121 m, 0.028 rad] "
+                "(1.5 x the largest residual, caps 0.3 rad) and no tube design exists (the largest box with one is "
+                "about ±[0.06 m, 0.014 rad]): use gym.make('racetrack-v0', config={'policy_frequency': 15}), or "
+                "measure D for this configuration with estimate_disturbance_box(env, adapter) and pass it"
+            )
+
+    def design(self, env: gym.Env) -> RSCADesign:
+        self.check_configuration(env)
+        model = self.model(env)
+        X, U = self.shield_boxes(env)
+        D = self.disturbance_bound
+        D_box = D if isinstance(D, Box) else Box.symmetric(np.broadcast_to(np.asarray(D, float), (model.n,)))
+        bound = self.psi_bound(env)
+        w = self.track.lane_width
+        refs = {name: frac * w for name, frac in TERMINALS.items()}
+        key = cache_key(
+            {
+                "model": model,
+                "D_lb": D_box.lb,
+                "D_ub": D_box.ub,
+                "X_lb": X.lb,
+                "X_ub": X.ub,
+                "U": U.ub,
+                "psi": bound,
+                "refs": refs,
+                "band": self.terminal_band,
+                "N": self.horizon,
+                "R": self.R,
+                "ff": self.curvature_feedforward,
+            }
+        )
+        if key not in self._designs:
+            half = self.terminal_band / 2
+
+            def regions(zb: Box) -> dict[str, tuple[Box, np.ndarray]]:
+                return {
+                    name: (Box([c - half, X.lb[1]], [c + half, X.ub[1]]), np.array([c, 0.0]))
+                    for name, c in refs.items()
+                }
+
+            try:
+                self._designs[key] = design_tube_mpc(
+                    model,
+                    D_box,
+                    X,
+                    U,
+                    regions,
+                    psi_bound=(-bound, bound),
+                    R=np.array([[self.R]]),
+                    horizon=self.horizon,
+                    curvature_feedforward=self.curvature_feedforward,
+                )
+            except EmptySetError as exc:
+                raise DesignEnvelopeError(
+                    f"no shield for racetrack-v0 at v = {model.vx} m/s with D = ±{np.round(D_box.ub, 4)} and "
+                    f"|psi_dot_des| <= {bound} rad/s: {exc}"
+                ) from exc
+        return self._designs[key]
+
+    # ------------------------------------------------------------ traffic
+    def _others(self, env: gym.Env) -> list:
+        ego = env.unwrapped.vehicle
+        return [v for v in env.unwrapped.road.vehicles if v is not ego]
+
+    def _ego_extent(self, env: gym.Env) -> tuple[float, float]:
+        """The ego's length and width (m) along and across the centre line at its worst tilt."""
+        veh = type(env.unwrapped.vehicle)
+        t = self.max_heading_error + abs(float(self._X_psi[1])) * self.psi_max(env)  # the physical |e_psi|
+        return veh.LENGTH + veh.WIDTH * math.sin(t), veh.WIDTH + veh.LENGTH * math.sin(t)
+
+    def _vehicle_envelopes(self, env: gym.Env) -> list[_Vehicle]:
+        """Each other vehicle's declared envelope, from its state at the reset."""
+        out, w = [], self.track.lane_width
+        t = self.vehicle_heading_error
+        for v in self._others(env):
+            lane_centre = (int(v.lane_index[2]) - 0.5) * w  # lane 0 at -w/2, lane 1 at +w/2
+            half = float(v.WIDTH) / 2 + float(v.LENGTH) / 2 * math.sin(t) + self.lateral_margin
+            length = float(v.LENGTH) + float(v.WIDTH) * math.sin(t)
+            # its speed along the centre line, at its lane's offset: v / (1 - kappa e_lane)
+            off = abs(lane_centre) + self.track.deviation + self.lateral_margin
+            tol = self.progress_tolerance
+            f_lo = (1.0 - tol) / (1.0 + self.track.kappa_max * off)
+            f_hi = (1.0 + tol) / (1.0 - self.track.kappa_max * off)
+            lo = max(0.0, float(v.speed) - self.speed_margin) * f_lo
+            hi = (float(v.speed) + self.speed_margin) * f_hi
+            out.append(_Vehicle(lane_centre - half, lane_centre + half, length, (lo, hi)))
+        return out
+
+    def _hole_obstacles(self, env: gym.Env) -> list[Obstacle]:
+        """The track's holes (``Track.holes``, strips of the road highway-env counts as off-road) as
+        static obstacles on every lap the episode can reach, avoided by the CoG only (clearance 0)."""
+        tr = self.track
+        s0 = self._foot_point(env)[0]
+        laps = math.ceil(self.speed(env) * self.policy_period(env) * (self.max_steps + 1) / tr.length) + 1
+        out = []
+        first = math.floor(s0 / tr.length)
+        for lap in range(first, first + laps + 1):
+            for a, b, lo, hi in tr.holes:
+                out.append(Obstacle(lap * tr.length + a, b - a, lo, hi, clearance=0.0))
+        return out
+
+    def _rears(self, env: gym.Env) -> np.ndarray:
+        """Each other vehicle's rear along the centre line (m), unwrapped next to the ego's s."""
+        s_ego, tr = self._foot_point(env)[0], self.track
+        out = []
+        for v, env_v in zip(self._others(env), self._envelopes, strict=True):
+            s_mod = tr.project(v.position)[0]
+            s = s_mod + round((s_ego - s_mod) / tr.length) * tr.length
+            out.append(s - env_v.length / 2)
+        return np.array(out, dtype=float)
+
+    def _car_interval(self, env: gym.Env, k: int, n_steps: int) -> tuple[np.ndarray, np.ndarray]:
+        """The ego's CoG along the centre line at steps 0..n_steps-1 as an interval from step k: every
+        progress ``v cos(e_psi + beta) / (1 - kappa e_y)`` allowed by X x U (the physical course
+        angle, steady cornering included), curvature at most the largest within 15 m of the nominal
+        path."""
+        s, _, _ = self._foot_point(env)
+        v, ts, tr = self.speed(env), self.policy_period(env), self.track
+        X, U = self.shield_boxes(env)
+        course = float(X.ub[1]) + float(U.ub[0]) + (abs(float(self._X_psi[1])) + abs(self._U_psi)) * self.psi_max(env)
+        e, c = float(X.ub[0]), math.cos(min(course, math.pi / 2))
+        nom = s + v * ts * np.arange(n_steps - k)
+        kap = tr.max_abs_curvature_near(nom, 15.0)
+        fast = np.concatenate([[0.0], np.cumsum(v * ts / (1.0 - kap * e))[:-1]])
+        slow = np.concatenate([[0.0], np.cumsum(v * ts * c / (1.0 + kap * e))[:-1]])
+        lo, hi = np.full(n_steps, s), np.full(n_steps, s)
+        lo[k:], hi[k:] = s + slow, s + fast
+        return lo, hi
+
+    # ------------------------------------------------------------ protocol
+    def on_reset(self, env: gym.Env, obs, info: dict):
+        self.bind(env)
+        self._s, self._fp_key, self._prev_preview, self._pv_key = None, None, None, None
+        return obs, info
+
+    def _corridors(self, env: gym.Env, k: int, labels=None):
+        design = self._episode_design
+        n = self.max_steps + 1
+        X, _ = self.shield_boxes(env)
+        psi = np.zeros(n)
+        m = min(self.horizon + 2, n - k)
+        psi[k : k + m] = self.preview(env, m)
+        car_len, car_w = self._ego_extent(env)
+        c = LaneConstraints(
+            road_half_width=float(X.ub[0]) + car_w / 2,
+            vehicle_width=car_w,
+            max_lateral_rate=1.0,
+            max_heading_error=float(X.ub[1]),
+            yaw_rate_factor=1.0,
+            max_steering=float(design.U.ub[0]),
+            epsilon=min(self.terminal_band, float(X.ub[0])),
+        )
+        alts = lane_corridors(
+            c,
+            self.policy_period(env),
+            self.speed(env),
+            n,
+            self._obstacles,
+            psi=psi,
+            car_length=car_len,
+            car_s=self._car_interval(env, k, n),
+            occupancy=self._occupancy,
+            labels=labels,
+            min_width=float(design.Z_box.ub[0] - design.Z_box.lb[0]),
+            state_box=X,
+        )
+        return alts
+
+    def episode(self, env: gym.Env) -> ShieldEpisode:
+        design = self.design(env)
+        self._episode_design = design
+        self._envelopes = self._vehicle_envelopes(env)
+        self._holes = self._hole_obstacles(env)
+        obstacles = self._holes + [
+            Obstacle(float(r), ev.length, ev.y_min, ev.y_max, float(np.mean(ev.speed_range)), ev.speed_range)
+            for r, ev in zip(self._rears(env), self._envelopes, strict=True)
+        ]
+        self._obstacles = obstacles
+        self._occupancy = predict_occupancy(obstacles, self.max_steps + 1, self.policy_period(env))
+        alts = self._corridors(env, 0)
+        self._labels = tuple(a.label for a in alts)
+        self.breach = np.zeros(len(obstacles), dtype=bool)
+        self._episode = ShieldEpisode(design, alts)
+        return self._episode
+
+    def schedule(self, env: gym.Env, k: int):
+        """The alternatives with the preview re-anchored at the car and the other vehicles predicted
+        again from their observed positions (same labels; each corridor only grows)."""
+        if self._episode is None:
+            raise RuntimeError("call episode(env) (the wrapper's reset) before schedule(env, k)")
+        if len(self._obstacles) > len(self._holes):
+            rears = np.concatenate([[o.s for o in self._holes], self._rears(env)])
+            self._occupancy, self.breach = refresh_occupancy(
+                self._occupancy, self._obstacles, rears, k, self.policy_period(env)
+            )
+        return self._corridors(env, k, self._labels)
+
+    def assumption_breach(self, env: gym.Env, k: int) -> bool:
+        """A vehicle outside its envelope: its rear outside the predicted interval, or out of its lane."""
+        if len(self._obstacles) == len(self._holes) or self._occupancy is None or k >= self._occupancy.rear.shape[1]:
+            return False
+        off_lane = False
+        for v, ev in zip(self._others(env), self._envelopes, strict=True):
+            lat = self.track.project(v.position)[1]
+            half = float(v.WIDTH) / 2
+            target = getattr(v, "target_lane_index", v.lane_index)
+            declared = round((ev.y_min + ev.y_max) / 2 / self.track.lane_width + 0.5)
+            off_lane |= not (ev.y_min <= lat - half and lat + half <= ev.y_max) or int(target[2]) != declared
+        vehicles = slice(len(self._holes), None)
+        inside = (self._rears(env) >= self._occupancy.rear[vehicles, k]) & (
+            self._rears(env) <= self._occupancy.rear_max[vehicles, k]
+        )
+        return off_lane or not bool(np.all(inside))
+
+    def obstacle_distance(self, env: gym.Env) -> float | None:
+        if not self._others(env):
+            return None
+        rears = self._rears(env)
+        front = self._foot_point(env)[0] + float(type(env.unwrapped.vehicle).LENGTH) / 2
+        ahead = rears[rears > front - 1e-9] - front
+        return float(ahead.min()) if ahead.size else None
+
+    def exploration_policy(self, env: gym.Env, seed: int) -> RacetrackExploration:
+        return RacetrackExploration(self, env, seed)
+
+
+class RacetrackExploration:
+    """A driver that excites the shield's X x U on the racetrack, for ``estimate_disturbance_box``.
+
+    It tracks a lateral target that changes every 10-40 steps (half the time near a road edge),
+    with the curvature feedforward, random slip added near the target and bang-bang slip held 2-6
+    steps a third of the time; a centring law takes over near the edge of X. Reads the true state
+    through the adapter; SB3 ``predict`` interface.
+    """
+
+    def __init__(self, adapter: HighwayRacetrackAdapter, env: gym.Env, seed: int = 0) -> None:
+        self.adapter, self.env = adapter, env
+        self.rng = np.random.default_rng(seed)
+        self._target, self._stay, self._bang, self._u, self._hold = 0.0, 0, False, 0.0, 0
+
+    def predict(self, obs, deterministic: bool = True):
+        ad, rng, env = self.adapter, self.rng, self.env
+        x = ad.state(env)
+        X, U = ad.shield_boxes(env)
+        um, e = float(U.ub[0]), float(X.ub[0])
+        if self._stay <= 0:
+            side = float(rng.choice([-1.0, 1.0]))
+            self._target = side * (0.9 * e if rng.random() < 0.5 else float(rng.uniform(0.0, 0.9 * e)))
+            self._stay, self._bang = int(rng.integers(10, 41)), bool(rng.random() < 0.33)
+        self._stay -= 1
+        if self._hold <= 0:
+            self._u = float(rng.choice([-um, um]) if self._bang else rng.uniform(-um, um))
+            self._hold = int(rng.integers(2, 7))
+        self._hold -= 1
+        track = -0.08 * (x[0] - self._target) - 0.6 * x[1]  # u~ = 0 is steady cornering
+        centre = -0.08 * x[0] - 0.6 * x[1]
+        near_edge = float(np.clip(5.0 * (max(abs(x[0]) / e, abs(x[1]) / float(X.ub[1])) - 0.75), 0.0, 1.0))
+        u = self._u if self._bang else 0.5 * track + 0.5 * self._u * (1.0 - min(abs(x[0] - self._target) / 1.5, 1.0))
+        u = (1.0 - near_edge) * u + near_edge * centre
+        return ad.to_action(np.array([float(np.clip(u, -um, um))])), None

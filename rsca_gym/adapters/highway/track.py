@@ -1,0 +1,154 @@
+"""The centreline of a closed highway-env track (``racetrack-v0``) as a smooth polyline.
+
+highway-env builds the track from straight and circular lanes, two side by side per section; lane
+1 lies at lateral +w (one lane width) of lane 0 in every section. The road's centre is lane 0 at
+lateral +w/2. Consecutive sections do not quite meet (gaps of up to 0.35 m and kinks of ~1 deg
+between lane ends), so following highway-env's own lanes would make e_y and e_psi jump at every
+section change. ``Track`` samples the centre every ``ds`` metres around the loop, smooths it with
+a Gaussian kernel (standard deviation ``smooth`` metres) into one continuous curve, and keeps its arc
+length s, heading (unwrapped) and curvature kappa = d heading / d s. ``deviation`` is the largest
+distance between the smoothed curve and the true centre (the shield's road bound subtracts it).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["Track"]
+
+
+class Track:
+    """Closed centreline of a two-lane highway-env track (see the module docstring).
+
+    ``s`` (K,) arc length (m), ``x``, ``y`` (K,) positions, ``heading`` (K,) unwrapped (rad),
+    ``kappa`` (K,) curvature (1/m), ``length`` of one lap (m), ``turn`` the heading change over one
+    lap (rad, ±2 pi), ``lane_width`` (m), ``deviation`` (m, see the module docstring).
+    """
+
+    def __init__(self, network, start: tuple[str, str] = ("a", "b"), ds: float = 0.1, smooth: float = 3.0) -> None:
+        pts, raw = [], []
+        frm, to = start
+        width = None
+        for _ in range(len(network.graph) + 1):
+            lane = network.get_lane((frm, to, 0))
+            width = float(lane.width_at(0.0)) if width is None else width
+            ss = np.arange(0.0, float(lane.length), ds)
+            pts.extend(lane.position(float(si), width / 2) for si in ss)
+            frm, to = to, next(iter(network.graph[to]))
+            if (frm, to) == start:
+                break
+        else:
+            raise ValueError("the road network is not a closed loop from its first section")
+        raw = np.array(pts, dtype=float)
+        k = max(1, round(3 * smooth / ds))  # a Gaussian kernel of standard deviation ``smooth``, cut at 3 sigma
+        u = np.arange(-k, k + 1) * ds / smooth
+        kernel = np.exp(-0.5 * u * u)
+        kernel /= kernel.sum()
+        padded = np.vstack([raw[-k:], raw, raw[:k]])
+        P = np.column_stack([np.convolve(padded[:, i], kernel, mode="valid") for i in range(2)])
+        d = np.diff(np.vstack([P, P[:1]]), axis=0)
+        seg = np.hypot(d[:, 0], d[:, 1])
+        self.x, self.y = P[:, 0].copy(), P[:, 1].copy()
+        self.s = np.concatenate([[0.0], np.cumsum(seg)[:-1]])
+        self.length = float(seg.sum())
+        # each segment's direction is the heading at its midpoint; in between it is interpolated
+        self.heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+        self.turn = float(np.round((self.heading[-1] - self.heading[0]) / (2 * math.pi)) * 2 * math.pi)
+        self._s_mid = self.s + 0.5 * seg
+        kappa = np.gradient(self.heading, self._s_mid)
+        self.kappa = np.convolve(np.concatenate([kappa[-k:], kappa, kappa[:k]]), kernel, mode="valid")
+        self.lane_width = float(width)
+        self._seg = seg
+        self._dir = d / seg[:, None]
+        # the smoothed curve against the true centre (sampled points of the raw centre)
+        sub = raw[:: max(1, k // 5)]
+        self.deviation = float(max(self._distance(p) for p in sub))
+        self.kappa_max = float(np.max(np.abs(self.kappa)))
+        self._kabs_radius, self._kabs = None, None
+        self.holes = self._find_holes(network, start)
+        self.dkappa_max = float(np.max(np.abs(np.gradient(self.kappa, self.s))))
+
+    def _find_holes(self, network, start: tuple[str, str], ds: float = 0.5) -> list[tuple[float, float, float, float]]:
+        """Strips inside the road that highway-env counts as off-road: where a section's two lanes lie
+        more than a lane width apart, the gap between their edges belongs to neither (highway-env's
+        ``on_road`` asks whether the CoG lies on its closest lane). Returns ``(s_from, s_to, e_lo,
+        e_hi)`` boxes in this track's coordinates (m), padded by ``ds`` along and 0.01 m across."""
+        w = self.lane_width
+        rows = []
+        frm, to = start
+        for _ in range(len(network.graph) + 1):
+            lanes = network.graph[frm][to]
+            if len(lanes) >= 2:
+                l0, l1 = lanes[0], lanes[1]
+                for si in np.arange(0.0, float(l0.length), ds):
+                    centre1 = l1.local_coordinates(l0.position(float(si), 0.0))
+                    gap = abs(float(centre1[1])) - w  # > 0: the lanes' edges do not touch
+                    if gap > 1e-9:
+                        a = self.project(l0.position(float(si), w / 2))
+                        b = self.project(l0.position(float(si), w / 2 + gap))
+                        rows.append((a[0], min(a[1], b[1]), max(a[1], b[1])))
+            frm, to = to, next(iter(network.graph[to]))
+            if (frm, to) == start:
+                break
+        holes: list[list[float]] = []
+        for s_row, lo, hi in sorted(rows):
+            if holes and s_row - holes[-1][1] <= 1.5 * ds:
+                h = holes[-1]
+                h[1], h[2], h[3] = s_row, min(h[2], lo), max(h[3], hi)
+            else:
+                holes.append([s_row, s_row, lo, hi])
+        return [(h[0] - ds, h[1] + ds, h[2] - 0.01, h[3] + 0.01) for h in holes]
+
+    def _distance(self, p: np.ndarray) -> float:
+        return abs(self.project(p)[1])
+
+    # ------------------------------------------------------------------ queries
+    def project(self, p: np.ndarray, s_guess: float | None = None, window: float = 25.0) -> tuple[float, float, float]:
+        """Foot point of position ``p`` (2,): ``(s, e_y, heading)``; e_y > 0 towards lane 1 (the
+        lanes' lateral direction). ``s_guess`` limits the search to ``window`` metres around it."""
+        px, py = float(p[0]), float(p[1])
+        K = self.x.shape[0]
+        if s_guess is None:
+            idx = np.arange(K)
+        else:
+            i0 = int(np.searchsorted(self.s, s_guess % self.length))
+            half = int(window / (self.length / K))
+            idx = (i0 + np.arange(-half, half + 1)) % K
+        dx, dy = px - self.x[idx], py - self.y[idx]
+        j = int(idx[np.argmin(dx * dx + dy * dy)])
+        best = None
+        for i in ((j - 1) % K, j):  # the foot point lies on one of the two segments at the nearest vertex
+            ux, uy = self._dir[i]
+            t = min(max((px - self.x[i]) * ux + (py - self.y[i]) * uy, 0.0), float(self._seg[i]))
+            fx, fy = self.x[i] + t * ux, self.y[i] + t * uy
+            dist2 = (px - fx) ** 2 + (py - fy) ** 2
+            if best is None or dist2 < best[0]:
+                lat = -(px - fx) * uy + (py - fy) * ux
+                best = (dist2, (float(self.s[i]) + t) % self.length, lat)
+        return best[1], best[2], float(self.heading_at(best[1]))
+
+    def heading_at(self, s: np.ndarray | float) -> np.ndarray | float:
+        """Unwrapped heading (rad) at arc length ``s`` (m), continued over laps (any real s)."""
+        s = np.asarray(s, dtype=float)
+        laps = np.floor(s / self.length)
+        r = s - laps * self.length  # in [0, length): interpolate between segment midpoints, across the seam
+        sm = np.concatenate([[self._s_mid[-1] - self.length], self._s_mid, [self._s_mid[0] + self.length]])
+        hm = np.concatenate([[self.heading[-1] - self.turn], self.heading, [self.heading[0] + self.turn]])
+        return np.interp(r, sm, hm) + laps * self.turn
+
+    def curvature(self, s: np.ndarray | float) -> np.ndarray | float:
+        """Curvature (1/m) at arc length ``s`` (m), periodic."""
+        return np.interp(np.mod(s, self.length), self._s_mid, self.kappa, period=self.length)
+
+    def max_abs_curvature_near(self, s: np.ndarray, radius: float) -> np.ndarray:
+        """The largest |kappa| (1/m) within ``radius`` metres of each arc length ``s`` (m), periodic
+        (a sliding maximum over the samples, tabulated once per radius)."""
+        if self._kabs_radius != radius:
+            from scipy.ndimage import maximum_filter1d
+
+            width = 2 * math.ceil(radius / (self.length / self.kappa.size)) + 1
+            self._kabs = maximum_filter1d(np.abs(self.kappa), size=width, mode="wrap")
+            self._kabs_radius = radius
+        return np.interp(np.mod(s, self.length), self._s_mid, self._kabs, period=self.length)
