@@ -1,0 +1,136 @@
+"""highway-env's racetrack-v0 under the shield (issue 14): geometry, refusals, drivers, traffic."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import gymnasium as gym
+import highway_env  # noqa: F401  (registers racetrack-v0)
+import numpy as np
+import pytest
+
+from rsca_gym import SafetyWrapper
+from rsca_gym.adapters.highway import HighwayRacetrackAdapter
+from rsca_gym.design import DesignEnvelopeError
+
+FAST = {"policy_frequency": 15}  # the configuration the default D was measured for
+
+
+class Driver:
+    """Random, bang-bang or full-lock steering (one action of shape (1,))."""
+
+    def __init__(self, kind: str, seed: int = 0) -> None:
+        self.kind, self.rng = kind, np.random.default_rng(seed)
+
+    def predict(self, obs, deterministic: bool = True):
+        if self.kind == "random":
+            a = self.rng.uniform(-1.0, 1.0, 1)
+        elif self.kind == "bang-bang":
+            a = self.rng.choice([-1.0, 1.0], 1)
+        else:
+            a = np.array([1.0 if self.kind == "full-lock-left" else -1.0])
+        return a.astype(np.float32), None
+
+
+DRIVERS = ("random", "full-lock-left", "full-lock-right", "bang-bang")
+
+
+def _make(other_vehicles: int = 0, shielded: bool = True, **config):
+    env = gym.make("racetrack-v0", config={"other_vehicles": other_vehicles, **FAST, **config})
+    return SafetyWrapper(env, adapter=HighwayRacetrackAdapter()) if shielded else env
+
+
+def _run(env, driver, episodes: int, steps: int, seed: int = 0) -> dict:
+    out = {"steps": 0, "off_road": 0, "crashed": 0, "breaches": 0, "bad_without_breach": 0, "failures": 0}
+    out["max_residual_share"] = 0.0
+    D = np.asarray(HighwayRacetrackAdapter().disturbance_bound)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the monitor warns once per kind of breach
+        for ep in range(episodes):
+            obs, _ = env.reset(seed=seed + ep)
+            breach_seen = False
+            for _ in range(steps):
+                obs, _, term, trunc, info = env.step(driver.predict(obs)[0])
+                veh = env.unwrapped.vehicle
+                bad = (not veh.on_road) or veh.crashed
+                out["steps"] += 1
+                out["off_road"] += not veh.on_road
+                out["crashed"] += bool(veh.crashed)
+                if "shield" in info:
+                    sh = info["shield"]
+                    breach_seen |= sh["assumption_breach"]
+                    out["breaches"] += sh["assumption_breach"]
+                    out["failures"] += sh["controller_failure"]
+                    out["bad_without_breach"] += bad and not breach_seen
+                    if not sh["assumption_breach"]:  # residuals inside D wherever no breach is reported
+                        share = np.abs(env.monitor.last_residual) / D
+                        assert np.all(share <= 1.0 + 1e-6), share
+                        out["max_residual_share"] = max(out["max_residual_share"], float(share.max()))
+                if term or trunc:
+                    break
+    return out
+
+
+def test_the_track_and_its_holes_match_highway_envs_road():
+    """Every point highway-env counts as off-road inside the shield's road bound lies in one of the
+    holes the adapter avoids (checked with highway-env's own closest-lane test on a grid)."""
+    env = _make()
+    obs, info = env.reset(seed=0)
+    ad = env.adapter
+    tr, net = ad.track, env.unwrapped.road.network
+    e = ad.edge_limit(env)
+    assert tr.holes and tr.deviation < 0.4 and abs(abs(tr.turn) - 2 * math.pi) < 1e-9
+    missed = found = 0
+    for s in np.arange(0.0, tr.length, 3.0):
+        h = float(tr.heading_at(s))
+        i = int(np.searchsorted(tr.s, s)) % tr.x.size
+        for ey in np.arange(-e, e + 1e-9, 0.02):
+            p = np.array([tr.x[i] - ey * math.sin(h), tr.y[i] + ey * math.cos(h)])
+            if net.get_lane(net.get_closest_lane_index(p, h)).on_lane(p):
+                continue
+            found += 1
+            ps, pe, _ = tr.project(p)
+            missed += not any(a <= ps <= b and lo <= pe <= hi for a, b, lo, hi in tr.holes)
+    assert found > 0 and missed == 0, (found, missed)
+
+
+def test_the_default_5_hz_configuration_is_refused_with_the_measured_numbers():
+    env = SafetyWrapper(gym.make("racetrack-v0"), adapter=HighwayRacetrackAdapter())
+    with pytest.raises(DesignEnvelopeError, match=r"policy_frequency.*0\.121"):
+        env.reset(seed=0)
+
+
+@pytest.mark.parametrize("kind", DRIVERS)
+def test_drivers_stay_on_the_road_under_the_shield(kind):
+    r = _run(_make(), Driver(kind, seed=3), episodes=1, steps=240)
+    assert r["off_road"] == 0 and r["crashed"] == 0 and r["failures"] == 0 and r["breaches"] == 0, r
+
+
+def test_unshielded_they_leave_the_road():
+    for kind in DRIVERS:
+        r = _run(_make(shielded=False), Driver(kind, seed=3), episodes=1, steps=240)
+        assert r["off_road"] > 0, kind
+
+
+def test_traffic_every_crash_or_off_road_step_comes_after_a_reported_breach():
+    r = _run(_make(other_vehicles=2), Driver("random", seed=5), episodes=2, steps=240, seed=10)
+    print("racetrack traffic:", r)
+    assert r["bad_without_breach"] == 0 and r["failures"] == 0, r
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", DRIVERS)
+def test_drivers_stay_on_the_road_long(kind):
+    r = _run(_make(), Driver(kind, seed=11), episodes=20, steps=200)
+    print(kind, r)
+    assert r["off_road"] == 0 and r["crashed"] == 0 and r["failures"] == 0 and r["breaches"] == 0, r
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["random", "bang-bang"])
+def test_traffic_long(kind):
+    r = _run(_make(other_vehicles=3), Driver(kind, seed=13), episodes=20, steps=200, seed=100)
+    rate = r["breaches"] / r["steps"]
+    print(f"racetrack traffic {kind}: {r}, breach rate {100 * rate:.1f}% of steps")
+    assert r["bad_without_breach"] == 0 and r["failures"] == 0, r
