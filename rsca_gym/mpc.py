@@ -63,7 +63,7 @@ class MPCSolution:
     ) -> None:
         self.status, self.solve_time_s, self.z = status, solve_time_s, z
         for a in (x_init, psi):
-            if a is not None:
+            if a is not None and a.flags.writeable:
                 a.setflags(write=False)  # owned copies, shared read-only with the Decision
         self._mpc, self._x_init, self._psi, self._x_bar = mpc, x_init, psi, None
 
@@ -223,6 +223,8 @@ class CondensedMPC:
         G = np.vstack(blocks)
         self.G, self.H, self.nz, self.nu = G, H, nz, nu
         # one matrix maps p to [row offsets of the simple bounds (0), of the rows, and the cost]
+        # (the zero rows stay: BLAS rounds a product differently for another shape, and the
+        # decisions must not change by one bit)
         nrow = G.shape[0]
         M = np.zeros((nu + nrow + nz, n + L * p))
         M[nu : nu + nrow] = np.vstack(offs)
@@ -259,7 +261,8 @@ class CondensedMPC:
         n = self.n
         p_vec = self._p
         p_vec[:n] = x_init
-        p_vec[n:] = psi.reshape(-1)
+        psi_flat = psi.reshape(-1)
+        p_vec[n:] = psi_flat
         mp = self._M @ p_vec
         nr = self._nb_rows
         off_rows, f = mp[:nr], mp[nr:]
@@ -269,10 +272,12 @@ class CondensedMPC:
         if not shrunk:
             self._lb_raw[st] += self.margin
             self._ub_raw[st] -= self.margin
-        lo, up = self._lo, self._up
-        np.subtract(self._lb_raw, off_rows, out=lo)
-        np.subtract(self._ub_raw, off_rows, out=up)
-        return self._finish(f, x_init.copy(), p_vec[n:].copy(), lo, up)
+        np.subtract(self._lb_raw, off_rows, out=self._lo)
+        np.subtract(self._ub_raw, off_rows, out=self._up)
+        # the plan keeps x_init (a copy) and the preview: a copy unless it is a read-only array
+        # (the filters' padded previews are: they are replaced, never edited)
+        psi_own = psi_flat if not psi_flat.flags.writeable else psi_flat.copy()
+        return self._finish(f, x_init.copy(), psi_own, self._lo, self._up)
 
     def _finish(self, f, x_init, psi_flat, lo, up) -> MPCSolution:
         """Solve with the assembled vectors and verify the answer (``x_init`` must be owned)."""
@@ -292,7 +297,9 @@ class CondensedMPC:
         sl = self._slack
         np.subtract(Gz, lo, out=sl[:nb])
         np.subtract(up, Gz, out=sl[nb:])
-        if not sl.min() >= self._slack_min:  # also catches NaN/inf in z (comparisons with NaN are False)
+        # the smallest slack (argmin: several times faster than min here, and it points at the first
+        # NaN if there is one); NaN/inf in z fail the comparison (comparisons with NaN are False)
+        if not sl[sl.argmin()] >= self._slack_min:
             return MPCSolution("unverified", res.solve_time_s)
         z.setflags(write=False)  # plans are shared with Decisions: read-only, so nobody can edit a stored plan
         return MPCSolution("optimal", res.solve_time_s, z, self, x_init, psi_flat)

@@ -168,8 +168,7 @@ class _Alternative:
     """One alternative of the bound schedule: its bounds prepared for the problems (padded arrays).
 
     ``stage_lb/ub``: the stage constraints as posed (X_t ⊖ Z for the tube, X_t for the SCA, moved
-    ``SOLVER_MARGIN`` inwards); ``pre_lb/ub``: the pre-check box (X_t ⊖ D, ``ARITHMETIC_MARGIN``
-    inside); ``raw_lb/ub``: X_t; ``t_min[name]``: first plan-end step at which the terminal set is
+    ``SOLVER_MARGIN`` inwards); ``raw_lb/ub``: X_t; ``t_min[name]``: first plan-end step at which the terminal set is
     admissible (``inf``: never); ``empty_at``: first step whose stage box is empty (or None).
     """
 
@@ -179,10 +178,68 @@ class _Alternative:
     raw_ub: np.ndarray
     stage_lb: np.ndarray
     stage_ub: np.ndarray
-    pre_lb: np.ndarray
-    pre_ub: np.ndarray
-    t_min: dict
+    t_min: _TerminalSteps
     empty_at: int | None
+
+
+class _TerminalSteps:
+    """``t_min[name]`` of one alternative: the first plan-end step at which terminal set ``name``
+    is admissible (``X_N ⊆ X_τ ⊖ Z`` for every τ >= t; ``inf``: never), computed on first use.
+
+    ``tl``, ``tu`` (T_pad, n): the alternative's X_t ⊖ Z; ``tiles``: the filter's per-length cache
+    of terminal bounding boxes tiled over T_pad steps. t_min is one past the last step at which
+    the terminal set's bounding box is not inside the stage box (up to the LP rounding
+    tolerance). A refreshed traffic schedule is bound every step, and only the pairs actually
+    tried are needed, so nothing is computed before it is asked for.
+    """
+
+    __slots__ = ("_boxes", "_cache", "_loose", "_names", "_tiles", "_tl", "_tu")
+
+    def __init__(self, names: tuple, tl: np.ndarray, tu: np.ndarray, boxes: dict, tiles: dict) -> None:
+        self._names, self._tl, self._tu, self._boxes, self._tiles = names, tl, tu, boxes, tiles
+        self._cache: dict = {}
+        self._loose: tuple[np.ndarray, np.ndarray] | None = None
+
+    def __contains__(self, name) -> bool:
+        return name in self._names
+
+    def __iter__(self):
+        return iter(self._names)
+
+    def __len__(self) -> int:
+        return len(self._names)
+
+    def __getitem__(self, name) -> float:
+        t = self._cache.get(name)
+        if t is not None:
+            return t
+        if name not in self._names:
+            raise KeyError(name)
+        if name is None:  # no terminal set (the SCA): every plan end is allowed
+            t = 0
+        else:
+            if self._loose is None:  # X_t ⊖ Z loosened by the tolerance, flat (T_pad * n,)
+                self._loose = ((self._tl - _ADMISSIBLE_TOL).reshape(-1), (self._tu + _ADMISSIBLE_TOL).reshape(-1))
+            lo, hi = self._loose
+            key = ("terminal", name)
+            tiled = self._tiles.get(key)
+            if tiled is None:
+                T_pad = self._tl.shape[0]
+                tiled = self._tiles[key] = tuple(np.tile(b, T_pad) for b in self._boxes[name])
+            # not (box lb >= stage lb and box ub <= stage ub) at some coordinate: flat indices
+            bad_lo = np.flatnonzero(tiled[0] < lo)
+            bad_hi = np.flatnonzero(tiled[1] > hi)
+            last = max(bad_lo[-1] if bad_lo.size else -1, bad_hi[-1] if bad_hi.size else -1)
+            if last < 0:
+                t = 0
+            else:
+                step = int(last) // self._tl.shape[1]
+                t = math.inf if step == self._tl.shape[0] - 1 else step + 1
+        self._cache[name] = t
+        return t
+
+    def values(self):
+        return [self[name] for name in self._names]
 
 
 SolverSpec = str | Callable[[str], QPBackend]
@@ -201,6 +258,8 @@ class SafetyFilter:
     off-by-one reading ``ū*_{1|k-1}``); ``nominal_terminal``: the SCA's plans end in the
     design's terminal sets too.
     """
+
+    _mpc_class: type[CondensedMPC] = CondensedMPC  # the problems' class (a seam for tests)
 
     def __init__(
         self,
@@ -263,6 +322,8 @@ class SafetyFilter:
                 lb, ub = design.terminal_sets[name].bounding_box()
                 self._boxes[name] = (lb, ub)
         self._sup: dict[str | None, CondensedMPC] = {}
+        self._tile_cache: dict[int, dict[str, np.ndarray]] = {}
+        self._psi_source: np.ndarray | None = None
         self._ctl: dict[str | None, CondensedMPC] = {}
         self.schedule: ConstraintSchedule | None = None
         self.alternatives: tuple[ConstraintSchedule, ...] = ()
@@ -285,7 +346,7 @@ class SafetyFilter:
                 common = dict(initial_set=None, terminal_set=T)
                 u_sup = u_ctl = d.U
                 P = d.Q if T is None else d.P
-            self._sup[terminal] = CondensedMPC(
+            self._sup[terminal] = self._mpc_class(
                 d.model,
                 self.N,
                 d.Q,
@@ -296,7 +357,7 @@ class SafetyFilter:
                 stages=self._sup_stages,
                 solver=self._backend("supervisor"),
             )
-            self._ctl[terminal] = CondensedMPC(
+            self._ctl[terminal] = self._mpc_class(
                 d.model,
                 self._L_ctl,
                 d.Q,
@@ -310,88 +371,132 @@ class SafetyFilter:
         return self._sup[terminal], self._ctl[terminal]
 
     # ------------------------------------------------------------ schedules
-    def _bind(self, schedule, start: int = 0) -> None:
-        """Prepare the alternatives' bounds and the admissibility of every terminal set (cheap:
-        a few vector operations per alternative; the QP vectors are assembled per step)."""
-        alts = as_alternatives(schedule)
+    def _tiles(self, T_pad: int) -> dict[str, np.ndarray]:
+        """The box bounds of Z and D tiled over ``T_pad`` steps (flat ``(T_pad * n,)``), cached."""
+        t = self._tile_cache.get(T_pad)
+        if t is None:
+            d = self.design
+            boxes = {"Z": d.Z_box, "D": d.D} if self.robust else {}
+            t = {f"{k}_{side}": np.tile(getattr(b, side), T_pad) for k, b in boxes.items() for side in ("lb", "ub")}
+            self._tile_cache[T_pad] = t
+        return t
+
+    def _bind(self, schedule, start: int = 0, alts: tuple[ConstraintSchedule, ...] | None = None) -> None:
+        """Prepare the alternatives' bounds and the admissibility of every terminal set.
+
+        All alternatives at once, as stacked arrays ``(n_alt, T_pad, n)`` (a refreshed traffic
+        schedule is bound every step, so this is on the hot path): the same elementwise
+        operations per entry as one alternative at a time, hence the same bits.
+        """
+        alts = as_alternatives(schedule) if alts is None else alts
         n = self.n
         if alts[0].lb.shape[1] != n:
             raise ValueError(f"schedule has state dimension {alts[0].lb.shape[1]}, the model has n = {n}")
         d = self.design
         pad = self.N + 2
-        prepared = []
+        with_terminal = self.robust or self.nominal_terminal
+        names_of = []
         for a in alts:
             allowed = a.terminals
-            if self.robust or self.nominal_terminal:
-                if allowed is not None:
-                    unknown = [t for t in allowed if t not in d.terminal_sets]
-                    if unknown:
-                        raise ValueError(
-                            f"unknown terminal set {unknown[0]!r}; the design has {sorted(d.terminal_sets)}"
-                        )
-                names = tuple(t for t in self.terminal_names if allowed is None or t in allowed)
-            else:
-                names = (None,)
-            p = a.padded(pad)
-            raw_lb, raw_ub = np.clip(p.lb, -INF, INF), np.clip(p.ub, -INF, INF)
-            if self.robust:
-                zb = d.Z_box
-                tl, tu = raw_lb - zb.lb, raw_ub - zb.ub  # X_t ⊖ Z
-                pre_lb, pre_ub = raw_lb - d.D.lb, raw_ub - d.D.ub  # X_t ⊖ D
-            else:
-                tl, tu = raw_lb, raw_ub
-                pre_lb, pre_ub = raw_lb, raw_ub
-            t_min = {}
-            for name in names:
-                if name is None:
-                    t_min[name] = 0
-                    continue
-                blb, bub = self._boxes[name]
-                ok = np.all(blb >= tl - _ADMISSIBLE_TOL, axis=1) & np.all(bub <= tu + _ADMISSIBLE_TOL, axis=1)
-                bad = np.flatnonzero(~ok)
-                t_min[name] = 0 if bad.size == 0 else (math.inf if bad[-1] == ok.size - 1 else int(bad[-1]) + 1)
-            empty = np.flatnonzero(np.any(tl[start:] > tu[start:], axis=1))
+            if with_terminal and allowed is not None:
+                unknown = [t for t in allowed if t not in d.terminal_sets]
+                if unknown:
+                    raise ValueError(f"unknown terminal set {unknown[0]!r}; the design has {sorted(d.terminal_sets)}")
+            names_of.append(
+                tuple(t for t in self.terminal_names if allowed is None or t in allowed) if with_terminal else (None,)
+            )
+        T0 = alts[0].T
+        T_pad, n_alt = T0 + pad, len(alts)
+        raw_lb, raw_ub = np.empty((n_alt, T_pad, n)), np.empty((n_alt, T_pad, n))
+        for i, a in enumerate(alts):  # padded: the last bounds repeat
+            raw_lb[i, :T0], raw_lb[i, T0:] = a.lb, a.lb[-1]
+            raw_ub[i, :T0], raw_ub[i, T0:] = a.ub, a.ub[-1]
+        for r in (raw_lb, raw_ub):  # ±inf -> ±INF (what the solvers read as none)
+            np.minimum(r, INF, out=r)
+            np.maximum(r, -INF, out=r)
+        # elementwise work on flat (n_alt, T_pad * n) views with tiled vectors: the same operations
+        # per entry as broadcasting an (n,) vector, several times faster for a short last axis
+        tile = self._tiles(T_pad)
+        rl, ru = raw_lb.reshape(n_alt, -1), raw_ub.reshape(n_alt, -1)
+        if self.robust:
+            tl = (rl - tile["Z_lb"]).reshape(n_alt, T_pad, n)  # X_t ⊖ Z
+            tu = (ru - tile["Z_ub"]).reshape(n_alt, T_pad, n)
+            pu, pl = ru - tile["D_ub"], rl - tile["D_lb"]  # X_t ⊖ D
+        else:
+            tl, tu = raw_lb, raw_ub
+            pu, pl = ru.copy(), rl.copy()
+        pu -= ARITHMETIC_MARGIN
+        pl += ARITHMETIC_MARGIN
+        # the pre-check boxes [lb; ub] per step, (T_pad, n_alt, 2, n): one step's block is contiguous
+        pre = np.empty((T_pad, n_alt, 2, n))
+        pre[:, :, 0] = pl.reshape(n_alt, T_pad, n).transpose(1, 0, 2)
+        pre[:, :, 1] = pu.reshape(n_alt, T_pad, n).transpose(1, 0, 2)
+        # the first step (from ``start``) whose stage box is empty, per alternative
+        crossed = (tl[:, start:] > tu[:, start:]).reshape(n_alt, -1)  # (n_alt, (T_pad - start) n)
+        has_blocked = crossed.any(axis=1)
+        first_blocked = crossed.argmax(axis=1) // n + start
+        stage_lb = np.minimum(tl + SOLVER_MARGIN, INF)
+        stage_ub = np.maximum(tu - SOLVER_MARGIN, -INF)
+        prepared = []
+        for i, a in enumerate(alts):
             prepared.append(
                 _Alternative(
                     label=a.label,
-                    terminals=names,
-                    raw_lb=raw_lb,
-                    raw_ub=raw_ub,
-                    stage_lb=np.minimum(tl + SOLVER_MARGIN, INF),
-                    stage_ub=np.maximum(tu - SOLVER_MARGIN, -INF),
-                    pre_lb=pre_lb + ARITHMETIC_MARGIN,
-                    pre_ub=pre_ub - ARITHMETIC_MARGIN,
-                    t_min=t_min,
-                    empty_at=None if empty.size == 0 else int(empty[0]) + start,
+                    terminals=names_of[i],
+                    raw_lb=raw_lb[i],
+                    raw_ub=raw_ub[i],
+                    stage_lb=stage_lb[i],
+                    stage_ub=stage_ub[i],
+                    t_min=_TerminalSteps(names_of[i], tl[i], tu[i], self._boxes, tile),
+                    empty_at=int(first_blocked[i]) if has_blocked[i] else None,
                 )
             )
         self._alts = prepared
         self._by_label = {a.label: i for i, a in enumerate(prepared)}
-        self._psi = alts[0].padded(pad).psi
-        self._Epsi = self._psi @ self.E.T  # (T_pad, n): the preview's effect on x̂
-        self._T = alts[0].T + pad
+        # every live (alternative, terminal) pair in the default order
+        self._pairs = [(i, t) for i, a in enumerate(prepared) if a.empty_at is None for t in a.terminals]
+        self._pre_all = pre
+        self._combo_cache: dict = {}
+        self._n_alt = n_alt
+        psi = alts[0].psi
+        last = self._psi_source
+        # a refreshed schedule usually keeps the preview: reuse the padded one if the values are
+        # equal (compared with our own copy, so an array edited in place is never stale)
+        if last is None or psi.shape != last.shape or not np.array_equal(psi, last):
+            self._psi = np.vstack([psi, np.zeros((pad, psi.shape[1]))])  # padded: a straight road
+            self._psi.setflags(write=False)  # plans keep views of it (never edited, only replaced)
+            self._Epsi = self._psi @ self.E.T  # (T_pad, n): the preview's effect on x̂
+            self._psi_source = psi.copy()
+        self._T = T0 + pad
         self._source = schedule
         self.alternatives = alts
         self.schedule = alts[0]
 
+    def _pair(self, labelled: tuple[str, str | None] | None) -> tuple[int, str | None] | None:
+        """The live (alternative index, terminal) pair of a (label, terminal) pair, if any."""
+        if labelled is None:
+            return None
+        i = self._by_label.get(labelled[0])
+        if i is None or self._alts[i].empty_at is not None or labelled[1] not in self._alts[i].t_min:
+            return None
+        return (i, labelled[1])
+
     def _combos(self, first: tuple[str, str | None] | None, only: tuple | None = None):
         """(alternative index, terminal) pairs in the order to try: ``first`` (if still known),
-        then every other pair (or only those in ``only``); dead alternatives are skipped."""
-        seen = set()
-        order = []
-        head = [c for c in (first, *(only or ())) if c is not None]
-        for label, term in head:
-            i = self._by_label.get(label)
-            if i is not None and term in self._alts[i].t_min and (i, term) not in seen:
-                seen.add((i, term))
-                order.append((i, term))
-        if only is None:
-            for i, a in enumerate(self._alts):
-                for term in a.terminals:
-                    if (i, term) not in seen:
-                        seen.add((i, term))
-                        order.append((i, term))
-        return [(i, t) for i, t in order if self._alts[i].empty_at is None]
+        then every other live pair (or only those in ``only``); dead alternatives are skipped.
+        Cached per bound schedule (a tuple, never edited)."""
+        key = (first, only)
+        got = self._combo_cache.get(key)
+        if got is not None:
+            return got
+        head = []
+        for c in (first, *(only or ())):
+            pair = self._pair(c)
+            if pair is not None and pair not in head:
+                head.append(pair)
+        got = tuple(head) if only is not None else tuple(head + [c for c in self._pairs if c not in head])
+        self._combo_cache[key] = got
+        return got
 
     def preview(self, k: int) -> np.ndarray:
         """psi_k (p,): the preview of step k in the bound schedule (what x̂_{k+1} was predicted with)."""
@@ -509,7 +614,7 @@ class SafetyFilter:
         x = np.asarray(x, dtype=float)
         if x.shape != (self.n,):
             raise ValueError(f"state must have shape ({self.n},), got {x.shape}")
-        if not math.isfinite(x @ x) and not np.isfinite(x).all():  # x @ x: one cheap finiteness test
+        if not math.isfinite(sum(x.tolist())) and not np.isfinite(x).all():  # the sum: one cheap test first
             raise ValueError(f"state must be finite, got {x}")
         return x
 
@@ -531,6 +636,18 @@ class SafetyFilter:
             raise ValueError(f"operating input {u} is outside U = [{self.U.lb}, {self.U.ub}]")
         return np.clip(u, self._U_lb, self._U_ub), True
 
+    def _precheck(self, x_k: np.ndarray, u_o: np.ndarray, k: int) -> tuple[np.ndarray, list[bool]]:
+        """``x̂_{k+1} = A x_k + B u_o + E psi_k`` and, per alternative, whether x̂ ∈ X_{k+1} ⊖ D
+        (``ARITHMETIC_MARGIN`` inside), in plain floats: a few comparisons per alternative are
+        cheaper than numpy calls on arrays this small; NaN fails every comparison (outside)."""
+        x_hat = self.A @ x_k + self.B @ u_o
+        x_hat += self._Epsi[k]  # the same rounding as A x + B u + E psi, left to right
+        xs = x_hat.tolist()
+        inside = [
+            all(lo <= v <= hi for v, lo, hi in zip(xs, lb, ub, strict=True)) for lb, ub in self._pre_all[k + 1].tolist()
+        ]
+        return x_hat, inside
+
     # ------------------------------------------------------------------ step
     def certify(
         self,
@@ -549,34 +666,31 @@ class SafetyFilter:
         """
         if self.schedule is None:
             raise RuntimeError("call reset(x0, schedule) before certify (no episode is running)")
+        new = None
         if constraints is not None and constraints is not self._source:
-            as_alternatives(constraints)  # type and shape errors before anything changes
-        T = self._T if constraints is None else as_alternatives(constraints)[0].T + self.N + 2
+            new = as_alternatives(constraints)  # type and shape errors before anything changes
+        T = self._T if new is None else new[0].T + self.N + 2
         if k < 0 or k + self.N + 2 > T:
             raise ValueError(f"step k = {k} is outside the schedule (T = {T - self.N - 2})")
         # every input is checked before anything is committed: a rejected call changes no state
         x_k = self._check_state(x_k)
         u_o, clipped = self._check_input(u_o)
-        if constraints is not None and constraints is not self._source:
-            self._bind(constraints, start=k)
+        if new is not None:
+            self._bind(constraints, start=k, alts=new)
         budget = [0.0, self.time_budget_s]
         solves = 0
         status = "not solved"
         if self.mode == "operating" or self.handback == "certified":
-            x_hat = self.A @ x_k + self.B @ u_o + self._Epsi[k]
-            alive = [
-                i
-                for i, a in enumerate(self._alts)
-                if np.all(x_hat >= a.pre_lb[k + 1]) and np.all(x_hat <= a.pre_ub[k + 1])
-            ]
+            x_hat, inside = self._precheck(x_k, u_o, k)
             if self.mode == "operating":
                 combos = self._combos(self._last_sup)
             else:  # hand-back attempts: the Controller's pair and the last certified pair only
                 cp = self._ctl_plan
                 combos = self._combos(self._last_sup, only=((cp.corridor, cp.terminal),) if cp else ())
-            combos = [c for c in combos if c[0] in alive]
+            if not all(inside):
+                combos = [c for c in combos if inside[c[0]]]
             plan, status, solves = self._try("supervisor", combos, x_hat, k, budget)
-            if not alive:
+            if not any(inside):
                 status = "precheck"
             if plan is not None:
                 self._sup_plan = plan

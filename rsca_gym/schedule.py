@@ -10,6 +10,7 @@ predicted again) can be matched to the one a stored plan used.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -47,7 +48,10 @@ class ConstraintSchedule:
             self.psi = self.psi[:, None]
         if self.lb.shape != self.ub.shape or self.lb.shape[0] != self.psi.shape[0]:
             raise ValueError(f"schedule shapes differ: lb {self.lb.shape}, ub {self.ub.shape}, psi {self.psi.shape}")
-        if np.any(np.isnan(self.lb)) or np.any(np.isnan(self.ub)) or not np.all(np.isfinite(self.psi)):
+        # one reduction each (NaN propagates through the sum; ±inf bounds are allowed)
+        if math.isnan(self.lb.sum() - self.ub.sum()) and (np.isnan(self.lb).any() or np.isnan(self.ub).any()):
+            raise ValueError("schedule contains NaN bounds or a non-finite preview")
+        if not math.isfinite(self.psi.sum()) and not np.isfinite(self.psi).all():
             raise ValueError("schedule contains NaN bounds or a non-finite preview")
         if self.terminal is not None and not isinstance(self.terminal, str):
             self.terminal = tuple(self.terminal)

@@ -1,0 +1,287 @@
+"""The fast path changes no decision (issue 16): the filters' hot path (stacked schedules, plain-float
+pre-check, cached pair orders, lazily computed terminal admissibility, preallocated QP vectors,
+argmin verification, read-only preview views) against a plain path written the obvious way, step by
+step on the same trajectories: every Decision must be identical to the bit.
+
+The plain path is the textbook version of each piece: one alternative at a time with padded
+schedules and per-step ``np.all`` tests, x̂ as ``A x + B u + E psi``, pair orders rebuilt at every
+call, admissibility of every terminal set computed eagerly step by step, QP vectors concatenated
+afresh and verified with ``min``. Both share the arithmetic that is not a fast path (the same
+products with the same matrices), so any difference is a fast path that changed a result.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from rsca_gym.adapters.lane_keeping import LaneKeepingAdapter
+from rsca_gym.agents import PurePursuit
+from rsca_gym.corridors import BlockedRoadError
+from rsca_gym.envs import LaneKeepingEnv
+from rsca_gym.mpc import ARITHMETIC_MARGIN, SOLVER_MARGIN, CondensedMPC, MPCSolution
+from rsca_gym.qp import INF
+from rsca_gym.rsca import _ADMISSIBLE_TOL, SafetyFilter, _Alternative
+from rsca_gym.scenarios import PaperScenarioSampler, Scenario
+from rsca_gym.schedule import InfeasibleStartError, as_alternatives
+
+
+class PlainMPC(CondensedMPC):
+    """``solve`` with fresh arrays for every vector and ``min`` for the verification."""
+
+    def solve(self, x_init, stage_lb, stage_ub, psi, *, shrunk=False):
+        n = self.n
+        p_vec = np.concatenate([x_init, psi.reshape(-1)])
+        mp = self._M @ p_vec
+        nr = self._nb_rows
+        off_rows, f = mp[:nr], mp[nr:]
+        st = self._stage_slice
+        lb_raw, ub_raw = self._lb_raw.copy(), self._ub_raw.copy()
+        lb_raw[st] = stage_lb.reshape(-1)
+        ub_raw[st] = stage_ub.reshape(-1)
+        if not shrunk:
+            lb_raw[st] += self.margin
+            ub_raw[st] -= self.margin
+        lo, up = lb_raw - off_rows, ub_raw - off_rows
+        res = self.backend.solve(f, lo, up)
+        if res.status != "optimal":
+            return MPCSolution(res.status, res.solve_time_s)
+        z = np.array(res.z, dtype=float)
+        Gz = z @ self._G_extT
+        if not min((Gz - lo).min(), (up - Gz).min()) >= self._slack_min:
+            return MPCSolution("unverified", res.solve_time_s)
+        z.setflags(write=False)
+        return MPCSolution("optimal", res.solve_time_s, z, self, x_init.copy(), p_vec[n:].copy())
+
+
+class PlainFilter(SafetyFilter):
+    """The same filter with every hot-path piece written plainly."""
+
+    _mpc_class = PlainMPC
+
+    def _bind(self, schedule, start=0, alts=None):
+        alts = as_alternatives(schedule) if alts is None else alts
+        d, pad = self.design, self.N + 2
+        prepared, pre = [], []
+        for a in alts:
+            allowed = a.terminals
+            if self.robust or self.nominal_terminal:
+                names = tuple(t for t in self.terminal_names if allowed is None or t in allowed)
+            else:
+                names = (None,)
+            p = a.padded(pad)
+            raw_lb, raw_ub = np.clip(p.lb, -INF, INF), np.clip(p.ub, -INF, INF)
+            if self.robust:
+                tl, tu = raw_lb - d.Z_box.lb, raw_ub - d.Z_box.ub
+                pre_lb, pre_ub = raw_lb - d.D.lb, raw_ub - d.D.ub
+            else:
+                tl, tu = raw_lb, raw_ub
+                pre_lb, pre_ub = raw_lb, raw_ub
+            t_min = {}
+            for name in names:
+                if name is None:
+                    t_min[name] = 0
+                    continue
+                blb, bub = self._boxes[name]
+                ok = np.all(blb >= tl - _ADMISSIBLE_TOL, axis=1) & np.all(bub <= tu + _ADMISSIBLE_TOL, axis=1)
+                bad = np.flatnonzero(~ok)
+                t_min[name] = 0 if bad.size == 0 else (math.inf if bad[-1] == ok.size - 1 else int(bad[-1]) + 1)
+            empty = np.flatnonzero(np.any(tl[start:] > tu[start:], axis=1))
+            prepared.append(
+                _Alternative(
+                    label=a.label,
+                    terminals=names,
+                    raw_lb=raw_lb,
+                    raw_ub=raw_ub,
+                    stage_lb=np.minimum(tl + SOLVER_MARGIN, INF),
+                    stage_ub=np.maximum(tu - SOLVER_MARGIN, -INF),
+                    t_min=t_min,
+                    empty_at=None if empty.size == 0 else int(empty[0]) + start,
+                )
+            )
+            pre.append((pre_lb + ARITHMETIC_MARGIN, pre_ub - ARITHMETIC_MARGIN))
+        self._alts, self._plain_pre = prepared, pre
+        self._by_label = {a.label: i for i, a in enumerate(prepared)}
+        self._psi = alts[0].padded(pad).psi
+        self._Epsi = self._psi @ self.E.T
+        self._T = alts[0].T + pad
+        self._source = schedule
+        self.alternatives = alts
+        self.schedule = alts[0]
+
+    def _precheck(self, x_k, u_o, k):
+        x_hat = self.A @ x_k + self.B @ u_o + self._Epsi[k]
+        inside = [bool(np.all(x_hat >= lb[k + 1]) and np.all(x_hat <= ub[k + 1])) for lb, ub in self._plain_pre]
+        return x_hat, inside
+
+    def _combos(self, first, only=None):
+        seen, order = set(), []
+        for label, term in [c for c in (first, *(only or ())) if c is not None]:
+            i = self._by_label.get(label)
+            if i is not None and term in self._alts[i].t_min and (i, term) not in seen:
+                seen.add((i, term))
+                order.append((i, term))
+        if only is None:
+            for i, a in enumerate(self._alts):
+                for term in a.terminals:
+                    if (i, term) not in seen:
+                        seen.add((i, term))
+                        order.append((i, term))
+        return [(i, t) for i, t in order if self._alts[i].empty_at is None]
+
+
+def _same(a, b) -> bool:
+    """Bit-identical arrays (or both None)."""
+    if a is None or b is None:
+        return a is None and b is None
+    return a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+FIELDS = (
+    "mode",
+    "detection",
+    "feasible",
+    "solver_status",
+    "clipped",
+    "controller_failure",
+    "plan_role",
+    "plan_step",
+    "terminal",
+    "corridor",
+    "qp_solves",
+)
+
+
+def _compare(fast, plain, where: str) -> None:
+    for name in FIELDS:
+        assert getattr(fast, name) == getattr(plain, name), (
+            f"{where}: {name} {getattr(fast, name)!r} != {getattr(plain, name)!r}"
+        )
+    assert _same(fast.u_operating, plain.u_operating), where
+    assert _same(fast.u_applied, plain.u_applied), f"{where}: u_applied {fast.u_applied!r} != {plain.u_applied!r}"
+    za = None if fast.solution is None else fast.solution.z
+    zb = None if plain.solution is None else plain.solution.z
+    assert _same(za, zb), f"{where}: plans differ"
+    if za is not None:
+        assert _same(fast.plan, plain.plan), f"{where}: plan states differ"
+
+
+class BangBang:
+    """Full lock, switching side at random (seeded): detections, Controller mode, hand-backs."""
+
+    def __init__(self, seed: int) -> None:
+        self.rng, self.side = np.random.default_rng(seed), 1.0
+
+    def __call__(self, obs):
+        if self.rng.random() < 0.1:
+            self.side = -self.side
+        return np.array([self.side], dtype=np.float32)
+
+
+class CurvedRoads:
+    """A paper sampler's scenarios on a random piecewise-constant curvature (the preview changes
+    every episode and along it, so a stale padded preview would show); within the adapter's
+    default curvature bound 2e-3 1/m."""
+
+    def __init__(self, base) -> None:
+        self.base = base
+
+    def __call__(self, rng: np.random.Generator) -> Scenario:
+        sc = self.base(rng)
+        starts = np.sort(rng.uniform(0.0, sc.length, size=3))
+        return replace(sc, curvature=tuple((float(s), float(rng.uniform(-1.9e-3, 1.9e-3))) for s in starts))
+
+
+def _run(
+    family: str, kind: str, driver: str, episodes: int, seed: int, curved: bool = False, **options
+) -> tuple[int, int]:
+    """Drive fast and plain filters in lockstep on the same env; return the decisions compared
+    and how many of them were detections."""
+    # one speed and level: one design, so the filters serve every episode (stale state would show)
+    sampler = PaperScenarioSampler(family=family, level=1e-2, speeds=(12.0,))
+    env = LaneKeepingEnv(scenario_sampler=CurvedRoads(sampler) if curved else sampler)
+    adapter = LaneKeepingAdapter()
+    robust = kind == "rsca"
+    opts = dict(options)
+    if kind == "sca-x0":
+        opts["controller_x0"] = "fixed"
+    filters: dict[str, tuple[SafetyFilter, SafetyFilter]] = {}
+    pp = PurePursuit()
+    compared = detections = 0
+    for ep in range(episodes):
+        obs, _ = env.reset(seed=seed + ep)
+        adapter.on_reset(env, obs, {})
+        try:
+            shield = adapter.episode(env)
+        except BlockedRoadError:
+            continue
+        key = shield.design.fingerprint
+        if key not in filters:  # one pair per design, reused across episodes as the wrapper does
+            filters[key] = (
+                SafetyFilter(shield.design, robust=robust, **opts),
+                PlainFilter(shield.design, robust=robust, **opts),
+            )
+        fast, plain = filters[key]
+        x0 = adapter.state(env)
+        errors = []
+        for f in (fast, plain):
+            try:
+                f.reset(x0, shield.schedule)
+                errors.append(None)
+            except InfeasibleStartError as exc:
+                errors.append(str(exc))
+        assert errors[0] == errors[1], f"episode {ep}: reset differs: {errors}"
+        if errors[0] is not None:
+            continue
+        drive = pp.predict if driver == "pure-pursuit" else (lambda o, b=BangBang(seed + ep): (b(o), None))
+        done, k = False, 0
+        while not done:
+            u_o = adapter.to_input(np.asarray(drive(obs)[0], dtype=float))
+            x_k = adapter.state(env)
+            cons = adapter.schedule(env, k)
+            a = fast.certify(x_k, u_o, k, cons)
+            b = plain.certify(x_k, u_o, k, cons)
+            _compare(a, b, f"{family}/{kind}/{driver} episode {ep} step {k}")
+            compared += 1
+            detections += bool(a.detection)
+            obs, _, term, trunc, _ = env.step(adapter.to_action(a.u_applied))
+            done, k = term or trunc, k + 1
+    return compared, detections
+
+
+@pytest.mark.parametrize("family", ["paper", "multi", "traffic"])
+@pytest.mark.parametrize("kind", ["rsca", "sca", "sca-x0"])
+def test_fast_and_plain_paths_decide_identically(family, kind):
+    n, d = _run(family, kind, "pure-pursuit", episodes=4, seed=11)
+    n2, d2 = _run(family, kind, "bang-bang", episodes=2, seed=23)
+    # the comparison really ran, across episodes, detections and Controller steps included
+    assert n + n2 > 200 and d + d2 > 0
+
+
+@pytest.mark.parametrize("family", ["paper", "traffic"])
+def test_fast_and_plain_paths_decide_identically_on_curved_roads(family):
+    n, d = _run(family, "rsca", "pure-pursuit", episodes=4, seed=31, curved=True)
+    n2, d2 = _run(family, "rsca", "bang-bang", episodes=2, seed=37, curved=True)
+    assert n + n2 > 200 and d + d2 > 0
+
+
+def test_fast_and_plain_paths_decide_identically_with_hand_back():
+    n, d = _run("multi", "rsca", "bang-bang", episodes=4, seed=5, handback="certified")
+    assert n > 200 and d > 0
+
+
+def test_a_plain_path_difference_is_caught(monkeypatch):
+    """The comparison is sharp: a fast path that differs by one ulp in x̂ is reported."""
+
+    original = SafetyFilter._precheck
+
+    def off_by_one_ulp(self, x_k, u_o, k):
+        x_hat, inside = original(self, x_k, u_o, k)
+        return np.nextafter(x_hat, np.inf), inside
+
+    monkeypatch.setattr(SafetyFilter, "_precheck", off_by_one_ulp)
+    with pytest.raises(AssertionError, match=r"plans differ|u_applied"):
+        _run("paper", "rsca", "pure-pursuit", episodes=1, seed=11)
