@@ -127,9 +127,11 @@ def ey_bounds(
 
 
 def _state_bounds(constraints: LaneConstraints, ts: float, lb_e: np.ndarray, ub_e: np.ndarray, X=None):
+    """``(T, n)`` state bounds: X's bounds with e_y (component 0) replaced per step."""
     X = constraints.state_box(ts) if X is None else X
-    n = lb_e.shape[0]
-    lb, ub = np.tile(X.lb, (n, 1)), np.tile(X.ub, (n, 1))
+    T = lb_e.shape[0]
+    lb, ub = np.empty((T, X.lb.shape[0])), np.empty((T, X.lb.shape[0]))
+    lb[:], ub[:] = X.lb, X.ub
     lb[:, 0], ub[:, 0] = lb_e, ub_e
     return lb, ub
 
@@ -204,6 +206,7 @@ def lane_corridors(
     on = _overlaps(obstacles, occupancy, s, ts, car_length)
     s = s if car_s is None else s[0]
     psi = _psi(psi, n_steps)
+    state_box = constraints.state_box(ts) if state_box is None else state_box
     if labels is not None:
         out = []
         for label in labels:

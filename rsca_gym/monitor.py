@@ -45,18 +45,40 @@ class AssumptionMonitor:
         self._warned: set[str] = set()
         self.breaches = 0
         self.last_residual: np.ndarray | None = None
-        self.last_excess: np.ndarray | None = None
+        self._design_fp: str | None = None  # the design the cached [A B E] and D belong to
 
     def reset(self) -> None:
         self.breaches = 0
-        self.last_residual = self.last_excess = None
+        self.last_residual = None
+
+    @property
+    def last_excess(self) -> np.ndarray | None:
+        """How far the last residual lay outside D, per component (0 inside; NaN stays NaN)."""
+        r = self.last_residual
+        if r is None:
+            return None
+        return np.maximum(np.maximum(r - self._D_ub, self._D_lb - r), 0.0)
+
+    def _bind(self, design: RSCADesign) -> None:
+        """Cache ``[A B E]`` and D of ``design`` (keyed by its fingerprint: its whole content)."""
+        if design.fingerprint != self._design_fp:
+            m = design.model
+            self._ABE = np.hstack([m.A, m.B, m.E])
+            self._D_lb, self._D_ub = design.D.lb, design.D.ub
+            self._D_bounds = list(zip(design.D.lb.tolist(), design.D.ub.tolist(), strict=True))
+            self._w = np.empty(m.n + m.m + m.p)
+            self._nm = (m.n, m.n + m.m)
+            self._design_fp = design.fingerprint
 
     def residual(
         self, design: RSCADesign, x_k: np.ndarray, u_k: np.ndarray, psi_k: np.ndarray, x_next: np.ndarray
     ) -> np.ndarray:
-        """``x_{k+1} - (A x_k + B u_k + E psi_k)`` in the design's model."""
-        m = design.model
-        return np.asarray(x_next, float) - (m.A @ x_k + m.B @ np.atleast_1d(u_k) + m.E @ np.atleast_1d(psi_k))
+        """``x_{k+1} - (A x_k + B u_k + E psi_k)`` in the design's model (one product with [A B E])."""
+        self._bind(design)
+        w = self._w
+        i, j = self._nm
+        w[:i], w[i:j], w[j:] = x_k, u_k, psi_k
+        return np.asarray(x_next, float) - self._ABE @ w
 
     def check(
         self,
@@ -70,10 +92,16 @@ class AssumptionMonitor:
         """True if this step left the assumptions: the residual outside D (beyond ``tol``) or an
         obstacle outside its predicted occupancy (``occupancy_breach``, from the adapter)."""
         r = self.residual(design, x_k, u_k, psi_k, x_next)
-        excess = np.maximum(np.maximum(r - design.D.ub, design.D.lb - r), 0.0)
-        self.last_residual, self.last_excess = r, excess
+        self.last_residual = r
+        tol = self.tol
+        # r_i - ub_i <= tol and lb_i - r_i <= tol for every i, in plain floats (four comparisons
+        # are cheaper than numpy calls); a NaN fails both comparisons, so it counts as a breach
+        off = not all(v - hi <= tol and lo - v <= tol for v, (lo, hi) in zip(r.tolist(), self._D_bounds, strict=True))
+        if not off and not occupancy_breach:
+            return False
         kinds = []
-        if not np.all(excess <= self.tol):  # NaN counts as a breach
+        if off:
+            excess = self.last_excess
             kinds.append(f"the one-step model residual {np.array2string(r, precision=4)} left D by {excess.max():.3g}")
         if occupancy_breach:
             kinds.append("an obstacle left its predicted occupancy (its declared speed range or lane)")
@@ -83,7 +111,6 @@ class AssumptionMonitor:
         message = "assumption breach: " + "; ".join(kinds) + " (the shield's guarantee does not cover this step)"
         if self.raise_on_breach:
             raise AssumptionBreachError(message)
-        off = not excess.max() <= self.tol  # NaN included
         for kind in ("residual" if off else None, "occupancy" if occupancy_breach else None):
             if self.warn and kind is not None and kind not in self._warned:
                 self._warned.add(kind)

@@ -169,6 +169,10 @@ class Occupancy:
         """``(M,)``: does each observed rear (m) lie in its predicted interval at step t."""
         return (rears >= self.rear[:, t]) & (rears <= self.rear_max[:, t])
 
+    def holds(self, rears: np.ndarray, t: int) -> bool:
+        """``contains_rears(rears, t).all()`` as one bool (NaN rears fail)."""
+        return bool((rears >= self.rear[:, t]).all() and (rears <= self.rear_max[:, t]).all())
+
     def overlaps(self, s_car: np.ndarray, car_length: float) -> np.ndarray:
         """``(M, T)``: the car (CoG at ``s_car[t]``) may overlap obstacle i at step t."""
         return (s_car + car_length / 2 > self.rear) & (s_car - car_length / 2 < self.front)

@@ -40,6 +40,7 @@ has been reported in the episode (the tests check exactly this on every env).
 
 from __future__ import annotations
 
+import math
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
@@ -198,7 +199,7 @@ class SafetyWrapper(gym.Wrapper):
                 if not (a.ndim == 0 and space.shape == (1,)):
                     raise ValueError(f"action must have shape {space.shape}, got {a.shape}")
                 a = a.reshape(space.shape)
-        if not np.all(np.isfinite(a)):
+        if not math.isfinite(a.sum()) and not np.isfinite(a).all():  # the sum: one cheap test first
             raise ValueError(f"action must be finite, got {a}")
         return a
 
@@ -226,7 +227,7 @@ class SafetyWrapper(gym.Wrapper):
             }
         else:
             u_o = self.adapter.to_input(a)
-            x_k = self.adapter.state(self.env)
+            x_k = np.array(self.adapter.state(self.env), dtype=float)  # owned: read once, used after env.step
             dec = self.filter.certify(x_k, u_o, k, self.adapter.schedule(self.env, k))
             self.last_decision = dec
             ep = self._ep

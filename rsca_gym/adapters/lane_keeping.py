@@ -74,6 +74,7 @@ class LaneKeepingAdapter(ShieldAdapter):
             min_width=float(zb.ub[0] - zb.lb[0]),
         )
         self._labels = tuple(a.label for a in alternatives)
+        self._state_box = spec.constraints.state_box(spec.model.ts)  # X, built once per episode
         # moving obstacles whose speed is not exactly known are predicted again every step
         self._refresh = any(o.v_lo < o.v_hi for o in spec.obstacles)
         self.breach = np.zeros(len(spec.obstacles), dtype=bool)
@@ -102,6 +103,7 @@ class LaneKeepingAdapter(ShieldAdapter):
             car_length=spec.car_length,
             occupancy=self._occupancy,
             labels=self._labels,
+            state_box=self._state_box,
         )
 
     def assumption_breach(self, env: gym.Env, k: int) -> bool:
@@ -109,7 +111,7 @@ class LaneKeepingAdapter(ShieldAdapter):
         occ = self._occupancy
         if occ is None or not self._spec.obstacles or k >= occ.rear.shape[1]:
             return False
-        return not bool(np.all(occ.contains_rears(env.unwrapped.obstacle_rears, k)))
+        return not occ.holds(env.unwrapped.obstacle_rears, k)
 
     def on_reset(self, env: gym.Env, obs, info: dict):
         self._delta_max = env.unwrapped.delta_max  # needed by to_input/to_action, also without a filter
