@@ -37,12 +37,13 @@ def test_the_literal_sca_controller_is_infeasible_on_a_graze_where_sca_is_feasib
         assert clean.feasible and not clean.controller_failure
 
 
-def test_every_filters_summary_is_a_recount_of_its_rows(tmp_path):
+def test_every_filters_summary_is_a_recount_of_its_rows(tmp_path, capsys):
     out = tmp_path / "r.json"
     assert (
         evaluate.main(["--n", "6", "--seed", "2", "--no-progress", "--filters", "rsca,sca,sca-x0", "--json", str(out)])
         == 0
     )
+    text = capsys.readouterr().out
     data = json.loads(out.read_text())
     rows = data["scenarios"]
     assert {r["filter"] for r in rows} == {"rsca", "sca", "sca-x0"}
@@ -59,6 +60,14 @@ def test_every_filters_summary_is_a_recount_of_its_rows(tmp_path):
             for lvl, g in m["by_level"].items():
                 assert g["count"] == sum(failed(r) for r in rs if f"{r['level']:g}" == lvl)
         assert e["controller_failures"] == sum(r["controller_failures"] for r in rs)
+        # the printed counts by level name their level, in the table's order 1e-2, 1e-3, 1e-4
+        (line,) = [ln for ln in text.splitlines() if ln.strip().startswith(e["filter"] + "/") and "any violation" in ln]
+        for key, what in (("controller_infeasible", "after a detection"), ("violated", "any violation")):
+            lv = e[key]["by_level"]
+            want = ", ".join(
+                f"{n}: {lv[k]['count']}" for n, k in (("1e-2", "0.01"), ("1e-3", "0.001"), ("1e-4", "0.0001"))
+            )
+            assert f"({want})" in line.split(what, 1)[1].split(";")[0], line
     for key, e in data["summary"]["earlier_intervention"].items():
         sca = key.split("/")[0]
         assert e["against"] == sca and e["scenarios_compared"] == 6

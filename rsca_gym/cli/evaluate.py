@@ -231,7 +231,7 @@ def format_table(summary: dict, timing: dict) -> str:
         ln = ", ".join(f"{b}: {v['failures']}/{v['n']}" for b, v in e["failures_by_obstacle_length"].items())
         lines.append(f"  {name:26s} width {w}; length {ln}")
     lines.append("")
-    lines.append("failure measures side by side (share of accepted episodes, 95 % Wilson interval; by level):")
+    lines.append("failure measures side by side (share of accepted episodes, 95 % Wilson interval; count by level):")
     for name, e in summary["by_filter_controller"].items():
         parts = []
         for key, what in (
@@ -239,14 +239,17 @@ def format_table(summary: dict, timing: dict) -> str:
             ("violated", "any violation"),
         ):
             m = e[key]
-            lv = " / ".join(f"{v['count']}" for v in m["by_level"].values())
+            # the levels in the table's order (1e-2, 1e-3, 1e-4), each named: the JSON keys sort ascending
+            order = sorted(m["by_level"], key=float, reverse=True)
+            lv = ", ".join(f"{float(k):.0e}".replace("e-0", "e-") + f": {m['by_level'][k]['count']}" for k in order)
             parts.append(
                 f"{what} {m['count']}/{m['n']} = {_pct(m['rate'], 1)} [{100 * m['ci95'][0]:.1f}, {100 * m['ci95'][1]:.1f}]% ({lv})"
             )
         lines.append(f"  {name:26s} " + "; ".join(parts))
     for key, e in summary["earlier_intervention"].items():
         lines.append("")
-        shares = ", ".join(f"{k}: {100 * v:.0f}%" for k, v in e["rsca_earlier_level_shares"].items())
+        sh = e["rsca_earlier_level_shares"]
+        shares = ", ".join(f"{k}: {100 * sh[k]:.0f}%" for k in sorted(sh, key=float, reverse=True))
         lo, hi = e["rsca_earlier_ci95"]
         lines.append(
             f"RSCA intervened earlier than {key}: {e['rsca_earlier']}/{e['scenarios_compared']} scenarios "
