@@ -65,6 +65,7 @@ open-loop backup ``ū*_{0|k-1}``; see their constructors for how their Controlle
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -643,9 +644,8 @@ class SafetyFilter:
         x_hat = self.A @ x_k + self.B @ u_o
         x_hat += self._Epsi[k]  # the same rounding as A x + B u + E psi, left to right
         xs = x_hat.tolist()
-        inside = [
-            all(lo <= v <= hi for v, lo, hi in zip(xs, lb, ub, strict=True)) for lb, ub in self._pre_all[k + 1].tolist()
-        ]
+        le = operator.le  # map over C comparisons: cheaper than a generator per component
+        inside = [all(map(le, lb, xs)) and all(map(le, xs, ub)) for lb, ub in self._pre_all[k + 1].tolist()]
         return x_hat, inside
 
     # ------------------------------------------------------------------ step
