@@ -1,9 +1,12 @@
-"""Cost of shielding highway-env's ``lane-keeping-v0``: per-step times and steps per second.
+"""Cost of shielding highway-env's ``lane-keeping-v0`` and ``racetrack-v0``: per-step times and steps per second.
 
-A random agent drives 200-step episodes through ``SafetyWrapper`` with ``filter="none"`` and
-``"rsca"`` (same seeds; D measured once before timing). The per-step table splits the shielded
-step into its parts: the adapter's state read, the re-anchored schedule, the filter's certify
-and highway-env's own step. Run: ``python benchmarks/bench_highway.py [--episodes 10]``.
+A random agent drives episodes through ``SafetyWrapper`` with ``filter="none"`` and ``"rsca"``
+(same seeds). ``lane-keeping-v0``: 200-step episodes, D measured once before timing.
+``racetrack-v0``: the shield's configuration (``policy_frequency`` 15, the adapter's default D),
+without traffic and with one IDM car, episodes cut at ``--steps``. The per-step table splits the
+shielded step into its parts: the adapter's state read, the schedule (re-anchored preview; on the
+racetrack also the refreshed traffic prediction), the filter's certify and highway-env's own step.
+Run: ``python benchmarks/bench_highway.py [--env lane-keeping|racetrack|both] [--episodes 10]``.
 """
 
 from __future__ import annotations
@@ -16,21 +19,34 @@ import highway_env  # noqa: F401  (registers lane-keeping-v0)
 import numpy as np
 
 from rsca_gym import SafetyWrapper
-from rsca_gym.adapters.highway import HighwayLaneKeepingAdapter, estimate_disturbance_box
+from rsca_gym.adapters.highway import HighwayLaneKeepingAdapter, HighwayRacetrackAdapter, estimate_disturbance_box
+
+RACETRACK = {"policy_frequency": 15, "duration": 300}
 
 
-def run(D, filt: str, episodes: int, seed: int = 0, parts_too: bool = False) -> tuple[float, dict[str, list[float]]]:
+def make(setting: str, filt: str, D=None) -> SafetyWrapper:
+    """``setting``: "lane-keeping", "racetrack" (no traffic) or "racetrack+1" (one IDM car)."""
+    if setting == "lane-keeping":
+        return SafetyWrapper(gym.make("lane-keeping-v0"), filter=filt, adapter=HighwayLaneKeepingAdapter(D))
+    cars = 1 if setting.endswith("+1") else 0
+    env = gym.make("racetrack-v0", config={**RACETRACK, "other_vehicles": cars})
+    return SafetyWrapper(env, filter=filt, adapter=HighwayRacetrackAdapter())
+
+
+def run(
+    setting: str, D, filt: str, episodes: int, seed: int = 0, parts_too: bool = False, max_steps: int = 200
+) -> tuple[float, dict[str, list[float]]]:
     """Steps per second (resets included) and, with ``parts_too``, the per-step times of the
     parts (s; timing them costs extra work, so steps/s comes from a run without)."""
-    env = SafetyWrapper(gym.make("lane-keeping-v0"), filter=filt, adapter=HighwayLaneKeepingAdapter(D))
+    env = make(setting, filt, D)
     ad = env.adapter
     rng = np.random.default_rng(seed)
     parts: dict[str, list[float]] = {"state": [], "schedule": [], "certify": [], "whole step": []}
     steps, t0 = 0, time.perf_counter()
     for ep in range(episodes):
         env.reset(seed=seed + ep)
-        done = False
-        while not done:
+        done, n = False, 0
+        while not done and n < max_steps:
             a = rng.uniform(-1.0, 1.0, size=1).astype(np.float32)
             t = time.perf_counter()
             _, _, term, trunc, info = env.step(a)
@@ -46,20 +62,21 @@ def run(D, filt: str, episodes: int, seed: int = 0, parts_too: bool = False) -> 
                     parts["state"].append(t2 - t1)
                     parts["schedule"].append(t3 - t2)
                     parts["certify"].append(info["shield"]["solve_time_s"])
-            steps += 1
+            steps, n = steps + 1, n + 1
             done = term or trunc
     return steps / (time.perf_counter() - t0), parts
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--episodes", type=int, default=10)
-    a = ap.parse_args()
-    D = estimate_disturbance_box(gym.make("lane-keeping-v0"), HighwayLaneKeepingAdapter(), episodes=10, seed=0)
-    run(D, "rsca", 1)  # warm-up: the design and the lane table are memoised per adapter, not timed below
-    sps_none, p_none = run(D, "none", a.episodes)
-    sps_rsca, _ = run(D, "rsca", a.episodes)
-    _, p_rsca = run(D, "rsca", a.episodes, parts_too=True)
+def bench(setting: str, episodes: int, max_steps: int) -> None:
+    D = None
+    if setting == "lane-keeping":
+        D = estimate_disturbance_box(gym.make("lane-keeping-v0"), HighwayLaneKeepingAdapter(), episodes=10, seed=0)
+    # warm-up: the design and the road tables are memoised per adapter, not timed below
+    run(setting, D, "rsca", 1, max_steps=min(max_steps, 50))
+    sps_none, p_none = run(setting, D, "none", episodes, max_steps=max_steps)
+    sps_rsca, _ = run(setting, D, "rsca", episodes, max_steps=max_steps)
+    _, p_rsca = run(setting, D, "rsca", episodes, parts_too=True, max_steps=max_steps)
+    print(f"== {setting} ({episodes} episodes of at most {max_steps} steps)")
     print(f"{'steps/s':24s} {'none':>10s} {'rsca':>10s} {'rsca/none':>10s}")
     print(f"{'(resets included)':24s} {sps_none:10.0f} {sps_rsca:10.0f} {sps_rsca / sps_none:9.2f}x")
     print()
@@ -69,6 +86,20 @@ def main() -> None:
         v = 1e6 * np.asarray(v)
         print(f"{name:24s} {np.median(v):10.0f} {np.percentile(v, 99):10.0f}")
     print("(certify: the filter's QP solve times; a shielded step also reads the state and re-anchors the preview)")
+    print()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--env", choices=["lane-keeping", "racetrack", "both"], default="both")
+    ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--steps", type=int, default=200, help="steps per episode at most (default 200)")
+    a = ap.parse_args()
+    if a.episodes < 1 or a.steps < 1:
+        ap.error(f"--episodes and --steps must be >= 1, got {a.episodes} and {a.steps}")
+    settings = {"lane-keeping": ["lane-keeping"], "racetrack": ["racetrack", "racetrack+1"]}
+    for setting in settings.get(a.env, settings["lane-keeping"] + settings["racetrack"]):
+        bench(setting, a.episodes, a.steps)
 
 
 if __name__ == "__main__":

@@ -10,13 +10,9 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import sys
 import tempfile
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-import train as train_mod
+from rsca_gym.cli import train as train_mod
 
 
 def run(filter_name: str, timesteps: int, n_envs: int, seed: int) -> float:
@@ -36,7 +32,7 @@ def run(filter_name: str, timesteps: int, n_envs: int, seed: int) -> float:
                 "--no-progress-bar",
             ]
         )
-        summary, _ = train_mod.train(args)
+        summary, _ = train_mod.train(args, progress=False)
     return summary["steps_per_s"]
 
 
