@@ -67,10 +67,12 @@ from __future__ import annotations
 import math
 import operator
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
+from .alternatives import BoundAlternative, TerminalSteps
+from .decision import MODES, Decision, FilterStats
 from .design import RSCADesign
 from .mpc import ARITHMETIC_MARGIN, SOLVER_MARGIN, CondensedMPC, MPCSolution
 from .qp import INF, QPBackend
@@ -87,50 +89,6 @@ __all__ = [
     "SCAx0",
     "SafetyFilter",
 ]
-
-MODES = ("operating", "backup", "controller")
-_ADMISSIBLE_TOL = 1e-12  # LP rounding of a terminal set's bounding box (sets touch X ⊖ Z by construction)
-
-
-@dataclass(slots=True)
-class Decision:
-    """What the filter decided at one step (inputs in physical units, e.g. rad).
-
-    ``mode``: "operating" (u_o certified and applied), "backup" (detection: the backup input),
-    or "controller" (the Controller MPC drives). ``feasible``: the problem that produced
-    ``u_applied`` was solved and verified. ``solution``/``plan``: the verified plan behind the
-    applied input (the Supervisor plan if certified, the plan the backup comes from on a
-    detection, the Controller plan in controller mode); ``plan_role`` ("supervisor" |
-    "controller"), ``plan_step`` (the step it was made at), ``terminal`` and ``corridor`` (the
-    terminal set and the alternative's label it used) describe it. A Supervisor plan made at
-    step j predicts ``plan[i]`` at step j + 1 + i, a Controller plan at step j + i.
-    ``qp_solves``: QPs solved this step.
-    """
-
-    mode: str
-    detection: bool
-    u_operating: np.ndarray
-    u_applied: np.ndarray
-    feasible: bool
-    solver_status: str
-    solve_time_s: float
-    solution: MPCSolution | None = None
-    clipped: bool = False
-    controller_failure: bool = False
-    plan_role: str | None = None
-    plan_step: int | None = None
-    terminal: str | None = None
-    corridor: str | None = None
-    qp_solves: int = 0
-
-    @property
-    def intervened(self) -> bool:
-        return self.mode != "operating"
-
-    @property
-    def plan(self) -> np.ndarray | None:
-        """Predicted nominal states ``(L+1, n)`` of the plan behind this decision (or ``None``)."""
-        return None if self.solution is None else self.solution.x_bar
 
 
 @dataclass(slots=True)
@@ -150,97 +108,6 @@ class _Plan:
     @property
     def u_bar(self) -> np.ndarray:
         return self.sol.u_bar
-
-
-@dataclass
-class FilterStats:
-    """Counters over the current episode."""
-
-    steps: int = 0
-    detections: int = 0
-    controller_failures: int = 0
-    qp_solves: int = 0
-    mode_steps: dict = field(default_factory=lambda: {m: 0 for m in MODES})
-    first_detection_step: int | None = None
-
-
-@dataclass
-class _Alternative:
-    """One alternative of the bound schedule: its bounds prepared for the problems (padded arrays).
-
-    ``stage_lb/ub``: the stage constraints as posed (X_t ⊖ Z for the tube, X_t for the SCA, moved
-    ``SOLVER_MARGIN`` inwards); ``raw_lb/ub``: X_t; ``t_min[name]``: first plan-end step at which the terminal set is
-    admissible (``inf``: never); ``empty_at``: first step whose stage box is empty (or None).
-    """
-
-    label: str
-    terminals: tuple[str | None, ...]
-    raw_lb: np.ndarray
-    raw_ub: np.ndarray
-    stage_lb: np.ndarray
-    stage_ub: np.ndarray
-    t_min: _TerminalSteps
-    empty_at: int | None
-
-
-class _TerminalSteps:
-    """``t_min[name]`` of one alternative: the first plan-end step at which terminal set ``name``
-    is admissible (``X_N ⊆ X_τ ⊖ Z`` for every τ >= t; ``inf``: never), computed on first use.
-
-    ``tl``, ``tu`` (T_pad, n): the alternative's X_t ⊖ Z; ``tiles``: the filter's per-length cache
-    of terminal bounding boxes tiled over T_pad steps. t_min is one past the last step at which
-    the terminal set's bounding box is not inside the stage box (up to the LP rounding
-    tolerance). A refreshed traffic schedule is bound every step, and only the pairs actually
-    tried are needed, so nothing is computed before it is asked for.
-    """
-
-    __slots__ = ("_boxes", "_cache", "_loose", "_names", "_tiles", "_tl", "_tu")
-
-    def __init__(self, names: tuple, tl: np.ndarray, tu: np.ndarray, boxes: dict, tiles: dict) -> None:
-        self._names, self._tl, self._tu, self._boxes, self._tiles = names, tl, tu, boxes, tiles
-        self._cache: dict = {}
-        self._loose: tuple[np.ndarray, np.ndarray] | None = None
-
-    def __contains__(self, name) -> bool:
-        return name in self._names
-
-    def __iter__(self):
-        return iter(self._names)
-
-    def __len__(self) -> int:
-        return len(self._names)
-
-    def __getitem__(self, name) -> float:
-        t = self._cache.get(name)
-        if t is not None:
-            return t
-        if name not in self._names:
-            raise KeyError(name)
-        if name is None:  # no terminal set (the SCA): every plan end is allowed
-            t = 0
-        else:
-            if self._loose is None:  # X_t ⊖ Z loosened by the tolerance, flat (T_pad * n,)
-                self._loose = ((self._tl - _ADMISSIBLE_TOL).reshape(-1), (self._tu + _ADMISSIBLE_TOL).reshape(-1))
-            lo, hi = self._loose
-            key = ("terminal", name)
-            tiled = self._tiles.get(key)
-            if tiled is None:
-                T_pad = self._tl.shape[0]
-                tiled = self._tiles[key] = tuple(np.tile(b, T_pad) for b in self._boxes[name])
-            # not (box lb >= stage lb and box ub <= stage ub) at some coordinate: flat indices
-            bad_lo = np.flatnonzero(tiled[0] < lo)
-            bad_hi = np.flatnonzero(tiled[1] > hi)
-            last = max(bad_lo[-1] if bad_lo.size else -1, bad_hi[-1] if bad_hi.size else -1)
-            if last < 0:
-                t = 0
-            else:
-                step = int(last) // self._tl.shape[1]
-                t = math.inf if step == self._tl.shape[0] - 1 else step + 1
-        self._cache[name] = t
-        return t
-
-    def values(self):
-        return [self[name] for name in self._names]
 
 
 SolverSpec = str | Callable[[str], QPBackend]
@@ -441,14 +308,14 @@ class SafetyFilter:
         prepared = []
         for i, a in enumerate(alts):
             prepared.append(
-                _Alternative(
+                BoundAlternative(
                     label=a.label,
                     terminals=names_of[i],
                     raw_lb=raw_lb[i],
                     raw_ub=raw_ub[i],
                     stage_lb=stage_lb[i],
                     stage_ub=stage_ub[i],
-                    t_min=_TerminalSteps(names_of[i], tl[i], tu[i], self._boxes, tile),
+                    t_min=TerminalSteps(names_of[i], tl[i], tu[i], self._boxes, tile),
                     empty_at=int(first_blocked[i]) if has_blocked[i] else None,
                 )
             )

@@ -20,11 +20,12 @@ import pytest
 
 from rsca_gym.adapters.lane_keeping import LaneKeepingAdapter
 from rsca_gym.agents import PurePursuit
+from rsca_gym.alternatives import ADMISSIBLE_TOL, BoundAlternative
 from rsca_gym.corridors import BlockedRoadError
 from rsca_gym.envs import LaneKeepingEnv
 from rsca_gym.mpc import ARITHMETIC_MARGIN, SOLVER_MARGIN, CondensedMPC, MPCSolution
 from rsca_gym.qp import INF
-from rsca_gym.rsca import _ADMISSIBLE_TOL, SafetyFilter, _Alternative
+from rsca_gym.rsca import SafetyFilter
 from rsca_gym.scenarios import PaperScenarioSampler, Scenario
 from rsca_gym.schedule import InfeasibleStartError, as_alternatives
 
@@ -86,12 +87,12 @@ class PlainFilter(SafetyFilter):
                     t_min[name] = 0
                     continue
                 blb, bub = self._boxes[name]
-                ok = np.all(blb >= tl - _ADMISSIBLE_TOL, axis=1) & np.all(bub <= tu + _ADMISSIBLE_TOL, axis=1)
+                ok = np.all(blb >= tl - ADMISSIBLE_TOL, axis=1) & np.all(bub <= tu + ADMISSIBLE_TOL, axis=1)
                 bad = np.flatnonzero(~ok)
                 t_min[name] = 0 if bad.size == 0 else (math.inf if bad[-1] == ok.size - 1 else int(bad[-1]) + 1)
             empty = np.flatnonzero(np.any(tl[start:] > tu[start:], axis=1))
             prepared.append(
-                _Alternative(
+                BoundAlternative(
                     label=a.label,
                     terminals=names,
                     raw_lb=raw_lb,
