@@ -213,6 +213,22 @@ def paper_scenarios(
     ``callback(i)`` is called after scenario ``i`` is drawn (a progress bar; drawing 10,000 takes
     minutes, mostly the shield's check of each start).
     """
+    return _scenario_set(n, seed, sample_paper_scenario, "paper", check_feasible, speed_resolution, callback)
+
+
+def _scenario_set(
+    n: int,
+    seed: int,
+    sample: Callable[[np.random.Generator, float, float], Scenario],
+    family: str,
+    check_feasible: bool | None,
+    speed_resolution: float,
+    callback: Callable[[int], None] | None,
+) -> list[Scenario]:
+    """``n`` draws of ``sample`` from one stream seeded by ``seed``, levels 1e-2 / 1e-3 / 1e-4 in
+    equal thirds, named ``"{family}-{seed}-{i}"``. ``check_feasible``: keep a draw only where the
+    RSCA accepts its start, redrawing from the same stream (``meta["redraws"]`` counts them);
+    ``None``: the family is never filtered (no ``redraws`` in ``meta``)."""
     if not (isinstance(n, int) and n > 0):
         raise ValueError(f"n must be a positive integer, got {n!r}")
     rng = np.random.default_rng(seed)
@@ -221,15 +237,16 @@ def paper_scenarios(
         level = PAPER_LEVELS[min(3 * i // n, 2)]
         redraws = 0
         while True:
-            sc = sample_paper_scenario(rng, level, speed_resolution)
+            sc = sample(rng, level, speed_resolution)
             if not check_feasible or _start_is_feasible(sc):
                 break
             redraws += 1
             if redraws > 100:
-                raise RuntimeError(f"scenario {i}: no feasible start in 100 draws")
-        out.append(
-            replace(sc, name=f"paper-{seed}-{i}", meta={**sc.meta, "index": i, "level": level, "redraws": redraws})
-        )
+                raise RuntimeError(f"{family} scenario {i}: no feasible start in 100 draws")
+        meta = {**sc.meta, "index": i, "level": level}
+        if check_feasible is not None:
+            meta["redraws"] = redraws
+        out.append(replace(sc, name=f"{family}-{seed}-{i}", meta=meta))
         if callback is not None:
             callback(i)
     return out
@@ -320,15 +337,7 @@ def multi_obstacle_scenarios(n: int = 120, seed: int = 0, *, speed_resolution: f
     guarantee (a blocked road, a gap narrower than the tube), and evaluations report that rate.
     Each scenario's ``meta`` holds its index, level, layout and number of obstacles.
     """
-    if not (isinstance(n, int) and n > 0):
-        raise ValueError(f"n must be a positive integer, got {n!r}")
-    rng = np.random.default_rng(seed)
-    out = []
-    for i in range(n):
-        level = PAPER_LEVELS[min(3 * i // n, 2)]
-        sc = sample_multi_obstacle_scenario(rng, level, speed_resolution)
-        out.append(replace(sc, name=f"multi-{seed}-{i}", meta={**sc.meta, "index": i, "level": level}))
-    return out
+    return _scenario_set(n, seed, sample_multi_obstacle_scenario, "multi", None, speed_resolution, None)
 
 
 LANES = (-4.0, 0.0, 4.0)  # m: the 16 m road as three 4 m lanes (the ego's in the middle) and 2 m shoulders
@@ -375,26 +384,7 @@ def traffic_scenarios(
     with ``check_feasible`` each is kept only where a verified safe continuation exists from the
     start (the RSCA accepts it), redrawn from the same stream otherwise (deterministic in
     ``(n, seed)``; ``meta["redraws"]`` counts them)."""
-    if not (isinstance(n, int) and n > 0):
-        raise ValueError(f"n must be a positive integer, got {n!r}")
-    rng = np.random.default_rng(seed)
-    out = []
-    for i in range(n):
-        level = PAPER_LEVELS[min(3 * i // n, 2)]
-        redraws = 0
-        while True:
-            sc = sample_traffic_scenario(rng, level, speed_resolution)
-            if not check_feasible or _start_is_feasible(sc):
-                break
-            redraws += 1
-            if redraws > 100:
-                raise RuntimeError(f"traffic scenario {i}: no feasible start in 100 draws")
-        out.append(
-            replace(sc, name=f"traffic-{seed}-{i}", meta={**sc.meta, "index": i, "level": level, "redraws": redraws})
-        )
-        if callback is not None:
-            callback(i)
-    return out
+    return _scenario_set(n, seed, sample_traffic_scenario, "traffic", check_feasible, speed_resolution, callback)
 
 
 SAMPLERS = {
