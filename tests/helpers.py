@@ -9,6 +9,7 @@ import numpy as np
 import rsca_gym as rg
 from rsca_gym.constraints import LaneConstraints
 from rsca_gym.corridors import lane_schedule
+from rsca_gym.mpc import CondensedMPC
 from rsca_gym.obstacles import Obstacle
 from rsca_gym.rsca import InfeasibleStartError, SafetyFilter
 
@@ -91,3 +92,18 @@ def run_episode(
                 res.controller_infeasible_after_detection += 1
         res.steps += 1
     return res
+
+
+def supervisor_mpc(des, solver) -> CondensedMPC:
+    """The Supervisor TMPC of the design (upper terminal set); ``solver``: a backend name or object."""
+    return CondensedMPC(
+        des.model,
+        des.horizon,
+        des.Q,
+        des.R,
+        des.P,
+        des.U_supervisor,
+        initial_set=des.Z,
+        terminal_set=des.terminal_sets["upper"],
+        solver=solver,
+    )

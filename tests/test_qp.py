@@ -14,6 +14,8 @@ from rsca_gym.corridors import lane_schedule
 from rsca_gym.mpc import CondensedMPC
 from rsca_gym.obstacles import Obstacle
 
+from .helpers import supervisor_mpc
+
 C = LaneConstraints()
 
 
@@ -58,21 +60,6 @@ def oracle_feasible(des, x_hat, stage_lb, stage_ub, psi, terminal) -> bool:
     )
     assert res.status in (0, 2), res.message
     return res.status == 0
-
-
-def supervisor_mpc(des, solver: str) -> CondensedMPC:
-    """The Supervisor TMPC of the design (upper terminal set)."""
-    return CondensedMPC(
-        des.model,
-        des.horizon,
-        des.Q,
-        des.R,
-        des.P,
-        des.U_supervisor,
-        initial_set=des.Z,
-        terminal_set=des.terminal_sets["upper"],
-        solver=solver,
-    )
 
 
 @pytest.fixture(scope="module")

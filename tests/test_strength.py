@@ -10,12 +10,14 @@ import pytest
 import rsca_gym as rg
 from rsca_gym.constraints import LaneConstraints
 from rsca_gym.corridors import lane_corridors
-from rsca_gym.mpc import SOLVER_MARGIN, CondensedMPC
+from rsca_gym.mpc import SOLVER_MARGIN
 from rsca_gym.obstacles import Obstacle
 from rsca_gym.qp import INF, DAQPBackend, QPResult
 from rsca_gym.rsca import RSCA, SCA, ConstraintSchedule, SCAx0
 from rsca_gym.sets import Box, HPolytope, Zonotope
 from rsca_gym.sets._lp import use_lp_backend
+
+from .helpers import supervisor_mpc
 
 C = LaneConstraints()
 FILTERS = {"rsca": RSCA, "sca": SCA, "sca-x0": SCAx0}
@@ -60,17 +62,7 @@ def _design(vx=12.0, d=1e-2):
 @pytest.mark.parametrize("eps", [1e-3, 1e-8, 0.0])
 def test_a_wrong_optimal_answer_is_unverified(kind, eps):
     des = _design()
-    mpc = CondensedMPC(
-        des.model,
-        des.horizon,
-        des.Q,
-        des.R,
-        des.P,
-        des.U_supervisor,
-        initial_set=des.Z,
-        terminal_set=des.terminal_sets["upper"],
-        solver=FaultyBackend(kind, eps),
-    )
+    mpc = supervisor_mpc(des, FaultyBackend(kind, eps))
     sch = lane_corridors(C, 0.1, 12.0, 80)[0]
     ns = mpc.stage_indices.size
     lb = sch.lb[:ns] - des.Z_box.lb + SOLVER_MARGIN
