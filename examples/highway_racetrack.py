@@ -67,6 +67,10 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=300, help="steps per episode, 15 per second (default 300)")
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args()
+    if a.episodes < 1:
+        p.error(f"--episodes must be >= 1, got {a.episodes}")
+    if a.steps < 1:
+        p.error(f"--steps must be >= 1, got {a.steps}")
     warnings.simplefilter("ignore")  # highway-env's and the monitor's one-time warnings
     print(f"{a.episodes} episodes of up to {a.steps} steps ({a.steps / 15:.0f} s) per row")
     head = f"{'driver':<12}{'traffic':>8}{'shield':>8}{'steps':>7}{'off road':>9}{'crashes':>8}{'ended':>6}{'intervened':>11}{'breaches':>9}"

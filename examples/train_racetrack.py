@@ -95,6 +95,10 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=Path("runs/racetrack_rsca"))
     a = p.parse_args()
+    if a.timesteps < 1:
+        p.error(f"--timesteps must be >= 1, got {a.timesteps}")
+    if a.n_envs < 1:
+        p.error(f"--n-envs must be >= 1, got {a.n_envs}")
     a.out.mkdir(parents=True, exist_ok=True)
     fns = [make_env(a.filter == "rsca") for _ in range(a.n_envs)]
     venv = SubprocVecEnv(fns) if a.n_envs > 1 else DummyVecEnv(fns)
