@@ -60,25 +60,33 @@ class LaneKeepingAdapter(ShieldAdapter):
         n_steps = spec.max_steps + 1
         zb = design.Z_box
         self._spec, self._n_steps = spec, n_steps
-        self._occupancy = predict_occupancy(spec.obstacles, n_steps, spec.model.ts)
-        alternatives = lane_corridors(
-            spec.constraints,
-            spec.model.ts,
-            spec.speed,
-            n_steps,
-            spec.obstacles,
-            psi=spec.psi[:n_steps],
-            s0=spec.s0,
-            car_length=spec.car_length,
-            occupancy=self._occupancy,
-            min_width=float(zb.ub[0] - zb.lb[0]),
-        )
-        self._labels = tuple(a.label for a in alternatives)
+        self._min_width = float(zb.ub[0] - zb.lb[0])  # the tube's e_y extent: narrower corridors are pruned
         self._state_box = spec.constraints.state_box(spec.model.ts)  # X, built once per episode
+        self._occupancy = predict_occupancy(spec.obstacles, n_steps, spec.model.ts)
+        alternatives = self._corridors()
+        self._labels = tuple(a.label for a in alternatives)
         # moving obstacles whose speed is not exactly known are predicted again every step
         self._refresh = any(o.v_lo < o.v_hi for o in spec.obstacles)
         self.breach = np.zeros(len(spec.obstacles), dtype=bool)
         return ShieldEpisode(design, alternatives, key)
+
+    def _corridors(self, labels=None):
+        """The episode's alternatives from the current occupancy (``labels``: recompute exactly these)."""
+        spec = self._spec
+        return lane_corridors(
+            spec.constraints,
+            spec.model.ts,
+            spec.speed,
+            self._n_steps,
+            spec.obstacles,
+            psi=spec.psi[: self._n_steps],
+            s0=spec.s0,
+            car_length=spec.car_length,
+            occupancy=self._occupancy,
+            labels=labels,
+            min_width=self._min_width,
+            state_box=self._state_box,
+        )
 
     def schedule(self, env: gym.Env, k: int):
         """The alternatives predicted again from the obstacles' positions observed at step ``k``
@@ -92,19 +100,7 @@ class LaneKeepingAdapter(ShieldAdapter):
             self._occupancy, spec.obstacles, env.unwrapped.obstacle_rears, k, spec.model.ts
         )
         self.breach = breach
-        return lane_corridors(
-            spec.constraints,
-            spec.model.ts,
-            spec.speed,
-            self._n_steps,
-            spec.obstacles,
-            psi=spec.psi[: self._n_steps],
-            s0=spec.s0,
-            car_length=spec.car_length,
-            occupancy=self._occupancy,
-            labels=self._labels,
-            state_box=self._state_box,
-        )
+        return self._corridors(self._labels)
 
     def assumption_breach(self, env: gym.Env, k: int) -> bool:
         """An obstacle's rear at step ``k`` outside the occupancy predicted for it (speed out of range)."""
