@@ -166,12 +166,8 @@ class Occupancy:
     t0: int = 0
 
     def contains_rears(self, rears: np.ndarray, t: int) -> np.ndarray:
-        """``(M,)``: does each observed rear (m) lie in its predicted interval at step t."""
+        """``(M,)``: does each observed rear (m) lie in its predicted interval at step t (NaN: no)."""
         return (rears >= self.rear[:, t]) & (rears <= self.rear_max[:, t])
-
-    def holds(self, rears: np.ndarray, t: int) -> bool:
-        """``contains_rears(rears, t).all()`` as one bool (NaN rears fail)."""
-        return bool((rears >= self.rear[:, t]).all() and (rears <= self.rear_max[:, t]).all())
 
     def overlaps(self, s_car: np.ndarray, car_length: float) -> np.ndarray:
         """``(M, T)``: the car (CoG at ``s_car[t]``) may overlap obstacle i at step t."""

@@ -107,7 +107,7 @@ class LaneKeepingAdapter(ShieldAdapter):
         occ = self._occupancy
         if occ is None or not self._spec.obstacles or k >= occ.rear.shape[1]:
             return False
-        return not occ.holds(env.unwrapped.obstacle_rears, k)
+        return not occ.contains_rears(env.unwrapped.obstacle_rears, k).all()
 
     def on_reset(self, env: gym.Env, obs, info: dict):
         self._delta_max = env.unwrapped.delta_max  # needed by to_input/to_action, also without a filter
