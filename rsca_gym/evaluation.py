@@ -231,17 +231,11 @@ def summarize(rows: Sequence[EpisodeRow]) -> dict:
         succ = sum(r.success for r in rs)
         lo, hi = wilson_interval(succ, n)
         dists = [r.first_detection_distance_m for r in rs if r.first_detection_distance_m is not None]
-        by_level = {}
-        for lvl, g in sorted(_group(rs, lambda r: r.level).items()):
-            by_level[f"{lvl:g}"] = {"n": len(g), "failures": sum(not r.success for r in g)}
-        by_width = {
-            b: {"n": len(g), "failures": sum(not r.success for r in g)}
-            for b, g in sorted(_group(rs, lambda r: _bin(r.obstacle_width, WIDTH_BINS)).items())
-        }
-        by_length = {
-            b: {"n": len(g), "failures": sum(not r.success for r in g)}
-            for b, g in sorted(_group(rs, lambda r: _bin(r.obstacle_length, LENGTH_BINS)).items())
-        }
+
+        def failures(g) -> dict:
+            return {"n": len(g), "failures": sum(not r.success for r in g)}
+
+        by_level, by_width, by_length = (_per(rs, how, failures) for how in ("level", "width", "length"))
         steps = sum(r.steps for r in rs)
         paper_succ = sum(r.controller_failures == 0 for r in rs)
         depths = [r.max_violation_depth_m for r in rs if r.violations]
@@ -296,11 +290,18 @@ def _measure(rows: Sequence[EpisodeRow], failed: Callable[[EpisodeRow], bool]) -
         return {"n": len(g), "count": k, "rate": _rate(k, len(g)), "ci95": list(wilson_interval(k, len(g)))}
 
     out = one(rows)
-    out["by_level"] = {f"{lvl:g}": one(g) for lvl, g in sorted(_group(rows, lambda r: r.level).items())}
-    out["by_obstacle_width"] = {
-        b: one(g) for b, g in sorted(_group(rows, lambda r: _bin(r.obstacle_width, WIDTH_BINS)).items())
-    }
+    out["by_level"] = _per(rows, "level", one)
+    out["by_obstacle_width"] = _per(rows, "width", one)
     return out
+
+
+def _per(rows: Sequence[EpisodeRow], how: str, stat: Callable[[list], dict]) -> dict:
+    """``stat`` of each group of ``rows`` by disturbance ``level`` (keys like "0.01"), obstacle
+    ``width`` or ``length`` bin (their labels), in ascending order."""
+    if how == "level":
+        return {f"{lvl:g}": stat(g) for lvl, g in sorted(_group(rows, lambda r: r.level).items())}
+    attr, bins = {"width": ("obstacle_width", WIDTH_BINS), "length": ("obstacle_length", LENGTH_BINS)}[how]
+    return {b: stat(g) for b, g in sorted(_group(rows, lambda r: _bin(getattr(r, attr), bins)).items())}
 
 
 def _earlier(pairs, sca: str) -> dict:
