@@ -529,9 +529,8 @@ class HighwayRacetrackAdapter(HighwayAdapter):
             declared = round((ev.y_min + ev.y_max) / 2 / self.track.lane_width + 0.5)
             off_lane |= not (ev.y_min <= lat - half and lat + half <= ev.y_max) or int(target[2]) != declared
         vehicles = slice(len(self._holes), None)
-        inside = (self._rears(env) >= self._occupancy.rear[vehicles, k]) & (
-            self._rears(env) <= self._occupancy.rear_max[vehicles, k]
-        )
+        rears = self._rears(env)  # projects every vehicle onto the track: once
+        inside = (rears >= self._occupancy.rear[vehicles, k]) & (rears <= self._occupancy.rear_max[vehicles, k])
         return off_lane or not bool(np.all(inside))
 
     def obstacle_distance(self, env: gym.Env) -> float | None:
