@@ -18,7 +18,8 @@ class BoundAlternative:
     """One alternative of the bound schedule: its bounds prepared for the problems (padded arrays).
 
     ``stage_lb/ub``: the stage constraints as posed (X_t ⊖ Z for the tube, X_t for the SCA, moved
-    ``SOLVER_MARGIN`` inwards); ``raw_lb/ub``: X_t; ``t_min[name]``: first plan-end step at which the terminal set is
+    ``SOLVER_MARGIN`` inwards); ``tight_lb/ub``: the same unshrunk (what a candidate is verified
+    against); ``raw_lb/ub``: X_t; ``t_min[name]``: first plan-end step at which the terminal set is
     admissible (``inf``: never); ``empty_at``: first step whose stage box is empty (or None).
     """
 
@@ -28,6 +29,8 @@ class BoundAlternative:
     raw_ub: np.ndarray
     stage_lb: np.ndarray
     stage_ub: np.ndarray
+    tight_lb: np.ndarray
+    tight_ub: np.ndarray
     t_min: TerminalSteps
     empty_at: int | None
 

@@ -25,7 +25,10 @@ class Decision:
     "controller"), ``plan_step`` (the step it was made at), ``terminal`` and ``corridor`` (the
     terminal set and the alternative's label it used) describe it. A Supervisor plan made at
     step j predicts ``plan[i]`` at step j + 1 + i, a Controller plan at step j + i.
-    ``qp_solves``: QPs solved this step.
+    ``qp_solves``: QPs solved this step. ``candidate``: no QP gave a verified plan this step
+    (infeasible, unverified, an error or a time-out: ``solver_status`` says which) and the input is
+    the Theorem's candidate, the plan behind ``solution`` shifted to this step (past its end, its
+    terminal law), verified again against the current schedule (``plan_book.py``).
     """
 
     mode: str
@@ -43,6 +46,7 @@ class Decision:
     terminal: str | None = None
     corridor: str | None = None
     qp_solves: int = 0
+    candidate: bool = False
 
     @property
     def intervened(self) -> bool:
@@ -61,6 +65,7 @@ class FilterStats:
     steps: int = 0
     detections: int = 0
     controller_failures: int = 0
+    timeouts: int = 0  # steps whose solver status is "timeout" (the time budget ran out)
     qp_solves: int = 0
     mode_steps: dict = field(default_factory=lambda: {m: 0 for m in MODES})
     first_detection_step: int | None = None

@@ -31,6 +31,7 @@ __all__ = [
     "cache_dir",
     "design_rsca",
     "design_tube_mpc",
+    "ensure_verified",
     "verify_design",
 ]
 
@@ -302,6 +303,18 @@ def verify_design(design: RSCADesign, tol: float = 1e-12) -> dict[str, float]:
     return margins
 
 
+_VERIFIED: set[str] = set()  # fingerprints of the designs that passed verify_design in this process
+
+
+def ensure_verified(design: RSCADesign) -> None:
+    """``verify_design`` once per design content in this process (memoised by ``fingerprint``,
+    which covers everything the conditions depend on); raises ``DesignVerificationError``."""
+    fp = design.fingerprint
+    if fp not in _VERIFIED:
+        verify_design(design)
+        _VERIFIED.add(fp)
+
+
 def _kz(design: RSCADesign):
     """K Z as a set with a support function (one LP per direction)."""
 
@@ -421,7 +434,9 @@ def design_tube_mpc(
         "tube_box_margin": tube_box_margin,
         "curvature_feedforward": bool(curvature_feedforward),
     }
-    return RSCADesign(model, K, P, Q, R, horizon, D, Z, X, U, terminal_sets, refs, (lo, hi), diagnostics, F)
+    design = RSCADesign(model, K, P, Q, R, horizon, D, Z, X, U, terminal_sets, refs, (lo, hi), diagnostics, F)
+    ensure_verified(design)  # a fresh design passes the same LP checks as a loaded one
+    return design
 
 
 def _edge_margin(Z_box: Box, side: str) -> float:
@@ -585,4 +600,4 @@ def _check_entry(design: RSCADesign, inputs: dict) -> None:
     )
     if not same:
         raise ValueError("its model, D, X, U, horizon or Psi differ from the requested ones")
-    verify_design(design)
+    ensure_verified(design)

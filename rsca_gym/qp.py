@@ -66,6 +66,10 @@ class DAQPBackend:
         self._sense = np.zeros(m, dtype=np.int32)
         self._model = None
 
+    def __getstate__(self) -> dict:
+        # DAQP's workspace cannot be copied or pickled: a copy rebuilds it on its first solve
+        return {**self.__dict__, "_model": None}
+
     def _new_model(self, f: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> int:
         self._model = daqp.Model()
         flag, _ = self._model.setup(self._H, f, self._G, upper, lower, self._sense.copy())
@@ -109,6 +113,10 @@ class PIQPBackend:
         self._xl = np.full(self._nz, -np.inf)
         self._xu = np.full(self._nz, np.inf)
         self._solver = None
+
+    def __getstate__(self) -> dict:
+        # PIQP's workspace cannot be copied or pickled: a copy rebuilds it on its first solve
+        return {**self.__dict__, "_solver": None}
 
     def solve(self, f, lower, upper) -> QPResult:
         t0 = time.perf_counter()

@@ -67,14 +67,14 @@ from __future__ import annotations
 import math
 import operator
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
 from .alternatives import BoundAlternative, TerminalSteps
 from .decision import MODES, Decision, FilterStats
-from .design import RSCADesign
+from .design import RSCADesign, ensure_verified
 from .mpc import ARITHMETIC_MARGIN, SOLVER_MARGIN, CondensedMPC, MPCSolution
+from .plan_book import Plan, TerminalLaw, candidate_step
 from .qp import INF, QPBackend
 from .schedule import ConstraintSchedule, InfeasibleStartError, as_alternatives
 from .sets import Box
@@ -89,25 +89,6 @@ __all__ = [
     "SCAx0",
     "SafetyFilter",
 ]
-
-
-@dataclass(slots=True)
-class _Plan:
-    """A verified plan made at step ``k`` by ``role`` in alternative ``corridor`` ending in ``terminal``."""
-
-    k: int
-    sol: MPCSolution
-    role: str
-    corridor: str
-    terminal: str | None
-
-    @property
-    def x_bar(self) -> np.ndarray:
-        return self.sol.x_bar
-
-    @property
-    def u_bar(self) -> np.ndarray:
-        return self.sol.u_bar
 
 
 SolverSpec = str | Callable[[str], QPBackend]
@@ -161,6 +142,8 @@ class SafetyFilter:
             raise ValueError(f"backup_step must be 0 (the paper) or 1, got {backup_step!r}")
         if not (isinstance(solver, str) or callable(solver)):
             raise TypeError(f"solver must be a backend name or a factory role -> QPBackend, got {solver!r}")
+        if robust:
+            ensure_verified(design)  # every design, fresh or loaded or built by hand, before any use
         self.design, self.robust, self.handback = design, robust, handback
         self.input_policy, self.time_budget_s = input_policy, time_budget_s
         self.solver = solver
@@ -197,6 +180,8 @@ class SafetyFilter:
         self.alternatives: tuple[ConstraintSchedule, ...] = ()
         self.stats = FilterStats()
         self._source = None
+        self._book: Plan | None = None  # the last verified plan: the Theorem's candidate (plan_book.py)
+        self._law = TerminalLaw(self.A, self.B, self.E, self.K, design.F, design.safe_references) if robust else None
 
     # ------------------------------------------------------------- problems
     def _backend(self, role: str) -> str | QPBackend:
@@ -315,6 +300,8 @@ class SafetyFilter:
                     raw_ub=raw_ub[i],
                     stage_lb=stage_lb[i],
                     stage_ub=stage_ub[i],
+                    tight_lb=tl[i],
+                    tight_ub=tu[i],
                     t_min=TerminalSteps(names_of[i], tl[i], tu[i], self._boxes, tile),
                     empty_at=int(first_blocked[i]) if has_blocked[i] else None,
                 )
@@ -400,7 +387,7 @@ class SafetyFilter:
         psi = self._psi[base : base + mpc.L]
         return mpc.solve(x_init, lb, ub, psi, shrunk=True), ""
 
-    def _try(self, role: str, combos, x_init: np.ndarray, k: int, budget: list) -> tuple[_Plan | None, str, int]:
+    def _try(self, role: str, combos, x_init: np.ndarray, k: int, budget: list) -> tuple[Plan | None, str, int]:
         """The first verified plan over ``combos``; returns (plan, last status, QPs solved)."""
         status, solves = "inadmissible", 0
         for i, term in combos:
@@ -415,7 +402,7 @@ class SafetyFilter:
             if sol.feasible:
                 if budget[1] is not None and budget[0] > budget[1]:
                     return None, "timeout", solves
-                return _Plan(k, sol, role, self._alts[i].label, term), status, solves
+                return Plan(k, sol, role, self._alts[i].label, term), status, solves
         return None, status, solves
 
     # ---------------------------------------------------------------- episode
@@ -428,8 +415,9 @@ class SafetyFilter:
         """
         x0 = self._check_state(x0)
         self.schedule = None  # no episode until this reset succeeds: certify refuses to run
-        self._sup_plan: _Plan | None = None
-        self._ctl_plan: _Plan | None = None
+        self._sup_plan: Plan | None = None
+        self._ctl_plan: Plan | None = None
+        self._book = None
         self._last_sup: tuple[str, str | None] | None = None
         self.stats = FilterStats()
         self.mode = "operating"
@@ -438,14 +426,26 @@ class SafetyFilter:
         self.schedule = None
         inside = [i for i, a in enumerate(self._alts) if np.all(x0 >= a.raw_lb[0]) and np.all(x0 <= a.raw_ub[0])]
         if not inside:
-            a = self._alts[0]
-            raise InfeasibleStartError(f"initial state {x0} is outside X_0 = [{a.raw_lb[0]}, {a.raw_ub[0]}]")
+            raise InfeasibleStartError(self._why_outside(x0))
         combos = [c for c in self._combos(None) if c[0] in inside]
         plan, status, _ = self._try("controller", combos, x0, 0, [0.0, None])
         if plan is None:
             raise InfeasibleStartError(self._why_infeasible(x0, status))
-        self._ctl_plan = plan
+        self._ctl_plan = self._book = plan
         self.schedule = bound
+
+    def _why_outside(self, x0: np.ndarray) -> str:
+        """Why ``x0`` lies outside X_0 of every alternative: the components it violates, per alternative."""
+        parts = []
+        for a in self._alts:
+            name = f"corridor {a.label!r}" if a.label else "the schedule"
+            bad = [
+                f"x0[{i}] = {x0[i]:.6g} not in [{a.raw_lb[0][i]:.6g}, {a.raw_ub[0][i]:.6g}]"
+                for i in range(self.n)
+                if not a.raw_lb[0][i] <= x0[i] <= a.raw_ub[0][i]
+            ]
+            parts.append(f"{name}: " + ", ".join(bad))
+        return f"initial state {x0} is outside X_0 of every alternative: " + "; ".join(parts)
 
     def _why_infeasible(self, x0: np.ndarray, status: str) -> str:
         """A one-paragraph reason naming the blocking step of every alternative."""
@@ -560,7 +560,7 @@ class SafetyFilter:
             if not any(inside):
                 status = "precheck"
             if plan is not None:
-                self._sup_plan = plan
+                self._sup_plan = self._book = plan
                 self._last_sup = (plan.corridor, plan.terminal)
                 self.mode = "operating"
                 return self._record(
@@ -583,8 +583,10 @@ class SafetyFilter:
                 )
             if self.mode == "operating":
                 return self._record(self._detect(x_k, u_o, k, status, budget[0], clipped, solves))
-        cp = self._ctl_plan
-        head = (cp.corridor, cp.terminal) if cp is not None else self._last_sup
+        # the Controller tries the pair of the plan it follows first: the backup plan's right after
+        # a detection (the Theorem's candidate lives there), then its own last plan's
+        book = self._book
+        head = (book.corridor, book.terminal) if book is not None else self._last_sup
         combos = self._combos(head)
         if self.controller_x0 == "fixed":  # the literal SCA Controller: x̃_0 = x_k must lie in X_k
             a = self._alts
@@ -596,7 +598,7 @@ class SafetyFilter:
         budget[0] += ctl_budget[0]
         solves += n
         if plan is not None:
-            self._ctl_plan = plan
+            self._ctl_plan = self._book = plan
             u = self._feedback(plan.sol.u0, plan.sol.x0, x_k)
             return self._record(
                 Decision(
@@ -616,6 +618,29 @@ class SafetyFilter:
                     qp_solves=solves,
                 )
             )
+        if self.robust and book is not None:
+            got = self._candidate(book, k)
+            if got is not None:  # no verified QP answer: the Theorem's candidate, with no QP at all
+                u_bar, x_bar = got
+                return self._record(
+                    Decision(
+                        "controller",
+                        False,
+                        u_o,
+                        self._feedback(u_bar, x_bar, x_k),
+                        True,
+                        st,
+                        budget[0],
+                        book.sol,
+                        clipped,
+                        plan_role=book.role,
+                        plan_step=book.k,
+                        terminal=book.terminal,
+                        corridor=book.corridor,
+                        qp_solves=solves,
+                        candidate=True,
+                    )
+                )
         u = self._fallback(x_k, k)
         return self._record(
             Decision(
@@ -632,6 +657,15 @@ class SafetyFilter:
                 qp_solves=solves,
             )
         )
+
+    def _candidate(self, plan: Plan, k: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """The Theorem's candidate ``(ū, x̄)`` at step k from ``plan``, verified (``plan_book.py``)."""
+        i = self._by_label.get(plan.corridor)
+        if i is None:
+            return None
+        d = self.design
+        U = d.U_controller
+        return candidate_step(plan, k, self._alts[i], self._law, self._psi, d.psi_bound, U.lb, U.ub)
 
     def _detect(
         self, x_k: np.ndarray, u_o: np.ndarray, k: int, status: str, t: float, clipped: bool, solves: int
@@ -687,6 +721,7 @@ class SafetyFilter:
     def _record(self, dec: Decision) -> Decision:
         s = self.stats
         s.steps += 1
+        s.timeouts += dec.solver_status == "timeout"
         s.qp_solves += dec.qp_solves
         s.mode_steps[dec.mode] += 1
         return dec

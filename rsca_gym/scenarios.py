@@ -59,7 +59,25 @@ class Scenario:
         if len(self.x0) != 4 or not all(math.isfinite(v) for v in self.x0):
             raise ValueError(f"Scenario.x0 must be 4 finite numbers, got {self.x0!r}")
         object.__setattr__(self, "obstacles", tuple(self.obstacles))
-        object.__setattr__(self, "curvature", tuple((float(s), float(k)) for s, k in self.curvature))
+        for i, o in enumerate(self.obstacles):
+            if not isinstance(o, Obstacle):
+                raise TypeError(f"Scenario.obstacles[{i}] must be an Obstacle, got {type(o).__name__}")
+        try:
+            pieces = tuple((float(s), float(k)) for s, k in self.curvature)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(
+                f"Scenario.curvature must be ((s_start, kappa), ...) in (m, 1/m), got {self.curvature!r}"
+            ) from exc
+        for i, (s, k) in enumerate(pieces):
+            if not (math.isfinite(s) and math.isfinite(k)):
+                raise ValueError(
+                    f"Scenario.curvature[{i}] = ({s!r}, {k!r}) must be finite (s_start in m, kappa in 1/m)"
+                )
+        object.__setattr__(self, "curvature", pieces)
+        if self.road_length is not None and not (math.isfinite(self.road_length) and self.road_length > 0):
+            raise ValueError(
+                f"Scenario.road_length must be a positive finite length in m or None, got {self.road_length!r}"
+            )
         starts = [s for s, _ in self.curvature]
         if starts != sorted(starts):
             raise ValueError(f"Scenario.curvature pieces must be sorted by s_start, got {self.curvature!r}")

@@ -129,6 +129,8 @@ class SafetyWrapper(gym.Wrapper):
         self.last_decision = None  # the filter's full Decision of the last step (plans for plotting)
         self._k = 0
         self._running = False
+        self._broken: str | None = None  # why the episode ended for the wrapper (an exception mid-step)
+        self._certified = False  # this step's action has been certified (exceptions after it end the episode)
 
     def _make_filter(self, design) -> SafetyFilter:
         cls = {"rsca": RSCA, "sca": SCA, "sca-x0": SCAx0}[self.filter_name]
@@ -143,6 +145,7 @@ class SafetyWrapper(gym.Wrapper):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         self._running = False  # until this reset succeeds, step() refuses to run
+        self._broken = None
         self.filter = None
         obs, info = self.env.reset(seed=seed, options=options)
         obs, info = self.adapter.on_reset(self.env, obs, info)
@@ -152,6 +155,7 @@ class SafetyWrapper(gym.Wrapper):
             "interventions": 0,
             "detections": 0,
             "controller_failures": 0,
+            "timeouts": 0,
             "assumption_breaches": 0,
             "mode_steps": dict.fromkeys(MODES, 0),
             "first_detection_step": None,
@@ -205,10 +209,27 @@ class SafetyWrapper(gym.Wrapper):
 
     def step(self, action) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         if not self._running:
+            if self._broken is not None:
+                raise RuntimeError(f"call reset() first: the episode ended when the last step raised {self._broken}")
             raise RuntimeError("call reset() before step() (no episode is running: the last reset() did not complete)")
-        a = self._snapshot(action)
+        a = self._snapshot(action)  # a rejected action changes no state: the episode goes on
+        self._certified = False
+        try:
+            return self._step(a, action)
+        except Exception as exc:
+            if not self._certified and isinstance(exc, ValueError | TypeError):
+                raise  # the filter rejected the input before changing any state: the episode goes on
+            # the env, the adapter, the filter or the monitor failed once the step was under way: the
+            # shield's state (step index, plans, predictions) may be one step behind the env's, so
+            # the episode ends here for the wrapper; certifying on would use stale constraints
+            self._running = False
+            self._broken = f"{type(exc).__name__}: {exc}"
+            raise
+
+    def _step(self, a: np.ndarray, action) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         k = self._k
         if self.filter_name == "none":
+            self._certified = True  # nothing to certify: any exception comes from the env
             obs, reward, term, trunc, info = self.env.step(action)  # no shield: the action untouched
             u = self.adapter.to_input(a)
             shield = {
@@ -228,7 +249,11 @@ class SafetyWrapper(gym.Wrapper):
         else:
             u_o = self.adapter.to_input(a)
             x_k = np.array(self.adapter.state(self.env), dtype=float)  # owned: read once, used after env.step
-            dec = self.filter.certify(x_k, u_o, k, self.adapter.schedule(self.env, k))
+            refreshed = self.adapter.schedule(self.env, k)
+            # an obstacle the per-step refresh found outside its prediction is a breach of this step
+            refresh_breach = refreshed is not None and bool(np.any(getattr(self.adapter, "breach", False)))
+            dec = self.filter.certify(x_k, u_o, k, refreshed)
+            self._certified = True
             self.last_decision = dec
             ep = self._ep
             if dec.detection and ep["first_detection_step"] is None:
@@ -253,7 +278,7 @@ class SafetyWrapper(gym.Wrapper):
                 u_sent,
                 self.filter.preview(k),
                 self.adapter.state(self.env),
-                self.adapter.assumption_breach(self.env, k + 1),
+                self.adapter.assumption_breach(self.env, k + 1) or refresh_breach,
             )
             if dec.intervened:
                 a_o = self.adapter.to_action(dec.u_operating)
@@ -277,6 +302,7 @@ class SafetyWrapper(gym.Wrapper):
             ep["interventions"] += dec.intervened
             ep["detections"] += dec.detection
             ep["controller_failures"] += dec.controller_failure
+            ep["timeouts"] += dec.solver_status == "timeout"
         self._ep["mode_steps"][shield["mode"]] += 1
         self._k = k + 1
         if term or trunc:

@@ -99,6 +99,8 @@ class PlainFilter(SafetyFilter):
                     raw_ub=raw_ub,
                     stage_lb=np.minimum(tl + SOLVER_MARGIN, INF),
                     stage_ub=np.maximum(tu - SOLVER_MARGIN, -INF),
+                    tight_lb=tl,
+                    tight_ub=tu,
                     t_min=t_min,
                     empty_at=None if empty.size == 0 else int(empty[0]) + start,
                 )

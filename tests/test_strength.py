@@ -126,14 +126,20 @@ def test_unverified_answers_in_controller_mode_never_apply_the_agents_input(cls,
     assert dec.mode == "backup"
     dec = f.certify(x, np.array([0.02]), 1)
     assert dec.mode == "controller" and dec.feasible and dec.u_applied[0] != 0.02
-    # the Controller's answer is unverified: a Controller failure, the fallback plan, never u_o
+    # the Controller's answer is unverified: the RSCA applies the Theorem's candidate (the
+    # backup plan shifted, no Controller failure); the SCAs have no candidate: a Controller
+    # failure and their fallback plan; never u_o
     f, sch, arm = _faulty_filter(cls, "controller", kind, handback="never")
     f.reset(x, sch)
     arm("supervisor")
     assert f.certify(x, np.array([0.02]), 0).mode == "backup"  # a detection ...
     arm("controller")
     dec = f.certify(x, np.array([0.02]), 1)  # ... and the Controller's answer is wrong
-    assert dec.mode == "controller" and dec.controller_failure and not dec.feasible
+    if cls is RSCA:
+        assert dec.mode == "controller" and dec.candidate and dec.feasible and not dec.controller_failure
+        assert dec.plan_step == 0 and dec.plan_role == "controller"  # the plan the backup came from
+    else:
+        assert dec.mode == "controller" and dec.controller_failure and not dec.feasible
     assert dec.solver_status == "unverified" and dec.u_applied[0] != 0.02
 
 

@@ -71,7 +71,9 @@ class ShieldAdapter(ABC):
         """The schedule to certify step ``k`` with, if the adapter refines it during the episode
         (default ``None``: the one ``episode`` returned). A new schedule may change the preview
         and X_t from step ``k`` on; the mismatch this causes to plans already made must be inside
-        the design's disturbance box D."""
+        the design's disturbance box D. An adapter that predicts obstacles again here sets
+        ``self.breach`` (bool array, one per obstacle) to those it found outside their previous
+        prediction; the wrapper reports any such step as an assumption breach."""
         return None
 
     def assumption_breach(self, env: gym.Env, k: int) -> bool:
