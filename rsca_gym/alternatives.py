@@ -20,7 +20,9 @@ class BoundAlternative:
     ``stage_lb/ub``: the stage constraints as posed (X_t ⊖ Z for the tube, X_t for the SCA, moved
     ``SOLVER_MARGIN`` inwards); ``tight_lb/ub``: the same unshrunk (what a candidate is verified
     against); ``raw_lb/ub``: X_t; ``t_min[name]``: first plan-end step at which the terminal set is
-    admissible (``inf``: never); ``empty_at``: first step whose stage box is empty (or None).
+    admissible (``inf``: never); ``empty_at``: first step whose stage box is empty (or None);
+    ``between_lb/ub`` (T_pad,): the interval bounds of the schedule's ``between`` component over
+    each step ``[t, t + ts]`` (``None``: sampled semantics, ``between.py``).
     """
 
     label: str
@@ -33,6 +35,8 @@ class BoundAlternative:
     tight_ub: np.ndarray
     t_min: TerminalSteps
     empty_at: int | None
+    between_lb: np.ndarray | None = None
+    between_ub: np.ndarray | None = None
 
 
 class TerminalSteps:

@@ -57,16 +57,27 @@ def choose_side(obstacles: Sequence[Obstacle], constraints: LaneConstraints) -> 
     return "upper" if gap_upper >= gap_lower else "lower"
 
 
-def _overlaps(obstacles, occupancy: Occupancy | None, s, ts: float, car_length: float) -> np.ndarray:
+def _overlaps(
+    obstacles, occupancy: Occupancy | None, s, ts: float, car_length: float, swept: bool = False
+) -> np.ndarray:
     """``(M, T)``: may the car overlap obstacle i at step t (its predicted occupancy). ``s``: the
-    car's CoG per step (T,), or an interval ``(lo, hi)`` of them when its progress is uncertain."""
+    car's CoG per step (T,), or an interval ``(lo, hi)`` of them when its progress is uncertain.
+
+    ``swept``: over the whole step ``[t, t + ts]`` instead of at its sampling instant: the car's
+    extent sweeps ``[lo_t - L/2, hi_{t+1} + L/2]`` and the obstacle's ``[rear_t, front_{t+1}]``
+    (rears and fronts only move forwards, speeds being >= 0), so a car or obstacle of any length
+    and speed is seen (the last step keeps its instant)."""
     lo, hi = (s, s) if isinstance(s, np.ndarray) else s
     T = lo.shape[0]
     if occupancy is None:
         occupancy = predict_occupancy(obstacles, T, ts)
     if occupancy.rear.shape != (len(obstacles), T):
         raise ValueError(f"occupancy has shape {occupancy.rear.shape}, expected ({len(obstacles)}, {T})")
-    return (hi + car_length / 2 > occupancy.rear) & (lo - car_length / 2 < occupancy.front)
+    half = car_length / 2
+    on = (hi + half > occupancy.rear) & (lo - half < occupancy.front)
+    if swept and T > 1:
+        on[:, :-1] = (hi[1:] + half > occupancy.rear[:, :-1]) & (lo[:-1] - half < occupancy.front[:, 1:])
+    return on
 
 
 def corridor_bounds(
@@ -115,13 +126,15 @@ def ey_bounds(
     side: str,
     car_length: float = DEFAULT_CAR_LENGTH,
     occupancy: Occupancy | None = None,
+    swept: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """e_y bounds ``(lb, ub)``, each ``(n_steps,)``, with every obstacle passed on ``side``
-    ("upper" or "lower"), for steps ``t = 0..n_steps-1`` (m)."""
+    ("upper" or "lower"), for steps ``t = 0..n_steps-1`` (m); ``swept``: over each step
+    ``[t, t + ts]`` (continuous time) instead of at its instant."""
     if side not in ("upper", "lower"):
         raise ValueError(f"side must be 'upper' or 'lower', got {side!r}")
     s = car_positions(n_steps, vx, ts, s0)
-    on = _overlaps(obstacles, occupancy, s, ts, car_length)
+    on = _overlaps(obstacles, occupancy, s, ts, car_length, swept)
     which = "above" if side == "upper" else "below"
     return corridor_bounds(dict.fromkeys(range(len(obstacles)), which), obstacles, on, constraints)
 
@@ -150,17 +163,19 @@ def lane_schedule(
     s0: float = 0.0,
     side: str | None = None,
     car_length: float = DEFAULT_CAR_LENGTH,
+    continuous: bool = False,
 ) -> ConstraintSchedule:
     """The paper's rule: one ``ConstraintSchedule`` with every obstacle passed on one ``side``
     ("upper" or "lower", chosen by ``choose_side`` when ``None``) and plans ending in that side's
     terminal set only (Sec. V-A). ``lane_corridors`` is the general rule.
 
     ``psi``: psi_dot_des per step (rad/s, shape ``(n_steps,)``), zero (straight) by default.
+    ``continuous``: rows bound e_y over each whole step (swept obstacles, ``between=(0,)``).
     """
     side = choose_side(obstacles, constraints) if side is None else side
-    lb_e, ub_e = ey_bounds(obstacles, s0, vx, ts, n_steps, constraints, side, car_length)
+    lb_e, ub_e = ey_bounds(obstacles, s0, vx, ts, n_steps, constraints, side, car_length, swept=continuous)
     lb, ub = _state_bounds(constraints, ts, lb_e, ub_e)
-    return ConstraintSchedule(lb, ub, _psi(psi, n_steps), side, label=side)
+    return ConstraintSchedule(lb, ub, _psi(psi, n_steps), side, label=side, between=(0,) if continuous else ())
 
 
 def lane_corridors(
@@ -179,6 +194,7 @@ def lane_corridors(
     max_alternatives: int = MAX_ALTERNATIVES,
     car_s: tuple[np.ndarray, np.ndarray] | None = None,
     state_box=None,
+    continuous: bool = False,
 ) -> tuple[ConstraintSchedule, ...]:
     """The alternatives of a lane-keeping episode: one ``ConstraintSchedule`` per way of passing
     the obstacles (each obstacle above or below), any terminal set allowed.
@@ -197,22 +213,26 @@ def lane_corridors(
     ``car_s``: an interval ``(lo, hi)`` (T,) of the car's CoG per step when its progress along the
     road is uncertain (default ``s0 + vx t ts`` exactly); ``state_box``: the state set X whose
     first component is e_y (default ``constraints.state_box(ts)``, the lane-keeping model's).
+    ``continuous``: each row bounds e_y over the whole step ``[t, t + ts]``: obstacles are swept
+    over it (``_overlaps``) and the schedules carry ``between=(0,)`` (the filters then check the
+    motion between samples, ``between.py``); default: the sampling instants only (the paper).
 
     Raises ``BlockedRoadError`` naming the blocking step and obstacles if no assignment is left.
     """
     if max_alternatives < 1:
         raise ValueError(f"max_alternatives must be >= 1, got {max_alternatives!r}")
     s = car_positions(n_steps, vx, ts, s0) if car_s is None else car_s
-    on = _overlaps(obstacles, occupancy, s, ts, car_length)
+    on = _overlaps(obstacles, occupancy, s, ts, car_length, swept=continuous)
     s = s if car_s is None else s[0]
     psi = _psi(psi, n_steps)
     state_box = constraints.state_box(ts) if state_box is None else state_box
+    between = (0,) if continuous else ()
     if labels is not None:
         out = []
         for label in labels:
             lb_e, ub_e = corridor_bounds(parse_sides(label), obstacles, on, constraints)
             lb, ub = _state_bounds(constraints, ts, lb_e, ub_e, state_box)
-            out.append(ConstraintSchedule(lb, ub, psi, None, label=label))
+            out.append(ConstraintSchedule(lb, ub, psi, None, label=label, between=between))
         return tuple(out)
     met = [i for i in range(len(obstacles)) if on[i].any()]
     met.sort(key=lambda i: int(np.argmax(on[i])))
@@ -245,7 +265,9 @@ def lane_corridors(
     out = []
     for _, _, sides, lb_e, ub_e in found[:max_alternatives]:
         lb, ub = _state_bounds(constraints, ts, lb_e, ub_e, state_box)
-        out.append(ConstraintSchedule(lb, ub, psi.copy(), None, label=_label(dict(sorted(sides.items())))))
+        out.append(
+            ConstraintSchedule(lb, ub, psi.copy(), None, label=_label(dict(sorted(sides.items()))), between=between)
+        )
     return tuple(out)
 
 

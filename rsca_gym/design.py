@@ -359,6 +359,7 @@ def design_tube_mpc(
     horizon: int = 30,
     tube_box_margin: float = 0.05,
     curvature_feedforward: bool = False,
+    between: tuple[int, ...] = (),
 ) -> RSCADesign:
     """Design the RSCA tube MPC for any linear model with box constraints.
 
@@ -375,6 +376,10 @@ def design_tube_mpc(
     most of the road's effect, since psi is known at every step. The terminal set is then RPI for
     ``d~ in D ⊕ (E + B F) Psi ⊕ (A - I) x_sr`` and maps into ``((U ⊖ KZ) ⊖ KD) ⊖ F Psi``; the
     proof is unchanged (the appended candidate input uses the known psi of its step).
+
+    ``between``: state components whose bounds hold between samples too (continuous time,
+    ``between.py``); the terminal bands are then placed, and the terminal sets lie, inside the
+    room the filter keeps on those components for the motion between samples (``between_room``).
     """
     n, m = model.n, model.m
     Q = np.eye(n) if Q is None else np.atleast_2d(np.asarray(Q, dtype=float))
@@ -402,6 +407,20 @@ def design_tube_mpc(
         if np.any(box.lb > box.ub):
             raise EmptySetError(f"tightened constraint set {name} is empty: the disturbance box D is too large")
     Zb = proto.Z_box
+    X_room = proto.X_tight
+    if between:  # continuous time: bands placed inside the room the filter keeps for motion between samples
+        from .between import between_room  # the filters' layer; imported only for such designs
+
+        lb_r, ub_r = Zb.lb.copy(), Zb.ub.copy()
+        room_lb, room_ub = proto.X_tight.lb.copy(), proto.X_tight.ub.copy()
+        for c in between:
+            up, down = between_room(proto, c)
+            ub_r[c] += up
+            lb_r[c] -= down
+            room_ub[c] -= up
+            room_lb[c] += down
+        Zb = Box(lb_r, ub_r)
+        X_room = Box(room_lb, room_ub)  # X ⊖ Z with that room: where a terminal set may lie
     psi_mid, psi_half = np.full(model.p, 0.5 * (lo + hi)), 0.5 * (hi - lo)
     F = None
     E_eff, U_term = model.E, U_sup
@@ -415,12 +434,11 @@ def design_tube_mpc(
     D_tilde = Zonotope.from_box(D).minkowski_sum(Zonotope(E_eff @ psi_mid, E_eff * psi_half))
     terminal_sets: dict[str, HPolytope] = {}
     refs: dict[str, np.ndarray] = {}
-    X_tight = proto.X_tight
     for name, (band, x_sr) in terminal_regions(Zb).items():
         x_sr = np.asarray(x_sr, dtype=float)
         shift = (model.A - np.eye(n)) @ x_sr
         try:
-            region = Box(np.maximum(band.lb, X_tight.lb), np.minimum(band.ub, X_tight.ub))
+            region = Box(np.maximum(band.lb, X_room.lb), np.minimum(band.ub, X_room.ub))
         except EmptySetError as exc:
             raise DesignEnvelopeError(f"terminal set '{name}': its band lies outside X ⊖ Z ({exc})") from exc
         terminal_sets[name] = terminal_set(
@@ -457,6 +475,7 @@ def design_rsca(
     horizon: int = 30,
     tube_box_margin: float = 0.05,
     curvature_feedforward: bool = False,
+    between: tuple[int, ...] = (),
     terminal_family: tuple[str, ...] = DEFAULT_TERMINAL_FAMILY,
     terminal_references: dict[str, float] | None = None,
     cache: bool = True,
@@ -507,6 +526,8 @@ def design_rsca(
         "terminals": list(terminal_family),
         "references": dict(sorted((terminal_references or {}).items())),
     }
+    if between:  # only then: the keys of every other design stay as they were
+        inputs["between"] = [int(c) for c in between]
     if cache:
         key = design_cache.cache_key(inputs)
         if key in _MEMO:
@@ -557,6 +578,7 @@ def design_rsca(
             horizon=horizon,
             tube_box_margin=tube_box_margin,
             curvature_feedforward=curvature_feedforward,
+            between=tuple(between),
         )
     except EmptySetError as exc:
         kappa = max(abs(psi_bound[0]), abs(psi_bound[1])) / model.vx if model.vx else float("nan")

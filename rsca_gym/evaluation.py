@@ -44,6 +44,7 @@ class Job:
     disturbance_mode: str = "uniform"
     handback: str = "never"
     obstacle_speed_mode: str = "uniform"
+    constraint_semantics: str = "sampled"  # the paper's (``evaluate.py`` picks per family)
 
 
 @dataclass
@@ -112,7 +113,14 @@ def run_job(job: Job, env_cache: dict | None = None) -> EpisodeRow:
     else:
         ctrl = make_controller(job.controller, job.seed)
         observe_speed = True
-    key = (job.filter, job.disturbance_mode, job.handback, job.obstacle_speed_mode, observe_speed)
+    key = (
+        job.filter,
+        job.disturbance_mode,
+        job.handback,
+        job.obstacle_speed_mode,
+        observe_speed,
+        job.constraint_semantics,
+    )
     if key not in cache:
         # violations are counted, not ended: the whole manoeuvre is followed (the Controller's
         # feasibility after a detection is the paper's measure of success)
@@ -121,6 +129,7 @@ def run_job(job: Job, env_cache: dict | None = None) -> EpisodeRow:
             obstacle_speed_mode=job.obstacle_speed_mode,
             observe_obstacle_speed=observe_speed,
             terminate_on_violation=False,
+            constraint_semantics=job.constraint_semantics,
         )
         cache[key] = SafetyWrapper(env, filter=job.filter, handback=job.handback)
     env = cache[key]
@@ -368,7 +377,9 @@ def showcase_sweep(
             sc = Scenario(
                 speed=12.0, disturbance_bound=disturbance, obstacles=(Obstacle.centered(50.0, obstacle_length, w),)
             )
-            env = SafetyWrapper(LaneKeepingEnv(sc, car_length=L), filter="rsca", handback="never")
+            env = SafetyWrapper(
+                LaneKeepingEnv(sc, car_length=L, constraint_semantics="sampled"), filter="rsca", handback="never"
+            )
             obs, _ = env.reset(seed=seed)
             pp, done, k_det, s_det, violations = PurePursuit(), False, None, None, 0
             while not done:

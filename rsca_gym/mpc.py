@@ -23,6 +23,19 @@ and the returned ``z`` must satisfy every constraint with at least ``ARITHMETIC_
 to spare, computed in floating point; otherwise the answer is reported as ``"unverified"`` and
 must be treated as infeasible.
 
+The margin chain, with numbers. A verified plan satisfies every raw constraint with at least
+``ARITHMETIC_MARGIN`` = 1e-9 to spare; the next QP is posed ``SOLVER_MARGIN`` = 2e-9 inside the
+same constraints. So the Theorem's candidate (the plan shifted; the same states and inputs at the
+same absolute steps, under a schedule that only grows) can lie up to 1e-9 outside the *posed*
+feasible set, ten times DAQP's primal tolerance (1e-10): no finite pair of margins closes that
+gap, because every posed margin must exceed the verified one (an answer on an active constraint
+has slack = posed margin - solver tolerance, and must still pass verification). The chain is
+closed instead by not needing the QP: the filter keeps the candidate itself (``plan_book.py``),
+re-verifies it at ``ARITHMETIC_MARGIN`` against the current schedule, and applies it whenever the
+Controller's QP is infeasible, unverified, raises or times out. Recursive feasibility is then a
+property of the candidate, which exists at every step (the Theorem), not of the QP; the QP only
+improves on it.
+
 ``ARITHMETIC_MARGIN`` is the inward margin that makes the guarantees hold in floating point, not
 only in exact arithmetic: a plant that sums ``A x + B u + E psi + d`` in another order than the
 shield, the rounding of the condensed predictions and of the backup feedback, and the LP

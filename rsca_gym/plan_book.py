@@ -31,6 +31,7 @@ preview of each step inside Psi; a preview outside it fails the verification.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -101,6 +102,7 @@ def candidate_step(
     psi_bound: tuple[float, float],
     u_lb: np.ndarray,
     u_ub: np.ndarray,
+    between: Callable[[np.ndarray, np.ndarray, int, bool], bool] | None = None,
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """The candidate's nominal ``(ū_j, x̄_j)`` at step ``k`` (``j = k - plan.base``), or ``None``.
 
@@ -109,6 +111,8 @@ def candidate_step(
     plan does not reach step k, its terminal set is no longer admissible at its end, or any state
     or input the candidate still relies on (from step k to its next state) fails verification.
     The whole rest of the stored plan is re-verified against the current schedule.
+    ``between(x̄, ū, t, from_backup)``: the continuous-time check of the step ``[t, t + ts]``
+    (``between.py``), applied to every step verified here; ``None`` under sampled semantics.
     """
     j = k - plan.base
     u_bar, x_bar = plan.u_bar, plan.x_bar
@@ -122,6 +126,8 @@ def candidate_step(
         if t >= T_pad or not _inside(x_bar[i], alt.tight_lb[t], alt.tight_ub[t]):
             return None
         if not _inside(u_bar[i], u_lb, u_ub):
+            return None
+        if between is not None and not between(x_bar[i], u_bar[i], t, plan.role == "supervisor" and i == 0):
             return None
     # the extension up to step k + 1: x̄_{j+1}, where this step's input takes the nominal state,
     # is verified as a stage state too
@@ -138,6 +144,8 @@ def candidate_step(
             return None
         u, x_next = law.step(x, plan.terminal, p)
         if not _inside(u, u_lb, u_ub):
+            return None
+        if between is not None and not between(x, u, t, False):
             return None
         us.append(u)
         xs.append(x_next)

@@ -31,7 +31,9 @@ def showcase_figure(path: Path, disturbance: float = 1e-2, seed: int = 0) -> dic
     from .wrappers import SafetyWrapper
 
     sc = showcase_scenario(disturbance)
-    env = SafetyWrapper(LaneKeepingEnv(sc), filter="rsca", handback="never")
+    env = SafetyWrapper(
+        LaneKeepingEnv(sc, constraint_semantics="sampled"), filter="rsca", handback="never"
+    )  # the paper's figure
     obs, _ = env.reset(seed=seed)
     pp = PurePursuit()
     path_s, path_y = [0.0], [float(env.unwrapped.x[0])]

@@ -39,13 +39,46 @@ the plan records both. Why the proofs still hold with a per-step choice:
   so any of them is safe; refreshed alternatives (moving obstacles predicted again) keep their
   labels and may only grow, so a stored plan stays feasible in its alternative.
 
+Safety with no QP at all (``plan_book.py``). The filter keeps the Theorem's candidate as data:
+the last verified plan (the Supervisor's, or the Controller's, or the one found at reset), with
+its alternative and terminal set. Whenever the Controller's QP gives no verified plan (infeasible,
+unverified, a solver error, a time-out) the filter applies the candidate shifted to the current
+step, ``ū_j + K (x_k - x̄_j)``, and past the plan's end the terminal law of its terminal set; each
+candidate step is verified against the current schedule before it is used. A solver that never
+answers therefore keeps the car safe for the whole episode; ``controller_failure`` means that no
+valid candidate exists either (impossible in exact arithmetic for the RSCA). The SCA baselines
+have no tube and no terminal set, hence no such candidate: their Controller failures keep the
+paper's meaning. Time-outs are reported as ``solver_status == "timeout"`` and counted apart.
+
+Between samples (``between.py``). With a schedule whose ``between`` names e_y, each row bounds
+e_y over the whole step ``[t, t + ts]`` (obstacles swept over it, ``corridors.py``), the sample
+bounds are the intersection of the two rows a sample belongs to, and every step the filter
+applies or plans is checked between its samples as well: the agent's step in the pre-check, each
+stage of each verified plan (with the tube's reach), each candidate step. The proofs above hold
+unchanged for the sample constraints; the checks between samples are verified, plan by plan, so
+the Corollary's backup step (stage 0 of the Supervisor plan, checked with Z ⊕ D) and the
+candidate's steps (checked with Z) inherit them. Terminal sets are placed inside the room the QPs
+keep for the motion between samples (``design_tube_mpc(between=...)``).
+
+How a step flows, from ``SafetyWrapper.step`` to the QP and back: the wrapper reads the action
+once, maps it to ``u_o`` and reads ``x_k``; the adapter may refresh the schedule (traffic), and
+``certify(x_k, u_o, k, schedule)`` binds it (``_bind``: stacked bounds per alternative), runs the
+pre-check (``_precheck``: x̂_{k+1} ∈ X_{k+1} ⊖ D and the step between its samples), then the
+Supervisor QPs over (alternative, terminal) pairs (``_try`` -> ``CondensedMPC.solve``, which
+verifies each answer; ``_plan_between_ok``). A verified plan certifies ``u_o`` and becomes the
+plan book's candidate; otherwise ``_detect`` applies the backup and the mode turns to
+"controller", where each step tries the Controller QPs from the candidate's pair first and falls
+back on the candidate itself (``_candidate``). The ``Decision`` goes back to the wrapper, which
+sends exactly the certified action (or the filter's input) to the env and runs the monitor.
+
 Edge cases (each tested):
 - Detection at k = 0 (no previous plan): ``reset`` solves the Controller TMPC from ``x_0`` and
   raises ``InfeasibleStartError`` if no alternative and admissible terminal set make it feasible,
   so a detection at k = 0 applies that Controller input ``ũ*_0 + K (x_0 - x̃*_0)``.
-- Controller infeasible (impossible in theory for RSCA): counted in ``controller_failures``; the
-  applied input is the shifted previous Controller plan ``ũ*_{1|k-1} + K (x_k - x̃*_{1|k-1})``
-  (the proof's candidate), or the previous step's backup plan, clipped to U. Never the raw input.
+- Controller QP without a verified answer: the RSCA applies the candidate (above). No valid
+  candidate either (impossible in theory; a schedule that shrinks X_t for planned steps breaks
+  the assumption on purpose in the tests): counted in ``controller_failures``, and the most
+  recent plan covering step k is applied, clipped to U. Never the raw input.
 - Solver error / exception / non-finite output: treated as infeasible (a detection in operating mode).
 - Operating input NaN/inf or of the wrong shape: ``ValueError`` before any state changes. Outside
   U: clipped to U (``input_policy="clip"``, reported in ``Decision.clipped``) or ``ValueError``.
@@ -71,6 +104,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from .alternatives import BoundAlternative, TerminalSteps
+from .between import BetweenSamples
 from .decision import MODES, Decision, FilterStats
 from .design import RSCADesign, ensure_verified
 from .mpc import ARITHMETIC_MARGIN, SOLVER_MARGIN, CondensedMPC, MPCSolution
@@ -181,6 +215,8 @@ class SafetyFilter:
         self.stats = FilterStats()
         self._source = None
         self._book: Plan | None = None  # the last verified plan: the Theorem's candidate (plan_book.py)
+        self._between: BetweenSamples | None = None  # continuous-time checks of the bound schedule
+        self._between_checks: dict[int, BetweenSamples] = {}
         self._law = TerminalLaw(self.A, self.B, self.E, self.K, design.F, design.safe_references) if robust else None
 
     # ------------------------------------------------------------- problems
@@ -267,6 +303,7 @@ class SafetyFilter:
         for r in (raw_lb, raw_ub):  # ±inf -> ±INF (what the solvers read as none)
             np.minimum(r, INF, out=r)
             np.maximum(r, -INF, out=r)
+        between = self._between_bounds(alts, raw_lb, raw_ub)
         # elementwise work on flat (n_alt, T_pad * n) views with tiled vectors: the same operations
         # per entry as broadcasting an (n,) vector, several times faster for a short last axis
         tile = self._tiles(T_pad)
@@ -280,6 +317,8 @@ class SafetyFilter:
             pu, pl = ru.copy(), rl.copy()
         pu -= ARITHMETIC_MARGIN
         pl += ARITHMETIC_MARGIN
+        if between is not None:  # room for the plans' motion between samples (between.py)
+            self._make_room(tl, tu)
         # the pre-check boxes [lb; ub] per step, (T_pad, n_alt, 2, n): one step's block is contiguous
         pre = np.empty((T_pad, n_alt, 2, n))
         pre[:, :, 0] = pl.reshape(n_alt, T_pad, n).transpose(1, 0, 2)
@@ -304,6 +343,8 @@ class SafetyFilter:
                     tight_ub=tu[i],
                     t_min=TerminalSteps(names_of[i], tl[i], tu[i], self._boxes, tile),
                     empty_at=int(first_blocked[i]) if has_blocked[i] else None,
+                    between_lb=None if between is None else between[0][i],
+                    between_ub=None if between is None else between[1][i],
                 )
             )
         self._alts = prepared
@@ -326,6 +367,46 @@ class SafetyFilter:
         self._source = schedule
         self.alternatives = alts
         self.schedule = alts[0]
+
+    def _between_bounds(self, alts, raw_lb: np.ndarray, raw_ub: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """Continuous time (``between.py``): the interval bounds ``I_t`` (..., T_pad) of the schedule's
+        ``between`` component, whose rows bound it over ``[t, t + ts]``; the raw bounds of that
+        component become the sample bounds ``I_{t-1} ∩ I_t`` (in place). ``None``: sampled only."""
+        between = alts[0].between if self.robust else ()  # the SCAs keep the paper's sampled semantics
+        if not between:
+            self._between = None
+            return None
+        if len(between) != 1:
+            raise ValueError(f"between-sample bounds are supported on one state component, got {between}")
+        c = between[0]
+        chk = self._between_checks.get(c)
+        if chk is None:
+            chk = self._between_checks[c] = BetweenSamples(self.design, c)
+        self._between = chk
+        ilb, iub = raw_lb[..., c].copy(), raw_ub[..., c].copy()
+        np.maximum(ilb[..., :-1], ilb[..., 1:], out=raw_lb[..., 1:, c])
+        np.minimum(iub[..., :-1], iub[..., 1:], out=raw_ub[..., 1:, c])
+        return ilb, iub
+
+    def _make_room(self, tl: np.ndarray, tu: np.ndarray) -> None:
+        """Move the stage bounds (X_t ⊖ Z) of the between component in by the plans' room (in place)."""
+        chk = self._between
+        tl[..., chk.c] += chk.room_down
+        tu[..., chk.c] -= chk.room_up
+
+    def _plan_between_ok(self, role: str, i: int, sol: MPCSolution, k: int) -> bool:
+        """A verified plan of ``role`` at step k in alternative i also holds between its samples."""
+        a = self._alts[i]
+        base = k + 1 if role == "supervisor" else k
+        L = sol.u_bar.shape[0]
+        return self._between.plan_ok(
+            sol.x_bar[:L],
+            sol.u_bar,
+            self._psi[base : base + L],
+            a.between_lb[base : base + L],
+            a.between_ub[base : base + L],
+            from_backup=role == "supervisor",
+        )
 
     def _pair(self, labelled: tuple[str, str | None] | None) -> tuple[int, str | None] | None:
         """The live (alternative index, terminal) pair of a (label, terminal) pair, if any."""
@@ -399,6 +480,9 @@ class SafetyFilter:
             solves += 1
             budget[0] += sol.solve_time_s
             status = sol.status
+            if sol.feasible and self._between is not None and not self._plan_between_ok(role, i, sol, k):
+                status = "unverified"  # it would leave the corridor between two samples
+                continue
             if sol.feasible:
                 if budget[1] is not None and budget[0] > budget[1]:
                     return None, "timeout", solves
@@ -513,6 +597,12 @@ class SafetyFilter:
         xs = x_hat.tolist()
         le = operator.le  # map over C comparisons: cheaper than a generator per component
         inside = [all(map(le, lb, xs)) and all(map(le, xs, ub)) for lb, ub in self._pre_all[k + 1].tolist()]
+        chk = self._between
+        if chk is not None:  # the agent's own step [k, k + 1], between its samples
+            psi = self._psi[k]
+            for i, a in enumerate(self._alts):
+                if inside[i]:
+                    inside[i] = chk.step_ok(x_k, u_o, psi, a.between_lb[k], a.between_ub[k])
         return x_hat, inside
 
     # ------------------------------------------------------------------ step
@@ -665,7 +755,15 @@ class SafetyFilter:
             return None
         d = self.design
         U = d.U_controller
-        return candidate_step(plan, k, self._alts[i], self._law, self._psi, d.psi_bound, U.lb, U.ub)
+        a, chk, psi = self._alts[i], self._between, self._psi
+        between = None
+        if chk is not None:
+
+            def between(x: np.ndarray, u: np.ndarray, t: int, from_backup: bool) -> bool:
+                lo, hi = a.between_lb[t : t + 1], a.between_ub[t : t + 1]
+                return chk.plan_ok(x[None], u[None], psi[t : t + 1], lo, hi, from_backup)
+
+        return candidate_step(plan, k, a, self._law, psi, d.psi_bound, U.lb, U.ub, between)
 
     def _detect(
         self, x_k: np.ndarray, u_o: np.ndarray, k: int, status: str, t: float, clipped: bool, solves: int

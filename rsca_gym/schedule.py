@@ -31,6 +31,10 @@ class ConstraintSchedule:
     ``terminal``: the terminal sets a plan may end in: one name, a tuple of names, or ``None``
     for every terminal set of the design (each is used only where it is admissible: see
     ``rsca.py``). ``label``: the alternative's name (e.g. the side each obstacle is passed on).
+    ``between``: the state components whose bounds must hold *between* samples too (continuous
+    time, ``intersample.py``): over ``[t, t + ts]`` component c stays in
+    ``[max(lb[t, c], lb[t+1, c]), min(ub[t, c], ub[t+1, c])]``; ``()`` (default) constrains the
+    sampling instants only (the paper's semantics).
     Steps past T repeat the last bounds with zero preview (a straight road after the end).
     """
 
@@ -39,6 +43,7 @@ class ConstraintSchedule:
     psi: np.ndarray
     terminal: str | tuple[str, ...] | None = None
     label: str = ""
+    between: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         self.lb = np.atleast_2d(np.asarray(self.lb, dtype=float))
@@ -57,6 +62,9 @@ class ConstraintSchedule:
             self.terminal = tuple(self.terminal)
             if not self.terminal or not all(isinstance(t, str) for t in self.terminal):
                 raise ValueError(f"terminal must be a name, a non-empty tuple of names or None, got {self.terminal!r}")
+        self.between = tuple(int(c) for c in self.between)
+        if any(not 0 <= c < self.lb.shape[1] for c in self.between):
+            raise ValueError(f"between must name state components in [0, {self.lb.shape[1]}), got {self.between!r}")
 
     @property
     def T(self) -> int:
@@ -77,6 +85,7 @@ class ConstraintSchedule:
             np.vstack([self.psi, np.zeros((extra, self.psi.shape[1]))]),
             self.terminal,
             self.label,
+            self.between,
         )
 
 
@@ -97,8 +106,10 @@ def as_alternatives(schedule: ConstraintSchedule | Sequence[ConstraintSchedule])
             raise TypeError(f"constraints must be ConstraintSchedules, got a {type(a).__name__}")
     first = alts[0]
     for a in alts[1:]:
-        if a.lb.shape != first.lb.shape or not np.array_equal(a.psi, first.psi):
-            raise ValueError("the alternatives of one episode must share their length, state dimension and preview")
+        if a.lb.shape != first.lb.shape or not np.array_equal(a.psi, first.psi) or a.between != first.between:
+            raise ValueError(
+                "the alternatives of one episode must share their length, state dimension, preview and between"
+            )
     labels = [a.label for a in alts]
     if len(set(labels)) != len(labels):
         raise ValueError(f"the alternatives need distinct labels, got {labels}")

@@ -75,12 +75,15 @@ class PlainFilter(SafetyFilter):
                 names = (None,)
             p = a.padded(pad)
             raw_lb, raw_ub = np.clip(p.lb, -INF, INF), np.clip(p.ub, -INF, INF)
+            between = self._between_bounds((a,), raw_lb, raw_ub)  # shared: continuous-time bounds
             if self.robust:
                 tl, tu = raw_lb - d.Z_box.lb, raw_ub - d.Z_box.ub
                 pre_lb, pre_ub = raw_lb - d.D.lb, raw_ub - d.D.ub
             else:
                 tl, tu = raw_lb, raw_ub
                 pre_lb, pre_ub = raw_lb, raw_ub
+            if between is not None:
+                self._make_room(tl, tu)
             t_min = {}
             for name in names:
                 if name is None:
@@ -103,6 +106,8 @@ class PlainFilter(SafetyFilter):
                     tight_ub=tu,
                     t_min=t_min,
                     empty_at=None if empty.size == 0 else int(empty[0]) + start,
+                    between_lb=None if between is None else between[0],
+                    between_ub=None if between is None else between[1],
                 )
             )
             pre.append((pre_lb + ARITHMETIC_MARGIN, pre_ub - ARITHMETIC_MARGIN))
@@ -118,6 +123,10 @@ class PlainFilter(SafetyFilter):
     def _precheck(self, x_k, u_o, k):
         x_hat = self.A @ x_k + self.B @ u_o + self._Epsi[k]
         inside = [bool(np.all(x_hat >= lb[k + 1]) and np.all(x_hat <= ub[k + 1])) for lb, ub in self._plain_pre]
+        if self._between is not None:
+            for i, a in enumerate(self._alts):
+                ok = self._between.step_ok(x_k, u_o, self._psi[k], a.between_lb[k], a.between_ub[k])
+                inside[i] = inside[i] and ok
         return x_hat, inside
 
     def _combos(self, first, only=None):

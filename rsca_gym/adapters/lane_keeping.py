@@ -33,6 +33,8 @@ class LaneKeepingAdapter(ShieldAdapter):
 
     def episode(self, env: gym.Env) -> ShieldEpisode:
         spec = env.unwrapped.shield_spec()
+        continuous = getattr(spec, "constraint_semantics", "sampled") == "continuous"
+        between = (0,) if continuous else ()  # e_y holds between samples too
         key = cache_key(
             {
                 "model": spec.model,
@@ -40,6 +42,7 @@ class LaneKeepingAdapter(ShieldAdapter):
                 "disturbance_bound": spec.disturbance_bound,
                 "curvature_bound": self.curvature_bound,
                 "options": self.design_kwargs,
+                "between": list(between),
             }
         )
         if key not in self._designs:
@@ -48,6 +51,7 @@ class LaneKeepingAdapter(ShieldAdapter):
                 spec.disturbance_bound,
                 curvature_bound=self.curvature_bound,
                 constraints=spec.constraints,
+                between=between,
                 **self.design_kwargs,
             )
         design = self._designs[key]
@@ -57,6 +61,9 @@ class LaneKeepingAdapter(ShieldAdapter):
                 f"the road's psi_dot_des reaches [{spec.psi.min():.4g}, {spec.psi.max():.4g}] rad/s, outside the "
                 f"design's [{lo:.4g}, {hi:.4g}] (curvature bound {self.curvature_bound:.4g} 1/m): raise curvature_bound"
             )
+        if not continuous:
+            _refuse_unseen_speeds(spec)
+        self._continuous = continuous
         n_steps = spec.max_steps + 1
         zb = design.Z_box
         self._spec, self._n_steps = spec, n_steps
@@ -86,6 +93,7 @@ class LaneKeepingAdapter(ShieldAdapter):
             labels=labels,
             min_width=self._min_width,
             state_box=self._state_box,
+            continuous=self._continuous,
         )
 
     def schedule(self, env: gym.Env, k: int):
@@ -127,3 +135,18 @@ class LaneKeepingAdapter(ShieldAdapter):
         front = e.s + e.car_length / 2
         ahead = [o.s - front for o in e.scenario.obstacles if o.s + o.length > front]
         return max(min(ahead), 0.0) if ahead else None
+
+
+def _refuse_unseen_speeds(spec) -> None:
+    """Under sampled semantics an obstacle is seen only if the car and it overlap at some instant:
+    their relative travel per step must not exceed the car's length plus the obstacle's. Anything
+    faster could pass through the car between two samples unnoticed: refused (``ValueError``)."""
+    ts = spec.model.ts
+    for i, o in enumerate(spec.obstacles):
+        rel = max(abs(spec.speed - o.v_lo), abs(spec.speed - o.v_hi))
+        if rel * ts > spec.car_length + o.length:
+            raise ValueError(
+                f"obstacle {i} moves {rel:.3g} m/s relative to the car ({rel * ts:.3g} m a step), more than the car's "
+                f"length plus its own ({spec.car_length + o.length:.3g} m): under constraint_semantics='sampled' it "
+                "could pass through the car between two samples; use constraint_semantics='continuous'"
+            )

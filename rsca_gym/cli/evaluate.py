@@ -65,6 +65,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="moving obstacles' speeds: drawn in their range each step (default) or constant",
     )
     ap.add_argument(
+        "--semantics",
+        choices=["continuous", "sampled"],
+        default=None,
+        help="constraints over every whole step (continuous) or at the sampling instants only (sampled, the "
+        "paper); default: sampled for --scenarios paper (the reproduction), continuous otherwise",
+    )
+    ap.add_argument(
         "--handback",
         choices=["never", "certified"],
         default="never",
@@ -324,6 +331,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
     scenarios = _scenarios(args)
+    semantics = args.semantics or ("sampled" if args.scenarios == "paper" else "continuous")
     base = 1_000_003 * args.seed
     jobs = [
         Job(
@@ -335,6 +343,7 @@ def main(argv: list[str] | None = None) -> int:
             disturbance_mode=args.disturbance_mode,
             handback=args.handback,
             obstacle_speed_mode=args.obstacle_speed_mode,
+            constraint_semantics=semantics,
         )
         for i, sc in enumerate(scenarios)
         for f in filters
@@ -355,6 +364,8 @@ def main(argv: list[str] | None = None) -> int:
         "obstacle_speed_mode": args.obstacle_speed_mode,
         "handback": args.handback,
     }
+    if semantics != "sampled":  # (the paper's JSON keeps its bytes)
+        summary["config"]["constraint_semantics"] = semantics
     print(format_table(summary, timing_summary(rows)))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -10,9 +10,10 @@ from typing import ClassVar
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from scipy.linalg import expm
 
 from ..constraints import LaneConstraints
-from ..model import LinearModel, VehicleParams, lateral_error_model
+from ..model import LinearModel, VehicleParams, continuous_lateral_model, lateral_error_model
 from ..obstacles import DEFAULT_CAR_LENGTH, Obstacle, car_positions, passing_bounds
 from ..scenarios import Scenario
 from .rendering import LaneRenderer
@@ -22,6 +23,8 @@ __all__ = ["LaneEpisodeSpec", "LaneKeepingEnv"]
 DisturbanceSampler = Callable[[np.random.Generator, int, np.ndarray], np.ndarray]
 SpeedSampler = Callable[[np.random.Generator, int, int, Obstacle], float]
 SPEED_MODES = ("constant", "uniform")
+SEMANTICS = ("continuous", "sampled")
+BETWEEN_INSTANTS = 64  # instants per step (beyond the first) of the continuous-time check
 
 
 @dataclass(frozen=True)
@@ -29,7 +32,9 @@ class LaneEpisodeSpec:
     """What a shield needs to know about the current episode (see ``LaneKeepingEnv.shield_spec``).
 
     ``psi`` (T+1,): the road's psi_dot_des (rad/s) at steps 0..T; ``s0``: the CoG's road position
-    at step 0 (m); ``max_steps`` T. Everything else as in the env's constructor.
+    at step 0 (m); ``max_steps`` T; ``constraint_semantics``: "continuous" (the road edges and
+    obstacles hold over every whole step) or "sampled" (at the sampling instants only). Everything
+    else as in the env's constructor.
     """
 
     model: LinearModel
@@ -41,6 +46,7 @@ class LaneEpisodeSpec:
     speed: float
     max_steps: int
     car_length: float
+    constraint_semantics: str = "continuous"
 
 
 class LaneKeepingEnv(gym.Env):
@@ -88,10 +94,23 @@ class LaneKeepingEnv(gym.Env):
     ``- 0.2 ((delta_k - delta_{k-1}) / delta_max)^2`` (smoothness). A constraint violation adds
     ``-collision_penalty`` (default 100) and ends the episode.
 
+    ## Between samples
+    ``constraint_semantics="continuous"`` (default): the car also must not leave the road or touch
+    an obstacle *between* two samples. Over a step the input and psi_dot_des are held and the
+    disturbance acts linearly in time, ``x(t + tau) = Phi(tau) x_t + Gamma(tau) delta_t +
+    Gamma_E(tau) psi_t + (tau / ts) d_t`` (the exact flow of the continuous model); the car and
+    the obstacles move at constant speed within the step. The env checks e_y against the road
+    edges at 65 instants of every step, and against each obstacle at the instants of the exact
+    time window in which their longitudinal extents overlap (its midpoint when no instant falls
+    inside it): a crash between samples is seen unless it lasts less than ts / 64 and goes less
+    than ~1e-4 m deep. ``"sampled"``: the paper's semantics, constraints at the sampling instants
+    only (a short car or a fast obstacle can pass through one between two samples); the
+    reproduction of the paper's experiment uses it (``evaluate.py --scenarios paper``).
+
     ## Episode end
     ``terminated`` on a constraint violation: leaving the road (|e_y| > R/2 - w/2), overlapping an
-    obstacle (the car is a ``car_length`` x w rectangle), or |de_y| > 10 m/s, |e_psi| > pi/2,
-    |de_psi| > pi/(3 ts); with ``terminate_on_violation=False`` the episode goes on (each violating
+    obstacle (the car is a ``car_length`` x w rectangle), at a sample or between two (see Between
+    samples), or |de_y| > 10 m/s, |e_psi| > pi/2, |de_psi| > pi/(3 ts) (at the samples); with ``terminate_on_violation=False`` the episode goes on (each violating
     step still pays the penalty and reports ``cost = 1``; experiments use this to follow a failed
     manoeuvre to its end). ``truncated`` when the car passes the end of the road.
 
@@ -112,6 +131,7 @@ class LaneKeepingEnv(gym.Env):
     | ``car_length`` | 4.5 m | the car's box length |
     | ``preview`` | 5 | curvature entries in the observation |
     | ``collision_penalty``, ``terminate_on_violation`` | 100, True | see Rewards and Episode end |
+    | ``constraint_semantics`` | "continuous" | "continuous" or "sampled" (see Between samples) |
 
     ## Version History
     - v1: obstacles may move (``Obstacle.speed``, ``speed_range``; ``obstacle_speed_mode``) and the
@@ -144,7 +164,11 @@ class LaneKeepingEnv(gym.Env):
         collision_penalty: float = 100.0,
         terminate_on_violation: bool = True,
         render_mode: str | None = None,
+        constraint_semantics: str = "continuous",
     ) -> None:
+        if constraint_semantics not in SEMANTICS:
+            raise ValueError(f"constraint_semantics must be one of {SEMANTICS}, got {constraint_semantics!r}")
+        self.constraint_semantics = constraint_semantics
         if not (isinstance(disturbance_mode, str) and disturbance_mode in ("uniform", "vertex")) and not callable(
             disturbance_mode
         ):
@@ -175,6 +199,7 @@ class LaneKeepingEnv(gym.Env):
         self.observation_space = spaces.Box(-5.0, 5.0, shape=(n_obs,), dtype=np.float32)
         self._X = constraints.state_box(self.ts)
         self._models: dict[float, LinearModel] = {}
+        self._flows: dict[float, np.ndarray] = {}
         self._renderer: LaneRenderer | None = None
         self._obs_scale = np.array(
             [
@@ -200,7 +225,9 @@ class LaneKeepingEnv(gym.Env):
         vx = sc.speed
         if vx not in self._models:
             self._models[vx] = lateral_error_model(vx, self.ts, self.params)
+            self._flows[vx] = _ey_flow(vx, self.ts, self.params)
         self.model = self._models[vx]
+        self._flow = self._flows[vx]
         self._A, self._B, self._E = self.model.A, self.model.B[:, 0], self.model.E[:, 0]
         self.vx, self.dbar = vx, sc.disturbance_bound
         self.max_steps = math.ceil(sc.length / (vx * self.ts))
@@ -219,6 +246,7 @@ class LaneKeepingEnv(gym.Env):
         self._delta_prev = 0.0
         self._path = [(self.s, self.x[0])]
         self._last_d = np.zeros(4)
+        self._between_depth = 0.0
         viol = self._violation()
         info = self._info(0.0, viol, False)
         if self.render_mode == "human":
@@ -237,6 +265,7 @@ class LaneKeepingEnv(gym.Env):
         delta = a * self.delta_max
         d = self._disturbance()
         k = self.k
+        x_prev, s_prev, rears_prev = self.x, self.s, self.obstacle_rears
         x = self._A @ self.x
         x += self._B * delta
         x += self._Epsi[k]
@@ -249,6 +278,10 @@ class LaneKeepingEnv(gym.Env):
             self._move_obstacles(k)
         self._path.append((self.s, self.x[0]))
         viol = self._violation()
+        self._between_depth = 0.0
+        if self.constraint_semantics == "continuous":
+            self._between_depth = self._violation_between(x_prev, delta, self._psi[k], d, s_prev, rears_prev)
+            viol = viol or self._between_depth > 0.0
         ey = self.x[0] / self.constraints.edge_limit
         dd = (delta - self._delta_prev) / self.delta_max
         reward = 1.0 - 0.5 * ey * ey - 0.2 * dd * dd
@@ -276,6 +309,7 @@ class LaneKeepingEnv(gym.Env):
             speed=self.vx,
             max_steps=self.max_steps,
             car_length=self.car_length,
+            constraint_semantics=self.constraint_semantics,
         )
 
     def render(self):
@@ -379,12 +413,54 @@ class LaneKeepingEnv(gym.Env):
 
     def _violation_depth(self) -> float:
         """How far the car is inside a forbidden region (m): past the road edge or into an obstacle
-        (lateral penetration); for the other state bounds, the excess in that state's units."""
+        (lateral penetration, at the sample or between the last two); for the other state bounds,
+        the excess in that state's units."""
         xs = self.x.tolist()
         depth = max(abs(v) - b for v, b in zip(xs, self._x_ub_list, strict=True))
         for below, above in self._overlapping_now():
             depth = max(depth, min(xs[0] - below, above - xs[0]))
-        return float(depth)
+        return float(max(depth, self._between_depth))
+
+    def _violation_between(self, x, delta: float, psi: float, d: np.ndarray, s0: float, rears0) -> float:
+        """How deep (m, 0: not at all) the car left the road or entered an obstacle strictly between
+        the last two samples (see Between samples in the class docstring)."""
+        flow = self._flow
+        y = flow[:, :4] @ x + flow[:, 4] * delta + flow[:, 5] * psi + flow[:, 6] * d[0]  # e_y at the instants
+        depth = float(np.max(np.abs(y[1:-1]))) - self.constraints.edge_limit
+        depth = max(depth, 0.0)
+        if not self._obstacles:
+            return depth
+        ts, vx, half = self.ts, self.vx, self.car_length / 2
+        taus = flow[:, 7]
+        w = self.constraints.vehicle_width
+        for o, r0, r1 in zip(self._obstacles, rears0, self.obstacle_rears, strict=True):
+            v = (r1 - r0) / ts  # the obstacle's constant speed over the step
+            rel = vx - v
+            # the open window (a, b) of tau in which the longitudinal extents overlap:
+            # s0 + half + rel tau > r0  and  s0 - half + rel tau < r0 + length
+            g1, g2 = s0 + half - r0, s0 - half - r0 - o.length
+            if rel == 0.0:
+                if not (g1 > 0.0 and g2 < 0.0):
+                    continue
+                a, b = 0.0, ts
+            elif rel > 0.0:
+                a, b = max(-g1 / rel, 0.0), min(-g2 / rel, ts)
+            else:
+                a, b = max(-g2 / rel, 0.0), min(-g1 / rel, ts)
+            if not a < b:
+                continue
+            inside = (taus > a) & (taus < b)
+            ys = y[inside] if inside.any() else np.array([self._ey_at(0.5 * (a + b), x, delta, psi, d)])
+            below, above = passing_bounds(o, w)
+            hit = (ys > below) & (ys < above)
+            if hit.any():
+                depth = max(depth, float(np.max(np.minimum(ys[hit] - below, above - ys[hit]))))
+        return depth
+
+    def _ey_at(self, tau: float, x, delta: float, psi: float, d: np.ndarray) -> float:
+        """e_y at ``tau`` (s) into the step, from the exact flow (for windows between the instants)."""
+        row = _ey_flow(self.vx, self.ts, self.params, taus=np.array([tau]))[0]
+        return float(row[:4] @ x + row[4] * delta + row[5] * psi + row[6] * d[0])
 
     def _observation(self) -> np.ndarray:
         obs = np.empty(self.observation_space.shape[0], dtype=np.float32)
@@ -433,3 +509,20 @@ class LaneKeepingEnv(gym.Env):
             "disturbance": self._last_d,
             "k": self.k,
         }
+
+
+def _ey_flow(vx: float, ts: float, params: VehicleParams, taus: np.ndarray | None = None) -> np.ndarray:
+    """``(len(taus), 8)``: e_y(t + tau) = row[:4] x_t + row[4] delta + row[5] psi + row[6] d_{e_y}
+    from the exact flow of the continuous model (``expm``), and row[7] = tau; default instants
+    ``tau = j ts / BETWEEN_INSTANTS``, j = 0..BETWEEN_INSTANTS. The env's own ground truth: it does
+    not use the shield's ``intersample`` module."""
+    Ac, Bc, Ec = continuous_lateral_model(vx, params)
+    M = np.zeros((6, 6))
+    M[:4, :4], M[:4, 4:5], M[:4, 5:6] = Ac, Bc, Ec
+    taus = ts * np.arange(BETWEEN_INSTANTS + 1) / BETWEEN_INSTANTS if taus is None else taus
+    out = np.empty((taus.shape[0], 8))
+    for j, tau in enumerate(taus):
+        out[j, :6] = expm(M * tau)[0]
+        out[j, 6] = tau / ts
+        out[j, 7] = tau
+    return out
