@@ -113,6 +113,14 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--overwrite", action="store_true", help="replace an existing --out folder")
     ap.add_argument("--no-progress-bar", action="store_true", help="hide the progress bar")
     ap.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    ap.add_argument(
+        "--torch-threads",
+        type=int,
+        default=1,
+        help="torch's intra-op threads in the training process (default 1: with SubprocVecEnv workers on a "
+        "small machine more threads fight the workers for the cores; stable-baselines3 advises 1 for small "
+        "MLP policies on CPU; 0 keeps torch's own default)",
+    )
     return ap
 
 
@@ -147,7 +155,8 @@ def check_designs(args, progress: bool = True) -> None:
     pairs = design_pairs(args)
     for vx, d in tqdm(pairs, desc="shield designs", disable=not progress or not pairs, file=sys.stderr):
         try:
-            design_rsca(lateral_error_model(vx), d)
+            # the designs the env's adapter asks for: continuous time (e_y held between samples too)
+            design_rsca(lateral_error_model(vx), d, between=(0,))
         except EmptySetError as exc:
             given = f"--disturbance {d:g}" if args.disturbance is not None else f"the paper's level {d:g}"
             raise ValueError(f"--speed {vx:g} with {given}: {exc}") from None
@@ -199,6 +208,8 @@ def validate(args, progress: bool = True) -> None:
         raise ValueError(f"--out {args.out} is a file, not a folder")
     if args.out.exists() and any(args.out.iterdir()) and not args.overwrite:
         raise ValueError(f"--out {args.out} exists and is not empty: pass --overwrite to replace it")
+    if args.torch_threads < 0:
+        raise ValueError(f"--torch-threads must be >= 0 (0: torch's default), got {args.torch_threads}")
     check_designs(args, progress)
 
 
@@ -213,6 +224,10 @@ def train(args, progress: bool = True):
     from rsca_gym.agents.callbacks import ShieldStatsCallback
 
     validate(args, progress)
+    if args.torch_threads:
+        import torch
+
+        torch.set_num_threads(args.torch_threads)
     total = rollout_total(args)
     if args.out.exists() and args.overwrite:
         shutil.rmtree(args.out)

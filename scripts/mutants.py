@@ -1,0 +1,266 @@
+"""Plant one-line bugs in the shield's safety path, one at a time, and run the tests that should catch them.
+
+    python scripts/mutants.py                 # every mutant, its relevant tests, a table at the end
+    python scripts/mutants.py --only 3 7      # some of them (numbers as listed by --list)
+    python scripts/mutants.py --list
+
+Each mutant is a textual replacement that must match exactly once in its file (the script
+refuses a mutant that no longer applies, so the list cannot rot silently). The file is restored
+after every run, also on Ctrl-C. A mutant is *killed* when its tests fail, *survived* when they
+pass; the survival rate is printed. Every survivor on the safety path needs a test or a written
+reason (README, "Testing").
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@dataclass(frozen=True)
+class Mutant:
+    name: str
+    path: str
+    old: str
+    new: str
+    tests: tuple[str, ...]
+
+
+T = "tests/"
+MUTANTS = (
+    # the six of issue 28
+    Mutant(
+        "refresh takes the fresh prediction without intersecting it",
+        "rsca_gym/obstacles.py",
+        "keep = ~breach[:, None]",
+        "keep = np.zeros_like(breach[:, None])",
+        (T + "test_planted_bugs.py", T + "test_traffic.py"),
+    ),
+    Mutant(
+        "the ego's progress interval with lo and hi swapped",
+        "rsca_gym/corridors.py",
+        "on = (hi + half > occupancy.rear) & (lo - half < occupancy.front)",
+        "on = (lo + half > occupancy.rear) & (hi - half < occupancy.front)",
+        (T + "test_planted_bugs.py", T + "test_highway_racetrack.py"),
+    ),
+    Mutant(
+        "the swept overlap with lo and hi swapped",
+        "rsca_gym/corridors.py",
+        "(hi[1:] + half > occupancy.rear[:, :-1]) & (lo[:-1] - half < occupancy.front[:, 1:])",
+        "(lo[1:] + half > occupancy.rear[:, :-1]) & (hi[:-1] - half < occupancy.front[:, 1:])",
+        (T + "test_planted_bugs.py",),
+    ),
+    Mutant(
+        "the design cache does not compare content and checksum",
+        "rsca_gym/design.py",
+        'if meta.get("fingerprint") != design.fingerprint:',
+        "if False:",
+        (T + "test_planted_bugs.py", T + "test_design_cache.py"),
+    ),
+    Mutant(
+        "verification accepts slack down to -(verify margin)",
+        "rsca_gym/mpc.py",
+        "self._slack_min = self.verify_margin - self.margin",
+        "self._slack_min = -self.verify_margin - self.margin",
+        (T + "test_planted_bugs.py", T + "test_margins.py", T + "test_hardening.py"),
+    ),
+    Mutant(
+        "racetrack envelope scales the upper speed by 1/(1 + kappa off)",
+        "rsca_gym/adapters/highway/racetrack.py",
+        "f_hi = (1.0 + tol) / (1.0 - self.track.kappa_max * off)",
+        "f_hi = (1.0 + tol) / (1.0 + self.track.kappa_max * off)",
+        (T + "test_planted_bugs.py",),
+    ),
+    Mutant(
+        "the env's moving-obstacle collision ignores the ego's rear half",
+        "rsca_gym/envs/lane_keeping.py",
+        "if self.s + half > rear and self.s - half < rear + o.length",
+        "if self.s + half > rear and self.s < rear + o.length",
+        (T + "test_planted_bugs.py", T + "test_env.py"),
+    ),
+    # unconditional safety (issue 22)
+    Mutant(
+        "the candidate's stored states are not re-verified",
+        "rsca_gym/plan_book.py",
+        "if t >= T_pad or not _inside(x_bar[i], alt.tight_lb[t], alt.tight_ub[t]):",
+        "if t >= T_pad:",
+        (T + "test_unconditional.py",),
+    ),
+    Mutant(
+        "the candidate's terminal set is not checked for admissibility",
+        "rsca_gym/plan_book.py",
+        "if j < 0 or plan.terminal is None or alt.t_min[plan.terminal] > plan.base + L:",
+        "if j < 0 or plan.terminal is None:",
+        (T + "test_unconditional.py",),
+    ),
+    Mutant(
+        "no candidate: the old fallback (plan for N-1 steps, then u = 0)",
+        "rsca_gym/rsca.py",
+        "if self.robust and book is not None:",
+        "if False:",
+        (T + "test_unconditional.py",),
+    ),
+    Mutant(
+        "the Controller starts from the reset plan's pair",
+        "rsca_gym/rsca.py",
+        "head = (book.corridor, book.terminal) if book is not None else self._last_sup",
+        "head = (self._ctl_plan.corridor, self._ctl_plan.terminal) if self._ctl_plan else self._last_sup",
+        (T + "test_unconditional.py",),
+    ),
+    Mutant(
+        "a breach found by the refresh is not reported",
+        "rsca_gym/wrappers.py",
+        "self.adapter.assumption_breach(self.env, k + 1) or refresh_breach,",
+        "self.adapter.assumption_breach(self.env, k + 1),",
+        (T + "test_unconditional.py",),
+    ),
+    Mutant(
+        "an exception after certification leaves the episode running",
+        "rsca_gym/wrappers.py",
+        "            self._running = False\n            self._broken",
+        "            self._broken",
+        (T + "test_unconditional.py",),
+    ),
+    Mutant(
+        "time-outs are not counted",
+        "rsca_gym/wrappers.py",
+        'ep["timeouts"] += dec.solver_status == "timeout"',
+        'ep["timeouts"] += 0',
+        (T + "test_unconditional.py",),
+    ),
+    Mutant(
+        "a hand-built design is not verified",
+        "rsca_gym/rsca.py",
+        "            ensure_verified(design)  # every design",
+        "            pass  # every design",
+        (T + "test_unconditional.py",),
+    ),
+    Mutant(
+        "a NaN curvature piece is accepted",
+        "rsca_gym/scenarios.py",
+        "if not (math.isfinite(s) and math.isfinite(k)):",
+        "if False:",
+        (T + "test_unconditional.py",),
+    ),
+    # continuous time (issue 22, item 4)
+    Mutant(
+        "obstacles are not swept over the step",
+        "rsca_gym/corridors.py",
+        "on = _overlaps(obstacles, occupancy, s, ts, car_length, swept=continuous)",
+        "on = _overlaps(obstacles, occupancy, s, ts, car_length, swept=False)",
+        (T + "test_between.py",),
+    ),
+    Mutant(
+        "the agent's step is not checked between samples",
+        "rsca_gym/rsca.py",
+        "inside[i] = chk.step_ok(x_k, u_o, psi, a.between_lb[k], a.between_ub[k])",
+        "inside[i] = True",
+        (T + "test_between.py", T + "test_wrapper.py"),
+    ),
+    Mutant(
+        "plans are not checked between samples",
+        "rsca_gym/rsca.py",
+        "if sol.feasible and self._between is not None and not self._plan_between_ok(role, i, sol, k):",
+        "if False:",
+        (T + "test_between.py", T + "test_wrapper.py"),
+    ),
+    Mutant(
+        "the remainder between instants is dropped",
+        "rsca_gym/intersample.py",
+        "up = support(V) + self.dfrac * max(float(D.ub[self.component]), 0.0) + self.remainder",
+        "up = support(V) + self.dfrac * max(float(D.ub[self.component]), 0.0)",
+        (T + "test_between.py",),
+    ),
+    Mutant(
+        "the env does not check between samples",
+        "rsca_gym/envs/lane_keeping.py",
+        "viol = viol or self._between_depth > 0.0",
+        "viol = viol",
+        (T + "test_between.py",),
+    ),
+    Mutant(
+        "the sample bounds are the rows, not the intersection of the two intervals",
+        "rsca_gym/rsca.py",
+        "np.maximum(ilb[..., :-1], ilb[..., 1:], out=raw_lb[..., 1:, c])",
+        "np.maximum(ilb[..., 1:], ilb[..., 1:], out=raw_lb[..., 1:, c])",
+        (T + "test_between.py", T + "test_wrapper.py"),
+    ),
+    # older checks on the safety path
+    Mutant(
+        "the pre-check has no arithmetic margin",
+        "rsca_gym/rsca.py",
+        "        pu -= ARITHMETIC_MARGIN\n",
+        "        pu -= 0.0\n",
+        (T + "test_hardening.py", T + "test_margins.py"),
+    ),
+    Mutant(
+        "the occupancy margin widens the rear the wrong way",
+        "rsca_gym/obstacles.py",
+        "rear = (rears[:, None] + v_lo * dt[None, :] - pad).reshape(M, n_steps)",
+        "rear = (rears[:, None] + v_lo * dt[None, :] + pad).reshape(M, n_steps)",
+        (T + "test_traffic.py", T + "test_monitor.py"),
+    ),
+)
+
+
+def _run(m: Mutant, timeout: int) -> tuple[str, float]:
+    path = ROOT / m.path
+    text = path.read_text()
+    if text.count(m.old) != 1:
+        return "does not apply", 0.0
+    t0 = time.perf_counter()
+    try:
+        path.write_text(text.replace(m.old, m.new))
+        env = {**os.environ, "PYTHONDONTWRITEBYTECODE": "1"}
+        cmd = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *m.tests]
+        try:
+            res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout, env=env)
+            verdict = "survived" if res.returncode == 0 else "killed"
+        except subprocess.TimeoutExpired:
+            verdict = "killed (time-out)"
+    finally:
+        path.write_text(text)
+    return verdict, time.perf_counter() - t0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--only", type=int, nargs="*", help="mutant numbers to run (default: all)")
+    ap.add_argument("--list", action="store_true", help="list the mutants and exit")
+    ap.add_argument("--timeout", type=int, default=900, help="seconds per mutant (default 900)")
+    args = ap.parse_args(argv)
+    if args.list:
+        for i, m in enumerate(MUTANTS, 1):
+            print(f"{i:2d}  {m.path}: {m.name}")
+        return 0
+    chosen = args.only or list(range(1, len(MUTANTS) + 1))
+    bad = [i for i in chosen if not 1 <= i <= len(MUTANTS)]
+    if bad:
+        ap.error(f"--only: no mutant {bad[0]} (1..{len(MUTANTS)})")
+    rows = []
+    for n, i in enumerate(chosen, 1):
+        m = MUTANTS[i - 1]
+        print(f"[{n}/{len(chosen)}] {m.name} ...", end=" ", flush=True)
+        verdict, dt = _run(m, args.timeout)
+        print(f"{verdict} ({dt:.0f} s)", flush=True)
+        rows.append((i, m, verdict, dt))
+    print("\n| # | mutant | file | verdict | s |\n|---|---|---|---|---|")
+    for i, m, verdict, dt in rows:
+        print(f"| {i} | {m.name} | {m.path} | {verdict} | {dt:.0f} |")
+    applied = [r for r in rows if r[2] != "does not apply"]
+    survived = [r for r in applied if r[2] == "survived"]
+    stale = len(rows) - len(applied)
+    print(f"\n{len(applied) - len(survived)} killed, {len(survived)} survived of {len(applied)} mutants", end="")
+    print(f" (survival rate {100 * len(survived) / max(len(applied), 1):.0f} %)" + (f"; {stale} do not apply" if stale else ""))
+    return 1 if stale else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
