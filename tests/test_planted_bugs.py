@@ -154,14 +154,14 @@ def test_a_car_on_the_inner_lane_of_the_tightest_curve_stays_inside_its_speed_en
         )
         env.reset(seed=0)
     adapter = env.adapter
-    other = [v for v in env.unwrapped.road.vehicles if v is not env.unwrapped.vehicle][0]
+    other = next(v for v in env.unwrapped.road.vehicles if v is not env.unwrapped.vehicle)
     (envelope,) = adapter._envelopes
     v = float(other.speed) + adapter.speed_margin
     ts = adapter.policy_period(env)
     track, net = adapter.track, env.unwrapped.road.network
     worst = 0.0
-    for frm, tos in net.graph.items():
-        for to, lanes in tos.items():
+    for tos in net.graph.values():
+        for lanes in tos.values():
             for lane in lanes:
                 for s in np.linspace(0.0, float(lane.length) - v * ts, 12):
                     a = track.project(np.asarray(lane.position(float(s), 0.0)))
