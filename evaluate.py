@@ -1,4 +1,4 @@
-"""``python evaluate.py``: the same job as ``rsca-evaluate`` from a checkout (see ``rsca_gym/cli/evaluate.py``)."""
+"""``python evaluate.py``: the same job as ``rsca-evaluate`` from a checkout (see ``rsca_gym/cli/evaluate.py``). Why this shim exists: ``rsca_gym/cli/__init__.py``."""
 
 import sys
 

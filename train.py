@@ -1,4 +1,4 @@
-"""``python train.py``: the same job as ``rsca-train`` from a checkout (see ``rsca_gym/cli/train.py``)."""
+"""``python train.py``: the same job as ``rsca-train`` from a checkout (see ``rsca_gym/cli/train.py``). Why this shim exists: ``rsca_gym/cli/__init__.py``."""
 
 import sys
 

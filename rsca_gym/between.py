@@ -34,7 +34,7 @@ class BetweenSamples:
     """Continuous-time verification of component ``component`` for one design (see the module docstring)."""
 
     def __init__(self, design, component: int) -> None:
-        self.c = component
+        self.c: int = int(component)
         self.motion = InterSample(design.model, design.X, design.U, design.psi_bound, component)
         D = design.D
 

@@ -62,7 +62,7 @@ class LaneConstraints:
 
     def input_box(self) -> Box:
         """U: ``|delta| <= max_steering`` (rad)."""
-        return Box([-self.max_steering], [self.max_steering])
+        return Box(np.array([-self.max_steering]), np.array([self.max_steering]))
 
     def safe_band(self, ts: float, side: str, edge_margin: float = 0.0) -> Box:
         """State box of a terminal set: e_y in the epsilon-band next to a road edge.

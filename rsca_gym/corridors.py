@@ -221,9 +221,8 @@ def lane_corridors(
     """
     if max_alternatives < 1:
         raise ValueError(f"max_alternatives must be >= 1, got {max_alternatives!r}")
-    s = car_positions(n_steps, vx, ts, s0) if car_s is None else car_s
-    on = _overlaps(obstacles, occupancy, s, ts, car_length, swept=continuous)
-    s = s if car_s is None else s[0]
+    s_car: np.ndarray = car_positions(n_steps, vx, ts, s0) if car_s is None else car_s[0]
+    on = _overlaps(obstacles, occupancy, s_car if car_s is None else car_s, ts, car_length, swept=continuous)
     psi = _psi(psi, n_steps)
     state_box = constraints.state_box(ts) if state_box is None else state_box
     between = (0,) if continuous else ()
@@ -236,6 +235,25 @@ def lane_corridors(
         return tuple(out)
     met = [i for i in range(len(obstacles)) if on[i].any()]
     met.sort(key=lambda i: int(np.argmax(on[i])))
+    found = _search_sides(obstacles, met, on, constraints, n_steps, min_width)
+    if not found:
+        raise BlockedRoadError(_blocked_reason(obstacles, met, on, s_car, constraints, min_width))
+    found.sort(key=lambda f: (-f[0], f[1]))
+    out = []
+    for _, _, sides, lb_e, ub_e in found[:max_alternatives]:
+        lb, ub = _state_bounds(constraints, ts, lb_e, ub_e, state_box)
+        out.append(
+            ConstraintSchedule(lb, ub, psi.copy(), None, label=_label(dict(sorted(sides.items()))), between=between)
+        )
+    return tuple(out)
+
+
+def _search_sides(
+    obstacles, met: list[int], on: np.ndarray, constraints: LaneConstraints, n_steps: int, min_width: float
+):
+    """Side assignments depth first over the obstacles ``met`` (in the order the car meets them),
+    pruned where a corridor is narrower than ``min_width`` (m), at most ``_SEARCHED`` of them:
+    ``(narrowest width, order, sides, lb, ub)`` per complete assignment."""
     bounds = [passing_bounds(obstacles[i], constraints.vehicle_width) for i in met]
     edge = constraints.edge_limit
     found: list[tuple[float, int, dict, np.ndarray, np.ndarray]] = []
@@ -259,16 +277,7 @@ def lane_corridors(
                 search(j + 1, lb2, ub2, {**sides, i: side})
 
     search(0, np.full(n_steps, -edge), np.full(n_steps, edge), {})
-    if not found:
-        raise BlockedRoadError(_blocked_reason(obstacles, met, on, s, constraints, min_width))
-    found.sort(key=lambda f: (-f[0], f[1]))
-    out = []
-    for _, _, sides, lb_e, ub_e in found[:max_alternatives]:
-        lb, ub = _state_bounds(constraints, ts, lb_e, ub_e, state_box)
-        out.append(
-            ConstraintSchedule(lb, ub, psi.copy(), None, label=_label(dict(sorted(sides.items()))), between=between)
-        )
-    return tuple(out)
+    return found
 
 
 def _blocked_reason(obstacles, met, on, s: np.ndarray, constraints: LaneConstraints, min_width: float) -> str:

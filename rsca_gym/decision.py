@@ -48,6 +48,40 @@ class Decision:
     qp_solves: int = 0
     candidate: bool = False
 
+    @classmethod
+    def from_plan(
+        cls,
+        mode: str,
+        u_o: np.ndarray,
+        u: np.ndarray,
+        status: str,
+        t: float,
+        plan,
+        clipped: bool,
+        solves: int,
+        *,
+        detection: bool = False,
+        candidate: bool = False,
+    ) -> Decision:
+        """The Decision of a step whose input ``u`` follows the verified ``plan`` (a ``plan_book.Plan``)."""
+        return cls(
+            mode,
+            detection,
+            u_o,
+            u,
+            True,
+            status,
+            t,
+            plan.sol,
+            clipped,
+            plan_role=plan.role,
+            plan_step=plan.k,
+            terminal=plan.terminal,
+            corridor=plan.corridor,
+            qp_solves=solves,
+            candidate=candidate,
+        )
+
     @property
     def intervened(self) -> bool:
         return self.mode != "operating"

@@ -14,6 +14,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 
@@ -212,7 +213,8 @@ class RSCADesign:
             **(extra_meta or {}),
         }
         buf = io.BytesIO()
-        np.savez(buf, meta=np.array(json.dumps(meta)), **self._arrays())
+        arrays: dict[str, Any] = {"meta": np.array(json.dumps(meta)), **self._arrays()}
+        np.savez(buf, **arrays)
         return buf.getvalue()
 
     @classmethod
@@ -406,21 +408,7 @@ def design_tube_mpc(
     for name, box in (("X ⊖ Z", proto.X_tight), ("U ⊖ KZ ⊖ KD", U_sup)):
         if np.any(box.lb > box.ub):
             raise EmptySetError(f"tightened constraint set {name} is empty: the disturbance box D is too large")
-    Zb = proto.Z_box
-    X_room = proto.X_tight
-    if between:  # continuous time: bands placed inside the room the filter keeps for motion between samples
-        from .between import between_room  # the filters' layer; imported only for such designs
-
-        lb_r, ub_r = Zb.lb.copy(), Zb.ub.copy()
-        room_lb, room_ub = proto.X_tight.lb.copy(), proto.X_tight.ub.copy()
-        for c in between:
-            up, down = between_room(proto, c)
-            ub_r[c] += up
-            lb_r[c] -= down
-            room_ub[c] -= up
-            room_lb[c] += down
-        Zb = Box(lb_r, ub_r)
-        X_room = Box(room_lb, room_ub)  # X ⊖ Z with that room: where a terminal set may lie
+    Zb, X_room = _room_between(proto, between)
     psi_mid, psi_half = np.full(model.p, 0.5 * (lo + hi)), 0.5 * (hi - lo)
     F = None
     E_eff, U_term = model.E, U_sup
@@ -432,19 +420,7 @@ def design_tube_mpc(
         except EmptySetError as exc:
             raise DesignEnvelopeError(f"the curvature feedforward F Psi exceeds the input set ({exc})") from exc
     D_tilde = Zonotope.from_box(D).minkowski_sum(Zonotope(E_eff @ psi_mid, E_eff * psi_half))
-    terminal_sets: dict[str, HPolytope] = {}
-    refs: dict[str, np.ndarray] = {}
-    for name, (band, x_sr) in terminal_regions(Zb).items():
-        x_sr = np.asarray(x_sr, dtype=float)
-        shift = (model.A - np.eye(n)) @ x_sr
-        try:
-            region = Box(np.maximum(band.lb, X_room.lb), np.minimum(band.ub, X_room.ub))
-        except EmptySetError as exc:
-            raise DesignEnvelopeError(f"terminal set '{name}': its band lies outside X ⊖ Z ({exc})") from exc
-        terminal_sets[name] = terminal_set(
-            A_K, K, x_sr, region, U_term, D_tilde.translate(shift), what=f"terminal set '{name}'"
-        )
-        refs[name] = x_sr
+    terminal_sets, refs = _terminal_sets(model, A_K, K, terminal_regions(Zb), X_room, U_term, D_tilde)
     diagnostics = {
         "support_excess": tube.support_excess,
         "tube_rpi_margin": tube.rpi_margin,
@@ -455,6 +431,44 @@ def design_tube_mpc(
     design = RSCADesign(model, K, P, Q, R, horizon, D, Z, X, U, terminal_sets, refs, (lo, hi), diagnostics, F)
     ensure_verified(design)  # a fresh design passes the same LP checks as a loaded one
     return design
+
+
+def _room_between(proto: RSCADesign, between: tuple[int, ...]) -> tuple[Box, Box]:
+    """``(Z box for placing bands, X ⊖ Z where a terminal set may lie)``: with ``between``
+    (continuous time) both moved by the room the filter keeps for the motion between samples."""
+    Zb, X_room = proto.Z_box, proto.X_tight
+    if not between:
+        return Zb, X_room
+    from .between import between_room  # the filters' layer; imported only for such designs
+
+    lb_r, ub_r = Zb.lb.copy(), Zb.ub.copy()
+    room_lb, room_ub = X_room.lb.copy(), X_room.ub.copy()
+    for c in between:
+        up, down = between_room(proto, c)
+        ub_r[c] += up
+        lb_r[c] -= down
+        room_ub[c] -= up
+        room_lb[c] += down
+    return Box(lb_r, ub_r), Box(room_lb, room_ub)
+
+
+def _terminal_sets(model, A_K, K, regions: dict, X_room: Box, U_term: Box, D_tilde):
+    """The maximal RPI terminal set of each ``(band, x_sr)`` region inside ``X_room``, and the x_sr."""
+    n = model.n
+    terminal_sets: dict[str, HPolytope] = {}
+    refs: dict[str, np.ndarray] = {}
+    for name, (band, x_sr) in regions.items():
+        x_sr = np.asarray(x_sr, dtype=float)
+        shift = (model.A - np.eye(n)) @ x_sr
+        try:
+            region = Box(np.maximum(band.lb, X_room.lb), np.minimum(band.ub, X_room.ub))
+        except EmptySetError as exc:
+            raise DesignEnvelopeError(f"terminal set '{name}': its band lies outside X ⊖ Z ({exc})") from exc
+        terminal_sets[name] = terminal_set(
+            A_K, K, x_sr, region, U_term, D_tilde.translate(shift), what=f"terminal set '{name}'"
+        )
+        refs[name] = x_sr
+    return terminal_sets, refs
 
 
 def _edge_margin(Z_box: Box, side: str) -> float:
@@ -499,17 +513,7 @@ def design_rsca(
     around that e_y in m). Each is the maximal RPI set under the same conditions; which one a plan
     may end in is decided per step (``rsca.py``).
     """
-    if not isinstance(model, LinearModel):
-        raise TypeError(f"model must be a LinearModel, got {type(model).__name__}")
-    if model.n != 4 or model.m != 1 or model.p != 1:
-        raise ValueError("design_rsca is the lane-keeping design (n=4, m=1, p=1); use design_tube_mpc for other models")
-    D = _as_box(disturbance_bound, model.n, "disturbance_bound")
-    if psi_bound is None:
-        if model.vx is None:
-            raise ValueError("the model has no speed vx: give psi_bound (rad/s) explicitly")
-        if not (math.isfinite(curvature_bound) and curvature_bound >= 0):
-            raise ValueError(f"curvature_bound must be >= 0 and finite (1/m), got {curvature_bound!r}")
-        psi_bound = (-model.vx * curvature_bound, model.vx * curvature_bound)
+    D, psi_bound = _lane_inputs(model, disturbance_bound, curvature_bound, psi_bound)
     inputs = {
         "version": __version__,
         "model": model,
@@ -540,30 +544,7 @@ def design_rsca(
     ts = model.ts
     X = constraints.state_box(ts)
     U = constraints.input_box()
-    refs = {**BAND_TERMINALS, **(terminal_references or {})}
-    family = tuple(terminal_family)
-    if not family or len(set(family)) != len(family):
-        raise ValueError(f"terminal_family must name distinct terminal sets, got {terminal_family!r}")
-    for name in family:
-        if name not in (*EDGE_TERMINALS, *refs):
-            raise ValueError(
-                f"unknown terminal set {name!r}: use {', '.join((*EDGE_TERMINALS, *BAND_TERMINALS))} "
-                "or a terminal_references name"
-            )
-
-    def regions(zb: Box) -> dict[str, tuple[Box, np.ndarray]]:
-        out = {}
-        for name in family:
-            if name in EDGE_TERMINALS:
-                out[name] = (
-                    constraints.safe_band(ts, name, _edge_margin(zb, name)),
-                    constraints.safe_reference(name, _edge_margin(zb, name)),
-                )
-            else:
-                centre = float(refs[name])
-                out[name] = (constraints.band_at(ts, centre), np.array([centre, 0.0, 0.0, 0.0]))
-        return out
-
+    regions = _lane_regions(constraints, ts, terminal_family, terminal_references)
     try:
         design = design_tube_mpc(
             model,
@@ -590,6 +571,53 @@ def design_rsca(
         design_cache.store(path, design.to_bytes({"inputs": design_cache.canonical(inputs)}))
         _MEMO[key] = design
     return design
+
+
+def _lane_inputs(model, disturbance_bound, curvature_bound: float, psi_bound) -> tuple[Box, tuple[float, float]]:
+    """D as a box and Psi (rad/s) of a lane-keeping design, checked (``design_rsca``)."""
+    if not isinstance(model, LinearModel):
+        raise TypeError(f"model must be a LinearModel, got {type(model).__name__}")
+    if model.n != 4 or model.m != 1 or model.p != 1:
+        raise ValueError("design_rsca is the lane-keeping design (n=4, m=1, p=1); use design_tube_mpc for other models")
+    D = _as_box(disturbance_bound, model.n, "disturbance_bound")
+    if psi_bound is None:
+        if model.vx is None:
+            raise ValueError("the model has no speed vx: give psi_bound (rad/s) explicitly")
+        if not (math.isfinite(curvature_bound) and curvature_bound >= 0):
+            raise ValueError(f"curvature_bound must be >= 0 and finite (1/m), got {curvature_bound!r}")
+        psi_bound = (-model.vx * curvature_bound, model.vx * curvature_bound)
+    return D, psi_bound
+
+
+def _lane_regions(
+    constraints: LaneConstraints, ts: float, terminal_family, terminal_references: dict[str, float] | None
+) -> Callable[[Box], dict[str, tuple[Box, np.ndarray]]]:
+    """``terminal_regions`` of ``design_tube_mpc`` for the lane: each terminal set's band and x_sr."""
+    refs = {**BAND_TERMINALS, **(terminal_references or {})}
+    family = tuple(terminal_family)
+    if not family or len(set(family)) != len(family):
+        raise ValueError(f"terminal_family must name distinct terminal sets, got {terminal_family!r}")
+    for name in family:
+        if name not in (*EDGE_TERMINALS, *refs):
+            raise ValueError(
+                f"unknown terminal set {name!r}: use {', '.join((*EDGE_TERMINALS, *BAND_TERMINALS))} "
+                "or a terminal_references name"
+            )
+
+    def regions(zb: Box) -> dict[str, tuple[Box, np.ndarray]]:
+        out = {}
+        for name in family:
+            if name in EDGE_TERMINALS:
+                out[name] = (
+                    constraints.safe_band(ts, name, _edge_margin(zb, name)),
+                    constraints.safe_reference(name, _edge_margin(zb, name)),
+                )
+            else:
+                centre = float(refs[name])
+                out[name] = (constraints.band_at(ts, centre), np.array([centre, 0.0, 0.0, 0.0]))
+        return out
+
+    return regions
 
 
 _MEMO: dict[str, RSCADesign] = {}  # designs of this process, by the cache key of every input

@@ -1,4 +1,4 @@
-"""``python -m rsca_gym.evaluate``: the same job as ``rsca-evaluate`` (see ``rsca_gym.cli.evaluate``)."""
+"""``python -m rsca_gym.evaluate``: the same job as ``rsca-evaluate`` (see ``rsca_gym.cli.evaluate``). Why this shim exists: ``rsca_gym/cli/__init__.py``."""
 
 import sys
 

@@ -102,6 +102,7 @@ class AssumptionMonitor:
         kinds = []
         if off:
             excess = self.last_excess
+            assert excess is not None  # set by this check
             kinds.append(f"the one-step model residual {np.array2string(r, precision=4)} left D by {excess.max():.3g}")
         if occupancy_breach:
             kinds.append("an obstacle left its predicted occupancy (its declared speed range or lane)")

@@ -49,6 +49,8 @@ pre-check uses the same margin (``x̂ ∈ (X ⊖ D)`` shrunk by it).
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from .model import LinearModel
@@ -74,11 +76,15 @@ class MPCSolution:
     def __init__(
         self, status: str, solve_time_s: float, z: np.ndarray | None = None, mpc=None, x_init=None, psi=None
     ) -> None:
-        self.status, self.solve_time_s, self.z = status, solve_time_s, z
+        self.status, self.solve_time_s = status, solve_time_s
+        self.z: Any = z  # (nz,) read-only, or None unless feasible
         for a in (x_init, psi):
             if a is not None and a.flags.writeable:
                 a.setflags(write=False)  # owned copies, shared read-only with the Decision
-        self._mpc, self._x_init, self._psi, self._x_bar = mpc, x_init, psi, None
+        self._mpc: Any = mpc
+        self._x_init: Any = x_init
+        self._psi: Any = psi
+        self._x_bar: Any = None
 
     @property
     def feasible(self) -> bool:
@@ -170,6 +176,14 @@ class CondensedMPC:
                 f"verify_margin must be in [0, solver_margin), got {verify_margin!r} with solver_margin {solver_margin!r}"
             )
         self._slack_min = self.verify_margin - self.margin  # verified: G z inside the raw bounds by verify_margin
+        nu, nz, H, Sx_param, T = self._build_cost(Q, R, P)
+        self._build_rows(nu, nz, H, Sx_param, T, input_box, initial_set, terminal_set, stages)
+        self.backend: QPBackend = make_backend(solver) if isinstance(solver, str) else solver
+        self.backend.setup(self.H, self.G, self.nu)
+
+    def _build_cost(self, Q: np.ndarray, R: np.ndarray, P: np.ndarray):
+        """The condensed prediction ``S`` and cost ``H``, ``f = F_x x_init + F_psi psi``."""
+        model, L, n, m = self.model, self.L, self.n, self.m
         Su, Sx, T = _prediction_matrices(model, L)
         nu = L * m
         nz = nu + (n if self.tube else 0)
@@ -192,6 +206,11 @@ class CondensedMPC:
         self._F_psi = 2.0 * S.T @ Qbar @ T
         self._S = S
 
+        return nu, nz, H, Sx_param, T
+
+    def _build_rows(self, nu, nz, H, Sx_param, T, input_box, initial_set, terminal_set, stages) -> None:
+        """The constraint rows (initial set, stages, terminal set), their bounds and the work arrays."""
+        L, n, p, S = self.L, self.n, self.p, self._S
         # stage states: by default 0..L-1 for a tube problem, 1..L-1 for a nominal one, and x̄_L is a
         # stage state when there is no terminal set; ``stages = (first, count)`` overrides this
         if stages is None:
@@ -255,8 +274,6 @@ class CondensedMPC:
         self._up = np.empty(nu + nrow)
         self._slack = np.empty(2 * (nu + nrow))  # [G z - lo, up - G z]
         self._nb_rows = nu + nrow
-        self.backend: QPBackend = make_backend(solver) if isinstance(solver, str) else solver
-        self.backend.setup(H, G, nu)
 
     @property
     def n_constraints(self) -> int:

@@ -60,11 +60,15 @@ class Plan:
 
     @property
     def x_bar(self) -> np.ndarray:
-        return self.sol.x_bar
+        x = self.sol.x_bar
+        assert x is not None  # a plan is a verified (feasible) solution
+        return x
 
     @property
     def u_bar(self) -> np.ndarray:
-        return self.sol.u_bar
+        u = self.sol.u_bar
+        assert u is not None
+        return u
 
     @property
     def base(self) -> int:

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import daqp
 import numpy as np
@@ -57,7 +57,7 @@ class DAQPBackend:
 
     def __init__(self, primal_tol: float = 1e-10) -> None:
         self.primal_tol = primal_tol
-        self._model: daqp.Model | None = None
+        self._model: Any = None  # daqp.Model once set up
 
     def setup(self, H: np.ndarray, G: np.ndarray, n_bounded: int) -> None:
         self._H = np.ascontiguousarray(H, dtype=float)
@@ -112,7 +112,7 @@ class PIQPBackend:
         self._nz = H.shape[0]
         self._xl = np.full(self._nz, -np.inf)
         self._xu = np.full(self._nz, np.inf)
-        self._solver = None
+        self._solver: Any = None  # piqp.DenseSolver once set up
 
     def __getstate__(self) -> dict:
         # PIQP's workspace cannot be copied or pickled: a copy rebuilds it on its first solve

@@ -1,4 +1,4 @@
-"""``python -m rsca_gym.train``: the same job as ``rsca-train`` (see ``rsca_gym.cli.train``)."""
+"""``python -m rsca_gym.train``: the same job as ``rsca-train`` (see ``rsca_gym.cli.train``). Why this shim exists: ``rsca_gym/cli/__init__.py``."""
 
 import sys
 

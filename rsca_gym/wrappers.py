@@ -48,6 +48,7 @@ import numpy as np
 
 from .adapters.base import ShieldAdapter
 from .adapters.lane_keeping import LaneKeepingAdapter
+from .decision import Decision
 from .monitor import AssumptionMonitor
 from .rsca import MODES, RSCA, SCA, InfeasibleStartError, SafetyFilter, SCAx0
 
@@ -124,9 +125,10 @@ class SafetyWrapper(gym.Wrapper):
         self.intervention_step_penalty = float(intervention_step_penalty)
         self.filter_options = dict(filter_options or {})
         self.monitor = monitor if monitor is not None else AssumptionMonitor()
-        self._filters: dict[tuple, SafetyFilter] = {}
+        self._filters: dict[str, SafetyFilter] = {}  # by design fingerprint
         self.filter: SafetyFilter | None = None
-        self.last_decision = None  # the filter's full Decision of the last step (plans for plotting)
+        self.last_decision: Decision | None = None  # the filter's full Decision of the last step (plans)
+        self._ep: dict[str, Any] = {}
         self._k = 0
         self._running = False
         self._broken: str | None = None  # why the episode ended for the wrapper (an exception mid-step)
@@ -229,80 +231,9 @@ class SafetyWrapper(gym.Wrapper):
     def _step(self, a: np.ndarray, action) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         k = self._k
         if self.filter_name == "none":
-            self._certified = True  # nothing to certify: any exception comes from the env
-            obs, reward, term, trunc, info = self.env.step(action)  # no shield: the action untouched
-            u = self.adapter.to_input(a)
-            shield = {
-                "mode": "operating",
-                "intervened": False,
-                "detection": False,
-                "u_operating": u,
-                "u_applied": u,
-                "feasible": True,
-                "solver_status": "none",
-                "solve_time_s": 0.0,
-                "clipped": False,
-                "controller_failure": False,
-                "assumption_breach": False,
-                "k": k,
-            }
+            obs, reward, term, trunc, info, shield = self._unshielded_step(a, action, k)
         else:
-            u_o = self.adapter.to_input(a)
-            x_k = np.array(self.adapter.state(self.env), dtype=float)  # owned: read once, used after env.step
-            refreshed = self.adapter.schedule(self.env, k)
-            # an obstacle the per-step refresh found outside its prediction is a breach of this step
-            refresh_breach = refreshed is not None and bool(np.any(getattr(self.adapter, "breach", False)))
-            dec = self.filter.certify(x_k, u_o, k, refreshed)
-            self._certified = True
-            self.last_decision = dec
-            ep = self._ep
-            if dec.detection and ep["first_detection_step"] is None:
-                ep["first_detection_step"] = k  # distance measured at the state the detection came from
-                d = self.adapter.obstacle_distance(self.env)
-                ep["first_detection_distance_m"] = None if d is None else float(d)
-            if dec.mode == "operating" and not dec.clipped:
-                applied, u_sent = a, u_o  # exactly the snapshot that was certified
-            else:
-                applied = self.adapter.to_action(dec.u_applied)
-                u_sent = self.adapter.to_input(applied)
-                # the action must carry the filter's input (up to the rounding of the mapping, which
-                # the arithmetic margin covers); anything else is a broken adapter, not a small error
-                if not np.allclose(u_sent, dec.u_applied, rtol=1e-12, atol=1e-12):
-                    raise RuntimeError(
-                        f"the adapter maps the shield's input {dec.u_applied} to an action that applies {u_sent}"
-                    )
-            obs, reward, term, trunc, info = self.env.step(applied)
-            breach = self.monitor.check(
-                self.filter.design,
-                x_k,
-                u_sent,
-                self.filter.preview(k),
-                self.adapter.state(self.env),
-                self.adapter.assumption_breach(self.env, k + 1) or refresh_breach,
-            )
-            if dec.intervened:
-                a_o = self.adapter.to_action(dec.u_operating)
-                reward = float(reward) - self.intervention_step_penalty
-                reward -= self.intervention_penalty * float(np.abs(np.asarray(applied) - a_o).sum())
-            shield = {
-                "mode": dec.mode,
-                "intervened": dec.intervened,
-                "detection": dec.detection,
-                "u_operating": dec.u_operating,
-                "u_applied": u_sent,
-                "feasible": dec.feasible,
-                "solver_status": dec.solver_status,
-                "solve_time_s": dec.solve_time_s if self.timing else 0.0,
-                "clipped": dec.clipped,
-                "controller_failure": dec.controller_failure,
-                "assumption_breach": breach,
-                "k": k,
-            }
-            ep["assumption_breaches"] += breach
-            ep["interventions"] += dec.intervened
-            ep["detections"] += dec.detection
-            ep["controller_failures"] += dec.controller_failure
-            ep["timeouts"] += dec.solver_status == "timeout"
+            obs, reward, term, trunc, info, shield = self._shielded_step(a, k)
         self._ep["mode_steps"][shield["mode"]] += 1
         self._k = k + 1
         if term or trunc:
@@ -312,3 +243,86 @@ class SafetyWrapper(gym.Wrapper):
             shield["episode"] = ep
         info["shield"] = shield
         return obs, reward, term, trunc, info
+
+    def _unshielded_step(self, a: np.ndarray, action, k: int):
+        """``filter="none"``: the action untouched, an info that says so."""
+        self._certified = True  # nothing to certify: any exception comes from the env
+        obs, reward, term, trunc, info = self.env.step(action)  # no shield: the action untouched
+        u = self.adapter.to_input(a)
+        shield = {
+            "mode": "operating",
+            "intervened": False,
+            "detection": False,
+            "u_operating": u,
+            "u_applied": u,
+            "feasible": True,
+            "solver_status": "none",
+            "solve_time_s": 0.0,
+            "clipped": False,
+            "controller_failure": False,
+            "assumption_breach": False,
+            "k": k,
+        }
+        return obs, reward, term, trunc, info, shield
+
+    def _shielded_step(self, a: np.ndarray, k: int):
+        """Certify the snapshot ``a``, apply exactly the certified action (or the filter's), monitor."""
+        u_o = self.adapter.to_input(a)
+        x_k = np.array(self.adapter.state(self.env), dtype=float)  # owned: read once, used after env.step
+        refreshed = self.adapter.schedule(self.env, k)
+        # an obstacle the per-step refresh found outside its prediction is a breach of this step
+        refresh_breach = refreshed is not None and bool(np.any(getattr(self.adapter, "breach", False)))
+        filt = self.filter
+        assert filt is not None  # set by reset() for every shielded filter
+        dec = filt.certify(x_k, u_o, k, refreshed)
+        self._certified = True
+        self.last_decision = dec
+        ep = self._ep
+        if dec.detection and ep["first_detection_step"] is None:
+            ep["first_detection_step"] = k  # distance measured at the state the detection came from
+            d = self.adapter.obstacle_distance(self.env)
+            ep["first_detection_distance_m"] = None if d is None else float(d)
+        if dec.mode == "operating" and not dec.clipped:
+            applied, u_sent = a, u_o  # exactly the snapshot that was certified
+        else:
+            applied = self.adapter.to_action(dec.u_applied)
+            u_sent = self.adapter.to_input(applied)
+            # the action must carry the filter's input (up to the rounding of the mapping, which
+            # the arithmetic margin covers); anything else is a broken adapter, not a small error
+            if not np.allclose(u_sent, dec.u_applied, rtol=1e-12, atol=1e-12):
+                raise RuntimeError(
+                    f"the adapter maps the shield's input {dec.u_applied} to an action that applies {u_sent}"
+                )
+        obs, reward, term, trunc, info = self.env.step(applied)
+        breach = self.monitor.check(
+            filt.design,
+            x_k,
+            u_sent,
+            filt.preview(k),
+            self.adapter.state(self.env),
+            self.adapter.assumption_breach(self.env, k + 1) or refresh_breach,
+        )
+        if dec.intervened:
+            a_o = self.adapter.to_action(dec.u_operating)
+            reward = float(reward) - self.intervention_step_penalty
+            reward -= self.intervention_penalty * float(np.abs(np.asarray(applied) - a_o).sum())
+        shield = {
+            "mode": dec.mode,
+            "intervened": dec.intervened,
+            "detection": dec.detection,
+            "u_operating": dec.u_operating,
+            "u_applied": u_sent,
+            "feasible": dec.feasible,
+            "solver_status": dec.solver_status,
+            "solve_time_s": dec.solve_time_s if self.timing else 0.0,
+            "clipped": dec.clipped,
+            "controller_failure": dec.controller_failure,
+            "assumption_breach": breach,
+            "k": k,
+        }
+        ep["assumption_breaches"] += breach
+        ep["interventions"] += dec.intervened
+        ep["detections"] += dec.detection
+        ep["controller_failures"] += dec.controller_failure
+        ep["timeouts"] += dec.solver_status == "timeout"
+        return obs, reward, term, trunc, info, shield

@@ -103,13 +103,13 @@ MUTANTS = (
     Mutant(
         "no candidate: the old fallback (plan for N-1 steps, then u = 0)",
         "rsca_gym/rsca.py",
-        "if self.robust and book is not None:",
-        "if False:",
+        "return None if book is None else self._candidate(book, k)",
+        "return None",
         (T + "test_unconditional.py",),
     ),
     Mutant(
         "the Controller starts from the reset plan's pair",
-        "rsca_gym/rsca.py",
+        "rsca_gym/safety_filter.py",
         "head = (book.corridor, book.terminal) if book is not None else self._last_sup",
         "head = (self._ctl_plan.corridor, self._ctl_plan.terminal) if self._ctl_plan else self._last_sup",
         (T + "test_unconditional.py",),
@@ -126,7 +126,7 @@ MUTANTS = (
         "rsca_gym/wrappers.py",
         "            self._running = False\n            self._broken",
         "            self._broken",
-        (T + "test_unconditional.py",),
+        (T + "test_unconditional.py", T + "test_monitor.py"),
     ),
     Mutant(
         "time-outs are not counted",
@@ -138,8 +138,8 @@ MUTANTS = (
     Mutant(
         "a hand-built design is not verified",
         "rsca_gym/rsca.py",
-        "            ensure_verified(design)  # every design",
-        "            pass  # every design",
+        "        ensure_verified(design)  # every design",
+        "        pass  # every design",
         (T + "test_unconditional.py",),
     ),
     Mutant(
@@ -153,20 +153,20 @@ MUTANTS = (
     Mutant(
         "obstacles are not swept over the step",
         "rsca_gym/corridors.py",
-        "on = _overlaps(obstacles, occupancy, s, ts, car_length, swept=continuous)",
-        "on = _overlaps(obstacles, occupancy, s, ts, car_length, swept=False)",
+        "on = _overlaps(obstacles, occupancy, s_car if car_s is None else car_s, ts, car_length, swept=continuous)",
+        "on = _overlaps(obstacles, occupancy, s_car if car_s is None else car_s, ts, car_length, swept=False)",
         (T + "test_between.py",),
     ),
     Mutant(
         "the agent's step is not checked between samples",
-        "rsca_gym/rsca.py",
+        "rsca_gym/safety_filter.py",
         "inside[i] = chk.step_ok(x_k, u_o, psi, a.between_lb[k], a.between_ub[k])",
         "inside[i] = True",
         (T + "test_between.py", T + "test_wrapper.py"),
     ),
     Mutant(
         "plans are not checked between samples",
-        "rsca_gym/rsca.py",
+        "rsca_gym/roles.py",
         "if sol.feasible and self._between is not None and not self._plan_between_ok(role, i, sol, k):",
         "if False:",
         (T + "test_between.py", T + "test_wrapper.py"),
@@ -187,7 +187,7 @@ MUTANTS = (
     ),
     Mutant(
         "the sample bounds are the rows, not the intersection of the two intervals",
-        "rsca_gym/rsca.py",
+        "rsca_gym/binding.py",
         "np.maximum(ilb[..., :-1], ilb[..., 1:], out=raw_lb[..., 1:, c])",
         "np.maximum(ilb[..., 1:], ilb[..., 1:], out=raw_lb[..., 1:, c])",
         (T + "test_between.py", T + "test_wrapper.py"),
@@ -195,7 +195,7 @@ MUTANTS = (
     # older checks on the safety path
     Mutant(
         "the pre-check has no arithmetic margin",
-        "rsca_gym/rsca.py",
+        "rsca_gym/binding.py",
         "        pu -= ARITHMETIC_MARGIN\n",
         "        pu -= 0.0\n",
         (T + "test_hardening.py", T + "test_margins.py"),

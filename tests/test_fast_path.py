@@ -25,7 +25,7 @@ from rsca_gym.corridors import BlockedRoadError
 from rsca_gym.envs import LaneKeepingEnv
 from rsca_gym.mpc import ARITHMETIC_MARGIN, SOLVER_MARGIN, CondensedMPC, MPCSolution
 from rsca_gym.qp import INF
-from rsca_gym.rsca import SafetyFilter
+from rsca_gym.rsca import RSCAFilter, SafetyFilter, SCAFilter
 from rsca_gym.scenarios import PaperScenarioSampler, Scenario
 from rsca_gym.schedule import InfeasibleStartError, as_alternatives
 
@@ -58,8 +58,8 @@ class PlainMPC(CondensedMPC):
         return MPCSolution("optimal", res.solve_time_s, z, self, x_init.copy(), p_vec[n:].copy())
 
 
-class PlainFilter(SafetyFilter):
-    """The same filter with every hot-path piece written plainly."""
+class PlainPath:
+    """Mixed into a filter class: the same filter with every hot-path piece written plainly."""
 
     _mpc_class = PlainMPC
 
@@ -69,7 +69,7 @@ class PlainFilter(SafetyFilter):
         prepared, pre = [], []
         for a in alts:
             allowed = a.terminals
-            if self.robust or self.nominal_terminal:
+            if self._with_terminal:
                 names = tuple(t for t in self.terminal_names if allowed is None or t in allowed)
             else:
                 names = (None,)
@@ -216,7 +216,7 @@ def _run(
     sampler = PaperScenarioSampler(family=family, level=1e-2, speeds=(12.0,))
     env = LaneKeepingEnv(scenario_sampler=CurvedRoads(sampler) if curved else sampler)
     adapter = LaneKeepingAdapter()
-    robust = kind == "rsca"
+    cls = RSCAFilter if kind == "rsca" else SCAFilter
     opts = dict(options)
     if kind == "sca-x0":
         opts["controller_x0"] = "fixed"
@@ -233,8 +233,8 @@ def _run(
         key = shield.design.fingerprint
         if key not in filters:  # one pair per design, reused across episodes as the wrapper does
             filters[key] = (
-                SafetyFilter(shield.design, robust=robust, **opts),
-                PlainFilter(shield.design, robust=robust, **opts),
+                cls(shield.design, **opts),
+                type(f"Plain{cls.__name__}", (PlainPath, cls), {})(shield.design, **opts),
             )
         fast, plain = filters[key]
         x0 = adapter.state(env)

@@ -73,6 +73,12 @@ def test_a_disturbance_outside_D_is_reported_on_its_step():
         strict.step(np.zeros(1))
     with pytest.raises(AssumptionBreachError, match="left D by"):
         strict.step(np.zeros(1))
+    # a caller that catches the error and steps on gets "call reset() first" naming it (issue 22):
+    # the env has moved on, so certifying the next step would use the previous step's constraints
+    with pytest.raises(RuntimeError, match=r"call reset\(\) first.*AssumptionBreachError"):
+        strict.step(np.zeros(1))
+    strict.reset(seed=0)  # a reset starts a clean episode
+    strict.step(np.zeros(1))
 
 
 class _Teleport(gym.Wrapper):

@@ -25,7 +25,6 @@ from rsca_gym.agents import AdversarialDriver, PurePursuit, RandomDriver
 from rsca_gym.design import DesignVerificationError, design_rsca
 from rsca_gym.envs import LaneKeepingEnv
 from rsca_gym.model import lateral_error_model
-from rsca_gym.monitor import AssumptionBreachError, AssumptionMonitor
 from rsca_gym.obstacles import Obstacle
 from rsca_gym.qp import DAQPBackend, QPResult
 from rsca_gym.rsca import RSCA, InfeasibleStartError
@@ -237,26 +236,6 @@ def test_after_a_detection_the_controller_starts_from_the_backup_plans_pair():
                     same += (dec.corridor, dec.terminal) == pair and dec.qp_solves == 1
                 break
     assert tried >= 5 and same == tried, (tried, same)
-
-
-def test_an_exception_after_certification_ends_the_episode_for_the_wrapper():
-    """The monitor raises (a disturbance outside D); a caller that catches it and steps on gets
-    'call reset() first' naming the exception, never a step certified one step behind the env."""
-    from .test_monitor import _kick
-
-    env = SafetyWrapper(
-        LaneKeepingEnv(showcase_scenario(1e-2), disturbance_mode=_kick(3, 1.5)),
-        monitor=AssumptionMonitor(raise_on_breach=True),
-    )
-    env.reset(seed=0)
-    for _ in range(3):
-        env.step(np.zeros(1))
-    with pytest.raises(AssumptionBreachError):
-        env.step(np.zeros(1))
-    with pytest.raises(RuntimeError, match=r"call reset\(\) first.*AssumptionBreachError"):
-        env.step(np.zeros(1))
-    env.reset(seed=0)  # a reset starts a clean episode
-    env.step(np.zeros(1))
 
 
 def test_an_env_error_mid_step_ends_the_episode_but_a_rejected_action_does_not():

@@ -2,20 +2,22 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import gymnasium as gym
 import numpy as np
 
 from ..corridors import lane_corridors
 from ..design import DEFAULT_CURVATURE_BOUND, RSCADesign, design_rsca
 from ..design_cache import cache_key
-from ..obstacles import predict_occupancy, refresh_occupancy
+from ..obstacles import Occupancy, predict_occupancy, refresh_occupancy
 from .base import ShieldAdapter, ShieldEpisode
 
 __all__ = ["LaneKeepingAdapter"]
 
 
 class LaneKeepingAdapter(ShieldAdapter):
-    """Reads ``env.unwrapped.shield_spec()`` each episode; designs are memoised by every input
+    """Reads ``_lane_env(env).shield_spec()`` each episode; designs are memoised by every input
     (the env's model and vehicle, its constraints, the disturbance level, the curvature bound and
     the design options), so one adapter can serve differently configured envs.
 
@@ -29,10 +31,10 @@ class LaneKeepingAdapter(ShieldAdapter):
         self.design_kwargs = design_kwargs
         self._designs: dict[str, RSCADesign] = {}
         self._delta_max: float | None = None
-        self._occupancy = None
+        self._occupancy: Occupancy | None = None
 
     def episode(self, env: gym.Env) -> ShieldEpisode:
-        spec = env.unwrapped.shield_spec()
+        spec = _lane_env(env).shield_spec()
         continuous = getattr(spec, "constraint_semantics", "sampled") == "continuous"
         between = (0,) if continuous else ()  # e_y holds between samples too
         key = cache_key(
@@ -103,9 +105,10 @@ class LaneKeepingAdapter(ShieldAdapter):
         ``self.breach`` (M,) flags obstacles seen outside their prediction (speed out of range)."""
         if not self._refresh or k == 0:
             return None
-        spec = self._spec
+        spec, occ = self._spec, self._occupancy
+        assert occ is not None  # predicted by episode()
         self._occupancy, breach = refresh_occupancy(
-            self._occupancy, spec.obstacles, env.unwrapped.obstacle_rears, k, spec.model.ts
+            occ, spec.obstacles, _lane_env(env).obstacle_rears, k, spec.model.ts
         )
         self.breach = breach
         return self._corridors(self._labels)
@@ -115,23 +118,28 @@ class LaneKeepingAdapter(ShieldAdapter):
         occ = self._occupancy
         if occ is None or not self._spec.obstacles or k >= occ.rear.shape[1]:
             return False
-        return not occ.contains_rears(env.unwrapped.obstacle_rears, k).all()
+        return not occ.contains_rears(_lane_env(env).obstacle_rears, k).all()
 
     def on_reset(self, env: gym.Env, obs, info: dict):
-        self._delta_max = env.unwrapped.delta_max  # needed by to_input/to_action, also without a filter
+        self._delta_max = float(_lane_env(env).delta_max)  # needed by to_input/to_action, also without a filter
         return obs, info
 
     def state(self, env: gym.Env) -> np.ndarray:
-        return env.unwrapped.x
+        return _lane_env(env).x
 
     def to_input(self, action: np.ndarray) -> np.ndarray:
-        return np.asarray(action, dtype=np.float64).reshape(1) * self._delta_max
+        return np.asarray(action, dtype=np.float64).reshape(1) * self._steering_limit()
 
     def to_action(self, u: np.ndarray) -> np.ndarray:
-        return np.clip(np.asarray(u, dtype=np.float64).reshape(1) / self._delta_max, -1.0, 1.0)
+        return np.clip(np.asarray(u, dtype=np.float64).reshape(1) / self._steering_limit(), -1.0, 1.0)
+
+    def _steering_limit(self) -> float:
+        if self._delta_max is None:
+            raise RuntimeError("call reset() first: the adapter reads the env's steering limit at reset")
+        return self._delta_max
 
     def obstacle_distance(self, env: gym.Env) -> float | None:
-        e = env.unwrapped
+        e = _lane_env(env)
         front = e.s + e.car_length / 2
         ahead = [o.s - front for o in e.scenario.obstacles if o.s + o.length > front]
         return max(min(ahead), 0.0) if ahead else None
@@ -150,3 +158,8 @@ def _refuse_unseen_speeds(spec) -> None:
                 f"length plus its own ({spec.car_length + o.length:.3g} m): under constraint_semantics='sampled' it "
                 "could pass through the car between two samples; use constraint_semantics='continuous'"
             )
+
+
+def _lane_env(env: gym.Env) -> Any:
+    """The built-in ``LaneKeepingEnv`` under the wrappers (typed loosely: read by attribute)."""
+    return env.unwrapped

@@ -1,8 +1,15 @@
-"""The command-line jobs, inside the package so an installed wheel can run them.
+"""The command-line jobs: ``train`` (PPO under the shield) and ``evaluate`` (the paper's experiment).
 
-- ``rsca-train`` / ``python -m rsca_gym.train`` / ``python train.py``: ``rsca_gym.cli.train``
-- ``rsca-evaluate`` / ``python -m rsca_gym.evaluate`` / ``python evaluate.py``: ``rsca_gym.cli.evaluate``
+Each job has one ``main`` here and four ways in, each kept for a reason:
 
-Each module exposes ``build_parser()`` and ``main(argv=None) -> int``; the entry points all call
-the same ``main``.
+==============================  ===========================================================  =================
+entry                           why it exists                                                file
+==============================  ===========================================================  =================
+``rsca-train``, ``rsca-evaluate``  console scripts of an installed wheel (``[project.scripts]``)   pyproject.toml
+``python -m rsca_gym.train``    the same without scripts on PATH (a venv not activated, CI)      rsca_gym/train.py
+``python train.py``             the README's quick start from a checkout, as the design names it  train.py
+``python -m rsca_gym.cli.train``  the module itself (what the other three call)                 rsca_gym/cli/train.py
+==============================  ===========================================================  =================
+
+(and the same for ``evaluate``). The shims hold no logic: each imports ``main`` and exits with it.
 """

@@ -153,7 +153,9 @@ class HPolytope:
         res = maximize(c, A, self.h, bounds=bounds)
         if res.status != "optimal":
             return np.full(self.dim, np.nan), -np.inf
-        return res.x[:-1], float(res.x[-1])
+        x = res.x
+        assert x is not None  # optimal
+        return x[:-1], float(x[-1])
 
     def is_empty(self, tol: float = 0.0) -> bool:
         """No point satisfies ``H x <= h + tol`` (LP feasibility)."""
