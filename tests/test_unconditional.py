@@ -207,6 +207,34 @@ def test_a_candidate_that_no_longer_fits_the_schedule_is_a_controller_failure():
     assert dec.controller_failure and not dec.candidate and not dec.feasible
 
 
+def test_a_candidate_whose_terminal_set_is_no_longer_admissible_is_refused():
+    """A schedule that narrows the road only *after* the stored plan ends (breaking the refresh
+    contract on purpose): every stored state still fits, but the plan's terminal set no longer
+    lies in X_t ⊖ Z later on, so the candidate has no safe continuation and must not be used."""
+    from rsca_gym.corridors import lane_schedule
+    from rsca_gym.schedule import ConstraintSchedule
+
+    from .helpers import C
+
+    des = design_rsca(lateral_error_model(12.0), 1e-2)
+    sch = lane_schedule(C, 0.1, 12.0, 120, [], side="upper")
+    switch = _Switch("timeout")
+    f = RSCA(des, solver=lambda role: _Attacker(switch))
+    x = np.zeros(4)
+    f.reset(x, sch)
+    dec = f.certify(x, np.array([0.0]), 0)
+    assert dec.mode == "operating" and dec.terminal == "upper"
+    switch.armed = True
+    x = des.model.A @ x + des.model.B @ dec.u_applied
+    backup = f.certify(x, np.array([0.0]), 1)
+    assert backup.detection  # the backup of the plan of step 0
+    x = des.model.A @ x + des.model.B @ backup.u_applied
+    narrowed = ConstraintSchedule(sch.lb.copy(), sch.ub.copy(), sch.psi, sch.terminal, sch.label)
+    narrowed.ub[40:, 0] = 1.0  # from step 40 on, beyond the plan's end at step 31: no upper band
+    dec = f.certify(x, np.array([0.0]), 2, constraints=narrowed)
+    assert dec.controller_failure and not dec.candidate
+
+
 def test_after_a_detection_the_controller_starts_from_the_backup_plans_pair():
     """Multi-obstacle layouts where the reset plan's pair differs from the backup's: the first
     Controller step after the detection solves one QP, in the backup plan's pair."""
