@@ -38,6 +38,8 @@ def _script(name: str) -> str:
         (["--disturbance", "-1"], "--disturbance"),
         (["--timesteps", "0"], "--timesteps"),
         (["--n-envs", "0"], "--n-envs"),
+        (["--seed", "-1"], "--seed"),
+        (["--torch-threads", "-2"], "--torch-threads"),
     ],
 )
 def test_train_refuses_bad_flags_in_one_line_before_writing(tmp_path, flags, names):

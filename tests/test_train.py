@@ -29,6 +29,8 @@ def test_short_training_writes_artefacts_and_reloads(tmp_path, n_envs):
     np.testing.assert_array_equal(a1, a2)
     np.testing.assert_array_equal(a1, a_mem)
     assert summary["violations_total"] == 0
+    # strict JSON: no NaN/Infinity tokens (a mean over no episode is null)
+    json.loads((tmp_path / "summary.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in summary.json"))
 
 
 def test_shield_prevents_violations_during_training(tmp_path):

@@ -28,7 +28,7 @@ import json
 import sys
 from pathlib import Path
 
-from rsca_gym.cli._args import CLIParser, positive_int
+from rsca_gym.cli._args import CLIParser, positive_int, seed_int
 
 SCENARIO_FAMILIES = ("paper", "multi", "traffic")
 
@@ -51,7 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
         "cars in three lanes); --n and --seed size it",
     )
     ap.add_argument("--n", type=positive_int, default=120, help="number of scenarios (default 120, the paper's)")
-    ap.add_argument("--seed", type=int, default=0, help="seed of the scenario set and the disturbances (default 0)")
+    ap.add_argument(
+        "--seed", type=seed_int, default=0, help="seed of the scenario set and the disturbances (default 0)"
+    )
     ap.add_argument(
         "--disturbance-mode",
         choices=["uniform", "vertex"],

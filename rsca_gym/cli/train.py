@@ -29,7 +29,7 @@ import sys
 import time
 from pathlib import Path
 
-from rsca_gym.cli._args import CLIParser, nonneg_float, positive_float, positive_int
+from rsca_gym.cli._args import CLIParser, nonneg_float, positive_float, positive_int, seed_int
 
 SCENARIO_FAMILIES = ("paper", "showcase", "multi", "traffic")
 
@@ -63,7 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="environment steps, rounded up to whole rollouts (default 30720 = 15 rollouts of 2 x 1024)",
     )
     ap.add_argument("--n-envs", type=positive_int, default=2, help="parallel envs; SubprocVecEnv when > 1 (default 2)")
-    ap.add_argument("--seed", type=int, default=0, help="seed of everything (default 0)")
+    ap.add_argument("--seed", type=seed_int, default=0, help="seed of everything (default 0)")
     ap.add_argument(
         "--disturbance",
         type=positive_float,
@@ -111,7 +111,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--n-steps", type=positive_int, default=1024, help="PPO rollout length per env (default 1024)")
     ap.add_argument("--out", type=Path, default=Path("runs/ppo_rsca"), help="output folder (default runs/ppo_rsca)")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing --out folder")
-    ap.add_argument("--no-progress-bar", action="store_true", help="hide the progress bar")
+    ap.add_argument(
+        "--no-progress-bar", "--no-progress", dest="no_progress_bar", action="store_true", help="hide the progress bars"
+    )
     ap.add_argument("--device", default="cpu", help="torch device (default cpu)")
     ap.add_argument(
         "--torch-threads",
@@ -277,8 +279,20 @@ def train(args, progress: bool = True):
         "final_intervention_rate": last.get("intervention_rate"),
         "final_episode_return": last.get("episode_return"),
     }
-    (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    summary = _strict(summary)
+    (args.out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False))
     return summary, model
+
+
+def _strict(obj):
+    """JSON-ready values: a NaN or infinite float (e.g. a mean over no episode) becomes null."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _strict(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_strict(v) for v in obj]
+    return obj
 
 
 def _plot(history: list[dict], path: Path, filter_name: str) -> None:
