@@ -165,3 +165,48 @@ def test_short_fast_cars_never_touch_anything_between_samples(family):
             assert not info["shield"]["controller_failure"]
             done = term or trunc
     assert violations == 0 and accepted >= 12, (accepted, violations)
+
+
+def test_the_agents_own_step_is_checked_between_its_samples():
+    """A car 8 cm inside the road edge, moving out at 4.9 m/s, the agent steering hard back:
+    both samples of the step stay on the road, the path between them leaves it (the ODE oracle
+    says by how much). The pre-check must refuse the agent's input (a detection by 'precheck'),
+    never certify it because its two samples look fine."""
+    from rsca_gym.constraints import LaneConstraints
+    from rsca_gym.corridors import lane_schedule
+    from rsca_gym.rsca import RSCA
+
+    C = LaneConstraints()
+    des = design_rsca(lateral_error_model(12.0), 1e-4, between=(0,))
+    x = np.array([7.0236756, 4.9009274, 0.0066407, -2.8395946])
+    u = np.array([-0.48046278])
+    taus, ey = _oracle_path(12.0, x, float(u[0]), 0.0, np.zeros(4))
+    assert ey[0] < C.edge_limit and ey[-1] < C.edge_limit - 0.05 and ey.max() > C.edge_limit + 1e-3
+    f = RSCA(des)
+    f.reset(x, lane_schedule(C, 0.1, 12.0, 100, [], continuous=True))
+    dec = f.certify(x, u, 0)
+    assert dec.mode == "backup" and dec.solver_status == "precheck", (dec.mode, dec.solver_status)
+
+
+def test_a_plan_that_bulges_between_two_instants_is_refused():
+    """D = 1e-6 (the tube is 35 µm wide), a nominal step whose e_y peaks 1.4 mm above every one of
+    the shield's 17 instants (a state at X's extremes, found by search): an upper bound that all
+    instants and the tube's reach clear is still crossed between them, and only the remainder
+    between instants tells; the plan must be refused."""
+    from rsca_gym.between import BetweenSamples
+
+    des = design_rsca(lateral_error_model(12.0), 1e-6, between=(0,))
+    chk = BetweenSamples(des, 0)
+    x = np.array([-1.139726722420047, 3.2578048952468013, -1.3719655930591217, 0.08028994476723561])
+    u = np.array([0.5168697787360433])
+    y = chk.motion.values(x[None], u[None], np.zeros((1, 1)))[0]
+    taus, ey = _oracle_path(12.0, x, float(u[0]), 0.0, np.zeros(4))
+    # the tube's reach h_{Z ⊕ D}(v_j) and the disturbance's share alone, computed here by LP
+    n, m, C = 4, 1, chk.motion.C
+    V = C[:, :n] + C[:, n : n + m] @ des.K
+    D = des.D
+    reach = des.Z.support(V) + V @ (0.5 * (D.lb + D.ub)) + np.abs(V) @ (0.5 * (D.ub - D.lb))
+    reach = reach + chk.motion.dfrac * D.ub[0]
+    hi = float(np.max(y + reach)) + 1e-6  # every instant clears it by the tube's reach
+    assert ey.max() > hi + 1e-4  # ... and the true path crosses it between two instants
+    assert not chk.plan_ok(x[None], u[None], np.zeros((1, 1)), np.array([-1e9]), np.array([hi]), True)
