@@ -210,3 +210,36 @@ def test_a_plan_that_bulges_between_two_instants_is_refused():
     hi = float(np.max(y + reach)) + 1e-6  # every instant clears it by the tube's reach
     assert ey.max() > hi + 1e-4  # ... and the true path crosses it between two instants
     assert not chk.plan_ok(x[None], u[None], np.zeros((1, 1)), np.array([-1e9]), np.array([hi]), True)
+
+
+def test_the_qps_plan_inside_both_intervals_of_each_sample(monkeypatch):
+    """A sample belongs to two steps: its bounds are the intersection of both steps' rows, so the
+    QPs' plans pass the check between samples almost always (measured 4 of 2,603 rejected over
+    these episodes; with the sample bound of one row only, 74 of 2,666). The safety does not hang
+    on it (every plan is checked between samples); how often the shield has to refuse a plan does."""
+    import rsca_gym.roles as roles
+    from rsca_gym.agents import PurePursuit
+    from rsca_gym.rsca import InfeasibleStartError
+
+    count = {"plans": 0, "rejected": 0}
+    original = roles.PlanningRoles._plan_between_ok
+
+    def counted(self, role, i, sol, k):
+        ok = original(self, role, i, sol, k)
+        count["plans"] += 1
+        count["rejected"] += not ok
+        return ok
+
+    monkeypatch.setattr(roles.PlanningRoles, "_plan_between_ok", counted)
+    for i, sc in enumerate(multi_obstacle_scenarios(20, 2)):
+        env = SafetyWrapper(LaneKeepingEnv(disturbance_mode="vertex"))
+        try:
+            obs, _ = env.reset(seed=i, options={"scenario": sc})
+        except InfeasibleStartError:
+            continue
+        driver = [PurePursuit(), AdversarialDriver(1)][i % 2]
+        done = False
+        while not done:
+            obs, _, term, trunc, _ = env.step(driver.predict(obs)[0])
+            done = term or trunc
+    assert count["plans"] > 1000 and count["rejected"] <= 0.01 * count["plans"], count
