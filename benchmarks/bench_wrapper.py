@@ -1,6 +1,7 @@
 """Steps per second of the raw env and of SafetyWrapper with filter "none", "sca" and "rsca".
 
 Same scenarios (the paper's distribution at 5 fixed speeds, all three levels), same seed, the
+env's default continuous-time semantics (two rows with the paper's sampled one beside), the
 Pure Pursuit driver (which heads into every obstacle, so every episode has a detection), one
 core, resets included. Run: ``python benchmarks/bench_wrapper.py`` or ``--json``.
 """
@@ -21,8 +22,8 @@ from rsca_gym.scenarios import PaperScenarioSampler
 SPEEDS = (5.0, 8.0, 12.0, 16.0, 20.0)
 
 
-def make(filter_name: str | None):
-    env = LaneKeepingEnv(scenario_sampler=PaperScenarioSampler(speeds=SPEEDS))
+def make(filter_name: str | None, semantics: str = "continuous"):
+    env = LaneKeepingEnv(scenario_sampler=PaperScenarioSampler(speeds=SPEEDS), constraint_semantics=semantics)
     return env if filter_name is None else SafetyWrapper(env, filter=filter_name)
 
 
@@ -47,10 +48,13 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     for f in ("rsca", "sca"):  # warm the design cache so no row pays for a design
-        run(make(f), 2000)
+        for sem in ("continuous", "sampled"):
+            run(make(f, sem), 2000)
     res = {}
-    for name, f in (("raw env", None), ("none", "none"), ("sca", "sca"), ("rsca", "rsca")):
-        r = [run(make(f), a.steps) for _ in range(a.repeats)]
+    rows = (("raw env", None, "continuous"), ("none", "none", "continuous"), ("sca", "sca", "continuous"))
+    rows += (("rsca", "rsca", "continuous"), ("raw sampled", None, "sampled"), ("rsca sampled", "rsca", "sampled"))
+    for name, f, sem in rows:
+        r = [run(make(f, sem), a.steps) for _ in range(a.repeats)]
         res[name] = {"steps_per_s": float(np.median([x[0] for x in r])), "intervened_share": r[0][1]}
     if a.json:
         print(json.dumps(res))
@@ -61,7 +65,9 @@ def main() -> None:
         print(
             f"{name:12s} {v['steps_per_s']:10.0f} {v['steps_per_s'] / raw:9.2f}x {100 * v['intervened_share']:10.1f}%"
         )
-    print("target: rsca >= 2000 steps/s on one core")
+    print(
+        "target (issue 29): rsca >= 0.5x the raw env; 'sampled' rows: the paper's semantics (no checks between samples)"
+    )
 
 
 if __name__ == "__main__":

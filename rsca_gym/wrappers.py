@@ -21,13 +21,13 @@ feasible            the problem behind ``u_applied`` was solved and verified
 solver_status       "optimal", "infeasible", "precheck", "timeout", "unverified", "error:..."
 solve_time_s        wall time of the QP solves this step (s)
 clipped             the agent's input was outside U and was clipped
-controller_failure  the Controller MPC was infeasible (the fallback plan was applied)
+controller_failure  no verified Controller plan and no valid candidate (the fallback plan was applied)
 assumption_breach   this step left what the guarantee assumes: the one-step model residual
                     outside D, or an obstacle outside its predicted occupancy
                     (``monitor.AssumptionMonitor``; never on the built-in env)
 k                   step index within the episode
 episode             only on the last step: steps, interventions, detections,
-                    controller_failures, assumption_breaches, mode_steps,
+                    controller_failures, timeouts, assumption_breaches, mode_steps,
                     first_detection_step, first_detection_distance_m, intervention_rate
 ==================  ======================================================================
 
@@ -35,7 +35,11 @@ With ``filter="none"`` the wrapper passes every action through untouched (and re
 ``mode="operating"``), so trajectories equal the raw env's.
 
 The guarantee, stated precisely: no constraint violation on any step while no assumption breach
-has been reported in the episode (the tests check exactly this on every env).
+has been reported in the episode (the tests check exactly this on every env), between the samples
+too where the schedule says so (the built-in env's default ``constraint_semantics="continuous"``),
+and whatever the QP solver does (a time-out, an error or no answer leaves the Theorem's candidate,
+``plan_book.py``). An exception after an action was certified ends the episode for the wrapper:
+the next ``step()`` raises "call reset() first" naming it.
 """
 
 from __future__ import annotations
