@@ -25,7 +25,7 @@ import numpy as np
 from .intersample import InterSample
 from .mpc import ARITHMETIC_MARGIN
 
-__all__ = ["BETWEEN_ROOM", "BetweenSamples", "between_room"]
+__all__ = ["BETWEEN_ROOM", "BetweenSamples", "between_checks", "between_room"]
 
 BETWEEN_ROOM = 0.03  # m: extra room for the bulge of a plan between its samples (e_y ~ 0.1 rad x vx ts)
 
@@ -91,6 +91,19 @@ class BetweenSamples:
         if from_backup:
             up[0], down[0] = self.up_zd, self.down_zd
         return bool(np.all(y + up <= hi[:, None]) and np.all(y - down >= lo[:, None]))
+
+
+_CHECKS: dict[tuple[str, int], BetweenSamples] = {}  # per design content and component, this process
+
+
+def between_checks(design, component: int) -> BetweenSamples:
+    """The ``BetweenSamples`` of ``design`` (memoised by its fingerprint, which covers the model,
+    X, U, Psi, K, Z and D the checks are made of)."""
+    key = (design.fingerprint, int(component))
+    chk = _CHECKS.get(key)
+    if chk is None:
+        chk = _CHECKS[key] = BetweenSamples(design, component)
+    return chk
 
 
 def between_room(design, component: int) -> tuple[float, float]:

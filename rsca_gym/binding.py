@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .alternatives import BoundAlternative, TerminalSteps
-from .between import BetweenSamples
+from .between import BetweenSamples, between_checks
 from .mpc import ARITHMETIC_MARGIN, SOLVER_MARGIN
 from .qp import INF
 from .schedule import ConstraintSchedule, as_alternatives
@@ -182,7 +182,7 @@ class ScheduleBinding:
         c = between[0]
         chk = self._between_checks.get(c)
         if chk is None:
-            chk = self._between_checks[c] = BetweenSamples(self.design, c)
+            chk = self._between_checks[c] = between_checks(self.design, c)
         self._between = chk
         ilb, iub = raw_lb[..., c].copy(), raw_ub[..., c].copy()
         np.maximum(ilb[..., :-1], ilb[..., 1:], out=raw_lb[..., 1:, c])

@@ -73,17 +73,18 @@ class InterSample:
         self.n, self.m, self.p = n, m, p
         taus = ts * np.arange(n_sub + 1) / n_sub
         self.dfrac = taus / ts
-        self.C = np.array([expm(G * tau)[component] for tau in taus])  # (n_sub + 1, size)
+        flows = _flows(G, ts / n_sub, n_sub + 1)  # expm(G tau_j), by powers of one step's expm
+        self.C = np.array([F[component] for F in flows])  # (n_sub + 1, size)
         self.C[0] = np.eye(size)[component]  # exact at the samples themselves
         self.C[-1] = Phi[component]
         # max |y''(tau)| over the box X × U × Psi: y'' = e_c^T G^2 expm(G tau) [x; u; psi]
         lo = np.concatenate([X.lb, U.lb, np.full(p, psi_bound[0])])
         hi = np.concatenate([X.ub, U.ub, np.full(p, psi_bound[1])])
         mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
-        grid = ts * np.arange(_GRID + 1) / _GRID
         G2, G3 = G @ G, G @ G @ G
-        q = np.array([(G2 @ expm(G * t))[component] for t in grid])
-        dq = np.array([(G3 @ expm(G * t))[component] for t in grid])
+        grid_flows = _flows(G, ts / _GRID, _GRID + 1)
+        q = np.array([(G2 @ F)[component] for F in grid_flows])
+        dq = np.array([(G3 @ F)[component] for F in grid_flows])
         peak = np.max(np.abs(q @ mid) + np.abs(q) @ half)
         slope = np.max(np.abs(dq @ mid) + np.abs(dq) @ half)  # |d/dtau y''| bounds the grid error
         h = ts / n_sub
@@ -104,3 +105,13 @@ class InterSample:
         """The component at every instant of each step, ``(L, n_sub + 1)``, from states ``x (L, n)``,
         inputs ``u (L, m)`` and previews ``psi (L, p)`` (without the disturbance)."""
         return np.hstack([x, u, psi]) @ self.C.T
+
+
+def _flows(G: np.ndarray, h: float, count: int) -> list[np.ndarray]:
+    """``expm(G j h)`` for j = 0..count-1 as powers of ``expm(G h)`` (one matrix exponential; the
+    rounding of the products, ~1e-15 relative, is far below every margin that uses them)."""
+    step = expm(G * h)
+    out = [np.eye(G.shape[0])]
+    for _ in range(count - 1):
+        out.append(out[-1] @ step)
+    return out

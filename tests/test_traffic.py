@@ -255,7 +255,9 @@ def test_traffic_campaign_adversarial_drivers_and_speeds(level):
 @pytest.mark.slow
 @pytest.mark.parametrize("level", LEVELS)
 def test_traffic_campaign_long(level):
-    t = _campaign(level, 2050, seed=500 + int(level * 1e6))
+    # drawn without the acceptance test: the continuous-time default refuses up to ~12 % of these
+    # dense scenes at the largest level (swept occupancies close more gaps), so 2,400 are drawn
+    t = _campaign(level, 2400, seed=500 + int(level * 1e6))
     rate = t["refused"] / (t["episodes"] + t["refused"])
     print(f"traffic campaign at {level}: {t}, refusal rate {100 * rate:.1f}%")
     assert t["episodes"] >= 2000 and t["violations"] == 0 and t["failures"] == 0, t

@@ -519,10 +519,17 @@ def _ey_flow(vx: float, ts: float, params: VehicleParams, taus: np.ndarray | Non
     Ac, Bc, Ec = continuous_lateral_model(vx, params)
     M = np.zeros((6, 6))
     M[:4, :4], M[:4, 4:5], M[:4, 5:6] = Ac, Bc, Ec
-    taus = ts * np.arange(BETWEEN_INSTANTS + 1) / BETWEEN_INSTANTS if taus is None else taus
+    if taus is None:  # the regular instants: powers of one step's flow (one matrix exponential)
+        taus = ts * np.arange(BETWEEN_INSTANTS + 1) / BETWEEN_INSTANTS
+        step, F = expm(M * (ts / BETWEEN_INSTANTS)), np.eye(6)
+        rows = []
+        for _ in taus:
+            rows.append(F[0].copy())
+            F = F @ step
+    else:
+        rows = [expm(M * tau)[0] for tau in taus]
     out = np.empty((taus.shape[0], 8))
-    for j, tau in enumerate(taus):
-        out[j, :6] = expm(M * tau)[0]
-        out[j, 6] = tau / ts
-        out[j, 7] = tau
+    out[:, :6] = rows
+    out[:, 6] = taus / ts
+    out[:, 7] = taus
     return out
