@@ -72,7 +72,8 @@ class BetweenSamples:
     def step_ok(self, x: np.ndarray, u: np.ndarray, psi: np.ndarray, lo: float, hi: float) -> bool:
         """The step from the known state ``x`` under ``u`` stays in ``[lo, hi]`` for every d in D."""
         y = self.motion.C @ np.concatenate([x, u, psi])
-        return bool(np.all(y + self.up_x <= hi) and np.all(y - self.down_x >= lo))
+        # max / min: one reduction each (NaN propagates and fails both comparisons)
+        return bool((y + self.up_x).max() <= hi and (y - self.down_x).min() >= lo)
 
     def plan_ok(
         self,
@@ -86,11 +87,11 @@ class BetweenSamples:
         """Stages ``x (L, n)``, ``u (L, m)``, ``psi (L, p)`` of a tube plan inside ``lo``, ``hi`` (L,)
         between their samples; ``from_backup``: stage 0's error lies in Z ⊕ D (a Supervisor plan)."""
         y = self.motion.values(x, u, psi)  # (L, n_sub + 1)
-        up = np.broadcast_to(self.up_z, y.shape).copy()
-        down = np.broadcast_to(self.down_z, y.shape).copy()
+        top, bottom = y + self.up_z, y - self.down_z
         if from_backup:
-            up[0], down[0] = self.up_zd, self.down_zd
-        return bool(np.all(y + up <= hi[:, None]) and np.all(y - down >= lo[:, None]))
+            top[0], bottom[0] = y[0] + self.up_zd, y[0] - self.down_zd
+        # per stage the largest and smallest value against its interval (NaN fails both)
+        return bool(np.all(top.max(axis=1) <= hi) and np.all(bottom.min(axis=1) >= lo))
 
 
 _CHECKS: dict[tuple[str, int], BetweenSamples] = {}  # per design content and component, this process

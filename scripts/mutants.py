@@ -258,7 +258,10 @@ def main(argv: list[str] | None = None) -> int:
     survived = [r for r in applied if r[2] == "survived"]
     stale = len(rows) - len(applied)
     print(f"\n{len(applied) - len(survived)} killed, {len(survived)} survived of {len(applied)} mutants", end="")
-    print(f" (survival rate {100 * len(survived) / max(len(applied), 1):.0f} %)" + (f"; {stale} do not apply" if stale else ""))
+    print(
+        f" (survival rate {100 * len(survived) / max(len(applied), 1):.0f} %)"
+        + (f"; {stale} do not apply" if stale else "")
+    )
     return 1 if stale else 0
 
 
