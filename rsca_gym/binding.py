@@ -43,7 +43,6 @@ class ScheduleBinding:
     _tile_cache: dict[int, dict[str, np.ndarray]]
     _psi_source: np.ndarray | None
     _between: BetweenSamples | None
-    _between_checks: dict[int, BetweenSamples]
     _with_terminal: bool
     _holds_between: bool = False
     schedule: ConstraintSchedule | None
@@ -180,10 +179,7 @@ class ScheduleBinding:
         if len(between) != 1:
             raise ValueError(f"between-sample bounds are supported on one state component, got {between}")
         c = between[0]
-        chk = self._between_checks.get(c)
-        if chk is None:
-            chk = self._between_checks[c] = between_checks(self.design, c)
-        self._between = chk
+        self._between = between_checks(self.design, c)  # memoised per design content
         ilb, iub = raw_lb[..., c].copy(), raw_ub[..., c].copy()
         np.maximum(ilb[..., :-1], ilb[..., 1:], out=raw_lb[..., 1:, c])
         np.minimum(iub[..., :-1], iub[..., 1:], out=raw_ub[..., 1:, c])

@@ -105,7 +105,6 @@ class SafetyFilter(ScheduleBinding, PlanningRoles):
         self._source = None
         self._book: Plan | None = None  # the last verified plan: the Theorem's candidate (plan_book.py)
         self._between: BetweenSamples | None = None  # continuous-time checks of the bound schedule
-        self._between_checks: dict[int, BetweenSamples] = {}
 
     # ------------------------------------------------------------ hooks
     _with_terminal: bool = True
