@@ -44,12 +44,9 @@ class BetweenSamples:
         def support_zd(V: np.ndarray) -> np.ndarray:
             return design.Z.support(V) + V @ (0.5 * (D.lb + D.ub)) + np.abs(V) @ (0.5 * (D.ub - D.lb))
 
-        self.up_z, self.down_z = self.motion.tightening(design.K, support_z, D)
-        self.up_zd, self.down_zd = self.motion.tightening(design.K, support_zd, D)
-        self.up_z = self.up_z + ARITHMETIC_MARGIN
-        self.down_z = self.down_z + ARITHMETIC_MARGIN
-        self.up_zd = self.up_zd + ARITHMETIC_MARGIN
-        self.down_zd = self.down_zd + ARITHMETIC_MARGIN
+        # (up, down) per instant with the arithmetic margin: error in Z, or in Z ⊕ D (stage 0 of a backup)
+        self.up_z, self.down_z = (t + ARITHMETIC_MARGIN for t in self.motion.tightening(design.K, support_z, D))
+        self.up_zd, self.down_zd = (t + ARITHMETIC_MARGIN for t in self.motion.tightening(design.K, support_zd, D))
         # the agent's own step: x_k known, only the disturbance's share and the remainder
         dhi, dlo = max(float(D.ub[component]), 0.0), max(float(-D.lb[component]), 0.0)
         r = self.motion.remainder + ARITHMETIC_MARGIN
@@ -58,16 +55,6 @@ class BetweenSamples:
         zb = design.Z_box
         self.room_up = float(np.max(self.up_zd) - zb.ub[component]) + BETWEEN_ROOM
         self.room_down = float(np.max(self.down_zd) + zb.lb[component]) + BETWEEN_ROOM
-
-    @staticmethod
-    def interval_bounds(raw_lb: np.ndarray, raw_ub: np.ndarray, c: int) -> tuple[np.ndarray, np.ndarray]:
-        """``I_t`` of component c per step: ``(..., T)`` from ``raw_lb/ub (..., T, n)`` (the last
-        step's interval is its own bounds: the padded schedule repeats them)."""
-        lo, hi = raw_lb[..., c], raw_ub[..., c]
-        ilb, iub = lo.copy(), hi.copy()
-        np.maximum(lo[..., :-1], lo[..., 1:], out=ilb[..., :-1])
-        np.minimum(hi[..., :-1], hi[..., 1:], out=iub[..., :-1])
-        return ilb, iub
 
     def step_ok(self, x: np.ndarray, u: np.ndarray, psi: np.ndarray, lo: float, hi: float) -> bool:
         """The step from the known state ``x`` under ``u`` stays in ``[lo, hi]`` for every d in D."""

@@ -35,7 +35,7 @@ class LaneKeepingAdapter(ShieldAdapter):
 
     def episode(self, env: gym.Env) -> ShieldEpisode:
         spec = _lane_env(env).shield_spec()
-        continuous = getattr(spec, "constraint_semantics", "sampled") == "continuous"
+        continuous = spec.constraint_semantics == "continuous"
         between = (0,) if continuous else ()  # e_y holds between samples too
         key = cache_key(
             {

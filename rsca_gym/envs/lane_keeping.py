@@ -225,9 +225,10 @@ class LaneKeepingEnv(gym.Env):
         vx = sc.speed
         if vx not in self._models:
             self._models[vx] = lateral_error_model(vx, self.ts, self.params)
-            self._flows[vx] = _ey_flow(vx, self.ts, self.params)
         self.model = self._models[vx]
-        self._flow = self._flows[vx]
+        if self.constraint_semantics == "continuous" and vx not in self._flows:  # only where it is checked
+            self._flows[vx] = _ey_flow(vx, self.ts, self.params)
+        self._flow = self._flows.get(vx)
         self._A, self._B, self._E = self.model.A, self.model.B[:, 0], self.model.E[:, 0]
         self.vx, self.dbar = vx, sc.disturbance_bound
         self.max_steps = math.ceil(sc.length / (vx * self.ts))
@@ -425,6 +426,7 @@ class LaneKeepingEnv(gym.Env):
         """How deep (m, 0: not at all) the car left the road or entered an obstacle strictly between
         the last two samples (see Between samples in the class docstring)."""
         flow = self._flow
+        assert flow is not None  # computed at reset under continuous semantics
         y = flow[:, :4] @ x + flow[:, 4] * delta + flow[:, 5] * psi + flow[:, 6] * d[0]  # e_y at the instants
         depth = float(np.max(np.abs(y[1:-1]))) - self.constraints.edge_limit
         depth = max(depth, 0.0)
