@@ -95,5 +95,11 @@ class TerminalSteps:
         self._cache[name] = t
         return t
 
+    def attach(self, name: str, t: float) -> None:
+        """Add terminal ``name`` admissible from step ``t`` (a reference path: ``reference_path.py``)."""
+        if name not in self._names:
+            self._names = (*self._names, name)
+        self._cache[name] = t
+
     def values(self):
         return [self[name] for name in self._names]

@@ -20,6 +20,7 @@ from .alternatives import BoundAlternative, TerminalSteps
 from .between import BetweenSamples, between_checks
 from .mpc import ARITHMETIC_MARGIN, SOLVER_MARGIN
 from .qp import INF
+from .reference_path import PATH, ReferencePath
 from .schedule import ConstraintSchedule, as_alternatives
 
 if TYPE_CHECKING:
@@ -42,6 +43,8 @@ class ScheduleBinding:
     _boxes: dict[str, tuple[np.ndarray, np.ndarray]]
     _tile_cache: dict[int, dict[str, np.ndarray]]
     _psi_source: np.ndarray | None
+    _psi: np.ndarray
+    _paths: dict[str, ReferencePath]  # reference paths by alternative label (reference_path.py)
     _between: BetweenSamples | None
     _with_terminal: bool
     _holds_between: bool = False
@@ -145,16 +148,29 @@ class ScheduleBinding:
         ]
         self._alts = prepared
         self._by_label = {a.label: i for i, a in enumerate(prepared)}
-        # every live (alternative, terminal) pair in the default order
-        self._pairs = [(i, t) for i, a in enumerate(prepared) if a.empty_at is None for t in a.terminals]
         self._pre_all = pre
-        self._combo_cache: dict = {}
         self._n_alt = n_alt
         self._bind_preview(alts[0].psi)
+        self._attach_paths()
         self._T = T_pad
         self._source = schedule
         self.alternatives = alts
         self.schedule = alts[0]
+
+    def _attach_paths(self) -> None:
+        """Attach each alternative's reference path (planned at reset for this preview, kept by
+        label: a refreshed alternative only grows) as the terminal ``PATH``, admissible at every
+        step; a path planned with another preview is dropped. Then every live (alternative,
+        terminal) pair in the default order: fixed terminal sets first, the path last."""
+        paths = self._paths
+        for label in [lb for lb, p in paths.items() if p.psi is not self._psi]:
+            del paths[label]
+        for a in self._alts:
+            if a.label in paths and a.empty_at is None:
+                a.terminals = (*a.terminals, PATH) if PATH not in a.terminals else a.terminals
+                a.t_min.attach(PATH, 0)
+        self._pairs = [(i, t) for i, a in enumerate(self._alts) if a.empty_at is None for t in a.terminals]
+        self._combo_cache: dict = {}
 
     def _bind_preview(self, psi: np.ndarray) -> None:
         """The padded preview (a straight road after the end) and its effect ``E psi`` on x̂; a

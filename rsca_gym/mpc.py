@@ -252,6 +252,7 @@ class CondensedMPC:
             lb_raw.append(np.full(terminal_set.n_constraints, -INF))
             ub_raw.append(terminal_set.h.copy())
             self._rows_term = terminal_set.n_constraints
+            self._HT = HT  # a moving terminal set H (x̄_L - r) <= h: ``solve(terminal_shift=r)``
         G = np.vstack(blocks)
         self.G, self.H, self.nz, self.nu = G, H, nz, nu
         # one matrix maps p to [row offsets of the simple bounds (0), of the rows, and the cost]
@@ -268,6 +269,8 @@ class CondensedMPC:
         self._lb_raw = np.concatenate([np.tile(input_box.lb, L), *lb_raw]) + self.margin
         self._ub_raw = np.concatenate([np.tile(input_box.ub, L), *ub_raw]) - self.margin
         self._stage_slice = slice(nu + self._rows_init, nu + self._rows_init + self._rows_stage)
+        self._term_slice = slice(self._stage_slice.stop, self._stage_slice.stop + self._rows_term)
+        self._h_term = self._ub_raw[self._term_slice].copy()  # h shrunk by the margin
         # for verification of the simple bounds and the rows (transposed: z @ G_ext^T is faster)
         self._G_extT = np.ascontiguousarray(np.vstack([np.eye(nu, nz), G]).T)
         self._lo = np.empty(nu + nrow)
@@ -280,13 +283,23 @@ class CondensedMPC:
         return self.G.shape[0]
 
     def solve(
-        self, x_init: np.ndarray, stage_lb: np.ndarray, stage_ub: np.ndarray, psi: np.ndarray, *, shrunk: bool = False
+        self,
+        x_init: np.ndarray,
+        stage_lb: np.ndarray,
+        stage_ub: np.ndarray,
+        psi: np.ndarray,
+        *,
+        shrunk: bool = False,
+        terminal_shift: np.ndarray | None = None,
     ) -> MPCSolution:
         """Solve from ``x_init (n,)`` with stage bounds ``(len(stage_indices), n)`` and preview ``psi (L, p)``.
 
         ``stage_lb[j]``, ``stage_ub[j]`` bound the state at stage ``stage_indices[j]`` (±1e30 for
         none). ``shrunk=True`` says the caller already moved them inwards by ``self.margin``
-        (saves two vector operations per step). Returns the verified plan or a non-feasible status.
+        (saves two vector operations per step). ``terminal_shift (n,)``: the terminal set is
+        translated by it for this solve (``H (x̄_L - r) <= h``: a reference path's point,
+        ``reference_path.py``); a problem used with a shift must be given one at every solve.
+        Returns the verified plan or a non-feasible status.
         """
         n = self.n
         p_vec = self._p
@@ -302,6 +315,8 @@ class CondensedMPC:
         if not shrunk:
             self._lb_raw[st] += self.margin
             self._ub_raw[st] -= self.margin
+        if terminal_shift is not None:
+            np.add(self._h_term, self._HT @ terminal_shift, out=self._ub_raw[self._term_slice])
         np.subtract(self._lb_raw, off_rows, out=self._lo)
         np.subtract(self._ub_raw, off_rows, out=self._up)
         # the plan keeps x_init (a copy) and the preview: a copy unless it is a read-only array

@@ -5,7 +5,8 @@ tube MPC answer, made at step ``k`` by the Supervisor (its state 0 is at step ``
 the Controller (state 0 at step ``k``), in one alternative of the schedule and ending in one
 terminal set. The Theorem's candidate at a later step ``k' = base + j`` is that plan shifted by
 ``j``: the input ``ū_j + K (x_k' - x̄_j)``. Past the plan's end the candidate goes on with the
-terminal law of its terminal set, ``ū = K (x̄ - x_sr) + F psi`` and ``x̄+ = A x̄ + B ū + E psi``.
+terminal law of its terminal set, ``ū = K (x̄ - x_sr) + F psi`` and ``x̄+ = A x̄ + B ū + E psi``
+(for a reference path, ``ū = v_t + K (x̄ - r_t)``: ``reference_path.py`` gives its proof).
 
 Why the candidate is safe for as long as the episode runs, with no QP ever solved (exact
 arithmetic; the floating-point part is below):
@@ -38,6 +39,7 @@ import numpy as np
 
 from .alternatives import BoundAlternative
 from .mpc import ARITHMETIC_MARGIN, MPCSolution
+from .reference_path import PATH
 
 __all__ = ["Plan", "TerminalLaw", "candidate_step"]
 
@@ -77,18 +79,26 @@ class Plan:
 
 
 class TerminalLaw:
-    """``u = K (x - x_sr) + F psi`` of each terminal set and the nominal step it drives."""
+    """``u = K (x - x_sr) + F psi`` of each terminal set, ``u = v_t + K (x - r_t)`` of a reference
+    path (``paths[corridor]``, ``reference_path.py``), and the nominal step it drives."""
 
-    __slots__ = ("A", "B", "E", "F", "K", "refs")
+    __slots__ = ("A", "B", "E", "F", "K", "paths", "refs")
 
-    def __init__(self, A, B, E, K, F, refs: dict[str, np.ndarray]) -> None:
+    def __init__(self, A, B, E, K, F, refs: dict[str, np.ndarray], paths: dict | None = None) -> None:
         self.A, self.B, self.E, self.K, self.F, self.refs = A, B, E, K, F, refs
+        self.paths: dict = {} if paths is None else paths
 
-    def step(self, x: np.ndarray, terminal: str, psi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(ū, x̄+)`` from the nominal state ``x (n,)`` with the preview ``psi (p,)``."""
-        u = self.K @ (x - self.refs[terminal])
-        if self.F is not None:
-            u = u + self.F @ psi
+    def step(
+        self, x: np.ndarray, terminal: str, psi: np.ndarray, t: int = 0, corridor: str = ""
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``(ū, x̄+)`` from the nominal state ``x (n,)`` at step ``t`` with the preview ``psi (p,)``."""
+        if terminal == PATH:
+            path = self.paths[corridor]
+            u = path.v[t] + self.K @ (x - path.r[t])
+        else:
+            u = self.K @ (x - self.refs[terminal])
+            if self.F is not None:
+                u = u + self.F @ psi
         return u, self.A @ x + self.B @ u + self.E @ psi
 
 
@@ -121,7 +131,9 @@ def candidate_step(
     j = k - plan.base
     u_bar, x_bar = plan.u_bar, plan.x_bar
     L = u_bar.shape[0]
-    if j < 0 or plan.terminal is None or alt.t_min[plan.terminal] > plan.base + L:
+    if j < 0 or plan.terminal is None or plan.terminal not in alt.t_min:
+        return None  # (a reference path dropped since: the preview changed)
+    if alt.t_min[plan.terminal] > plan.base + L:
         return None
     T_pad = alt.tight_lb.shape[0]
     # the stored part still ahead: stage states j..L-1 (steps k..base+L-1) and inputs j..L-1
@@ -142,11 +154,11 @@ def candidate_step(
         t = plan.base + i
         x = x_bar[L] if not xs else xs[-1]
         p = psi[t]
-        if t + 1 >= T_pad or not np.all((p >= lo) & (p <= hi)):
-            return None
+        if t + 1 >= T_pad or (plan.terminal != PATH and not np.all((p >= lo) & (p <= hi))):
+            return None  # a path absorbs the preview exactly; a fixed set is robust to Psi only
         if not _inside(x, alt.tight_lb[t], alt.tight_ub[t]):
             return None
-        u, x_next = law.step(x, plan.terminal, p)
+        u, x_next = law.step(x, plan.terminal, p, t, plan.corridor)
         if not _inside(u, u_lb, u_ub):
             return None
         if between is not None and not between(x, u, t, False):

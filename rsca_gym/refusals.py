@@ -29,14 +29,27 @@ def why_outside(alts: Sequence[BoundAlternative], x0: np.ndarray) -> str:
     return f"initial state {x0} is outside X_0 of every alternative: " + "; ".join(parts)
 
 
-def why_infeasible(alts: Sequence[BoundAlternative], x0: np.ndarray, status: str, ts: float, horizon: int) -> str:
+def why_infeasible(
+    alts: Sequence[BoundAlternative],
+    x0: np.ndarray,
+    status: str,
+    ts: float,
+    horizon: int,
+    no_path: dict[str, int] | None = None,
+) -> str:
     """A one-paragraph reason naming the blocking step of every alternative (``ts`` in s, the
-    Controller's ``horizon`` in steps)."""
+    Controller's ``horizon`` in steps); ``no_path[label]``: the first step at which no
+    reference path exists for the tube in that alternative (``reference_path.py``)."""
     parts = []
+    no_path = no_path or {}
     for a in alts:
         name = _name(a)
         if a.empty_at is not None:
             parts.append(f"{name} is narrower than the tube at step {a.empty_at} (t = {a.empty_at * ts:.1f} s)")
+            continue
+        if a.label in no_path:
+            t = no_path[a.label]
+            parts.append(f"{name}: no safe path exists for the tube: it is blocked at step {t} (t = {t * ts:.1f} s)")
             continue
         finite = [t for t in a.t_min.values() if t != math.inf]
         if not finite:

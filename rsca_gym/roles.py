@@ -18,6 +18,7 @@ import numpy as np
 from .mpc import CondensedMPC, MPCSolution
 from .plan_book import Plan
 from .qp import QPBackend
+from .reference_path import PATH, ReferencePath
 
 if TYPE_CHECKING:
     from .between import BetweenSamples
@@ -43,6 +44,7 @@ class PlanningRoles:
     _between: BetweenSamples | None
     _alts: list
     _psi: np.ndarray
+    _paths: dict[str, ReferencePath]
 
     def _problem_data(self, terminal: str | None) -> tuple[dict, Any, Any, np.ndarray]:
         """``(common, u_supervisor, u_controller, P)`` for the problems ending in ``terminal``."""
@@ -82,7 +84,8 @@ class PlanningRoles:
         lb = a.stage_lb[s0 : s0 + count]
         ub = a.stage_ub[s0 : s0 + count]
         psi = self._psi[base : base + mpc.L]
-        return mpc.solve(x_init, lb, ub, psi, shrunk=True), ""
+        shift = self._paths[a.label].r[end] if terminal == PATH else None  # x̄_L ∈ r_end ⊕ Ω
+        return mpc.solve(x_init, lb, ub, psi, shrunk=True, terminal_shift=shift), ""
 
     def _plan_between_ok(self, role: str, i: int, sol: MPCSolution, k: int) -> bool:
         """A verified plan of ``role`` at step k in alternative i also holds between its samples."""

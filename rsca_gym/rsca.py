@@ -39,6 +39,23 @@ the plan records both. Why the proofs still hold with a per-step choice:
   so any of them is safe; refreshed alternatives (moving obstacles predicted again) keep their
   labels and may only grow, so a stored plan stays feasible in its alternative.
 
+Terminal conditions that follow the road (``reference_path.py``, issue 24). A fixed terminal set
+must fit every later X_τ, so one narrow place beyond the horizon (a slalom's next gate) excludes
+every band. Where no fixed set is admissible at the end of the Controller's first plan
+(``reference_paths="auto"``, the default; ``"always"``, ``"never"``), ``reset`` plans per
+alternative a *reference path* r_t over the whole padded episode, a nominal trajectory with
+``r_t ⊕ Ω ⊆ X_t ⊖ Z``, ``v_t ⊕ KΩ ⊆ U ⊖ KZ ⊖ KD`` and the between-sample rows posed, ending at rest;
+the terminal ``"path"`` (``PATH``) then asks ``x̄_L ∈ r_{t_L} ⊕ Ω`` and is admissible at every step
+of its alternative. The proofs above hold with it: the Corollary does not look at the terminal
+condition; in the Theorem the appended candidate input is the tracking law ``v_t + K (x̄ - r_t)``,
+under which ``x̄ - r_t`` evolves by ``A_K`` and stays in the positively invariant Ω, so the
+candidate's states stay in ``r_t ⊕ Ω ⊆ X_t ⊖ Z`` and its inputs in U ⊖ KZ ⊖ KD for as long as the
+episode runs (the path absorbs the preview exactly: no bound Ψ is needed); refreshed corridors
+keep their labels and only grow, so a path stays valid, and a changed preview drops the paths
+(never used stale); the hand-back argument is unchanged. A refusal then says that *no safe path
+exists for the tube* in any alternative and names the first blocked step (bisection over the
+prefix length; the wrapper's adapter names the obstacles there).
+
 Safety with no QP at all (``plan_book.py``). The filter keeps the Theorem's candidate as data:
 the last verified plan (the Supervisor's, or the Controller's, or the one found at reset), with
 its alternative and terminal set. Whenever the Controller's QP gives no verified plan (infeasible,
@@ -101,17 +118,22 @@ filter's hooks.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from functools import partial
+
 import numpy as np
 
 from .decision import MODES, Decision
 from .design import RSCADesign, ensure_verified
 from .plan_book import Plan, TerminalLaw, candidate_step
+from .reference_path import PATH, PathProblem, blocked_step, path_shape, plan_path
 from .safety_filter import SafetyFilter
 from .sca import SCAFilter
 from .schedule import ConstraintSchedule, InfeasibleStartError
 
 __all__ = [
     "MODES",
+    "REFERENCE_PATHS",
     "RSCA",
     "SCA",
     "ConstraintSchedule",
@@ -124,6 +146,9 @@ __all__ = [
 ]
 
 
+REFERENCE_PATHS = ("auto", "always", "never")  # when the RSCA plans reference paths at reset
+
+
 class RSCAFilter(SafetyFilter):
     """The robust safe control architecture: tube Supervisor, tube backup, tube Controller and the
     Theorem's candidate when no QP answers (module docstring). Keyword arguments: ``SafetyFilter``'s."""
@@ -131,16 +156,54 @@ class RSCAFilter(SafetyFilter):
     robust = True
     _holds_between = True  # a schedule's ``between`` bounds are checked (continuous time)
 
-    def __init__(self, design: RSCADesign, **kwargs) -> None:
+    def __init__(self, design: RSCADesign, *, reference_paths: str = "auto", **kwargs) -> None:
+        if reference_paths not in REFERENCE_PATHS:
+            raise ValueError(f"reference_paths must be one of {REFERENCE_PATHS}, got {reference_paths!r}")
         ensure_verified(design)  # every design, fresh or loaded or built by hand, before any use
         super().__init__(design, **kwargs)
-        self._law = TerminalLaw(self.A, self.B, self.E, self.K, design.F, design.safe_references)
+        self.reference_paths = reference_paths
+        self._law = TerminalLaw(self.A, self.B, self.E, self.K, design.F, design.safe_references, self._paths)
 
     def _problem_data(self, terminal: str | None):
         d = self.design
         assert terminal is not None  # every tube plan ends in a terminal set
-        common = dict(initial_set=d.Z, terminal_set=d.terminal_sets[terminal])
+        if terminal == PATH:
+            shape = path_shape(d)
+            assert shape is not None  # paths exist only where Ω does
+            T = shape.Omega
+        else:
+            T = d.terminal_sets[terminal]
+        common = dict(initial_set=d.Z, terminal_set=T)
         return common, d.U_supervisor, d.U_controller, d.P
+
+    def _plan_paths(self) -> dict[str, Callable[[], int]]:
+        """A reference path per live alternative (``reference_path.py``): with ``"auto"`` only where
+        no fixed terminal set is admissible at the end of the Controller's first plan."""
+        if self.reference_paths == "never":
+            return {}
+        d = self.design
+        shape = path_shape(d)
+        if shape is None:
+            return {}  # no Ω for this design: fixed terminal sets only
+        failed: dict[str, Callable[[], int]] = {}
+        chk = self._between
+        U = d.U_supervisor
+        for a in self._alts:
+            if a.empty_at is not None:
+                continue
+            if self.reference_paths == "auto":
+                fixed = [a.t_min[t] for t in a.terminals if t != PATH]
+                if fixed and min(fixed) <= self._L_ctl:
+                    continue
+            between = None if chk is None else (chk, a.between_lb, a.between_ub)
+            prob = PathProblem(d.model, d.K, d.Q, d.R, shape, a.tight_lb, a.tight_ub, U.lb, U.ub, self._psi, between)
+            path = plan_path(prob)
+            if path is None:
+                failed[a.label] = partial(blocked_step, prob)  # bisected only if the episode is refused
+            else:
+                self._paths[a.label] = path
+        self._attach_paths()
+        return failed
 
     def _tile_boxes(self) -> dict:
         return {"Z": self.design.Z_box, "D": self.design.D}

@@ -31,6 +31,7 @@ from .design import RSCADesign
 from .mpc import CondensedMPC
 from .plan_book import Plan
 from .qp import QPBackend
+from .reference_path import ReferencePath
 from .refusals import why_infeasible, why_outside
 from .roles import PlanningRoles
 from .schedule import ConstraintSchedule, InfeasibleStartError, as_alternatives
@@ -105,6 +106,7 @@ class SafetyFilter(ScheduleBinding, PlanningRoles):
         self._source = None
         self._book: Plan | None = None  # the last verified plan: the Theorem's candidate (plan_book.py)
         self._between: BetweenSamples | None = None  # continuous-time checks of the bound schedule
+        self._paths: dict[str, ReferencePath] = {}  # reference paths by alternative label (reference_path.py)
 
     # ------------------------------------------------------------ hooks
     _with_terminal: bool = True
@@ -129,6 +131,12 @@ class SafetyFilter(ScheduleBinding, PlanningRoles):
         """``(ū, x̄)`` to follow when no Controller QP gave a verified plan (``None``: no such plan)."""
         return None
 
+    def _plan_paths(self) -> dict[str, Callable[[], int]]:
+        """Plan the reference paths of the bound alternatives at reset (the RSCA's; none by default);
+        returns the alternatives that have none, ``{label: () -> first blocked step}`` (computed
+        only for a refusal)."""
+        return {}
+
     # ---------------------------------------------------------------- episode
     def reset(self, x0: np.ndarray, schedule: ConstraintSchedule | Sequence[ConstraintSchedule]) -> None:
         """Start an episode from ``x0 (n,)`` under ``schedule`` (one schedule or alternatives).
@@ -145,16 +153,20 @@ class SafetyFilter(ScheduleBinding, PlanningRoles):
         self._last_sup: tuple[str, str | None] | None = None
         self.stats = FilterStats()
         self.mode = "operating"
+        self._paths.clear()  # a new episode's paths only (the law shares this dict)
         self._bind(schedule)
         bound = self.schedule
         self.schedule = None
         inside = [i for i, a in enumerate(self._alts) if np.all(x0 >= a.raw_lb[0]) and np.all(x0 <= a.raw_ub[0])]
         if not inside:
             raise InfeasibleStartError(why_outside(self._alts, x0))
+        failed = self._plan_paths()
         combos = [c for c in self._combos(None) if c[0] in inside]
         plan, status, _ = self._try("controller", combos, x0, 0, [0.0, None])
         if plan is None:
-            raise InfeasibleStartError(why_infeasible(self._alts, x0, status, self.design.model.ts, self._L_ctl))
+            blocked = {label: first() for label, first in failed.items()}  # bisected only now
+            why = why_infeasible(self._alts, x0, status, self.design.model.ts, self._L_ctl, blocked)
+            raise InfeasibleStartError(why, blocked_steps=blocked)  # the adapter names what blocks them
         self._ctl_plan = self._book = plan
         self.schedule = bound
 

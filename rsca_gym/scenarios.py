@@ -16,16 +16,25 @@ import numpy as np
 from .obstacles import Obstacle
 
 __all__ = [
+    "FAMILIES",
     "LANES",
     "LAYOUTS",
     "PAPER_LEVELS",
     "Scenario",
+    "boxed_in_scenarios",
+    "dense_scenarios",
+    "gap_scenarios",
     "multi_obstacle_scenarios",
     "paper_scenarios",
+    "sample_boxed_in_scenario",
+    "sample_dense_scenario",
+    "sample_gap_scenario",
     "sample_multi_obstacle_scenario",
     "sample_paper_scenario",
+    "sample_slalom_scenario",
     "sample_traffic_scenario",
     "showcase_scenario",
+    "slalom_scenarios",
     "traffic_scenarios",
 ]
 
@@ -405,8 +414,111 @@ def traffic_scenarios(
     return _scenario_set(n, seed, sample_traffic_scenario, "traffic", check_feasible, speed_resolution, callback)
 
 
+def sample_slalom_scenario(rng: np.random.Generator, level: float, speed_resolution: float = 0.1) -> Scenario:
+    """3-6 gates alternating sides: each an obstacle from a road edge reaching U(4, 10) m across
+    (a gap of 6-12 m on the other side), U(2, 6) m long, U(30, 60) m apart; speed U(5, 20) m/s.
+    No fixed lateral band is free along the whole road, so only terminal conditions that follow
+    the road can accept it (issue 24)."""
+    speed = _round_speed(float(rng.uniform(5.0, 20.0)), speed_resolution, 5.0, 20.0)
+    s, side = float(rng.uniform(40.0, 70.0)), float(rng.choice([-1.0, 1.0]))
+    obs = []
+    for _ in range(int(rng.integers(3, 7))):
+        reach, length = float(rng.uniform(4.0, 10.0)), float(rng.uniform(2.0, 6.0))
+        inner = side * (_HALF - reach)
+        obs.append(Obstacle(s, length, min(inner, side * _HALF), max(inner, side * _HALF)))
+        s += length + float(rng.uniform(30.0, 60.0))
+        side = -side
+    return Scenario(
+        speed=speed, disturbance_bound=level, obstacles=tuple(obs), meta={"layout": "slalom", "obstacles": len(obs)}
+    )
+
+
+def sample_gap_scenario(rng: np.random.Generator, level: float, speed_resolution: float = 0.1) -> Scenario:
+    """1-3 gaps, each between two obstacles side by side leaving U(2.7, 4) m (the car's 1.8 m plus
+    a tube of 0.7 m and a little), at a lateral offset within ±5 m, U(3, 10) m long and U(40, 80) m
+    apart; speed U(5, 20) m/s. The car must be at the gap's position while it passes."""
+    speed = _round_speed(float(rng.uniform(5.0, 20.0)), speed_resolution, 5.0, 20.0)
+    s = float(rng.uniform(40.0, 70.0))
+    obs = []
+    n = int(rng.integers(1, 4))
+    for _ in range(n):
+        gap, centre, length = float(rng.uniform(2.7, 4.0)), float(rng.uniform(-5.0, 5.0)), float(rng.uniform(3.0, 10.0))
+        obs.append(Obstacle(s, length, centre + gap / 2, _HALF))
+        obs.append(Obstacle(s, length, -_HALF, centre - gap / 2))
+        s += length + float(rng.uniform(40.0, 80.0))
+    return Scenario(
+        speed=speed, disturbance_bound=level, obstacles=tuple(obs), meta={"layout": "gap", "obstacles": len(obs)}
+    )
+
+
+def sample_dense_scenario(rng: np.random.Generator, level: float, speed_resolution: float = 0.1) -> Scenario:
+    """5-8 obstacles close together: widths U(0.5, 2.5) m, lengths U(1, 5) m, U(8, 25) m apart,
+    centres anywhere on the road; speed U(5, 15) m/s."""
+    speed = _round_speed(float(rng.uniform(5.0, 15.0)), speed_resolution, 5.0, 15.0)
+    s = float(rng.uniform(40.0, 70.0))
+    obs = []
+    for _ in range(int(rng.integers(5, 9))):
+        w, length = float(rng.uniform(0.5, 2.5)), float(rng.uniform(1.0, 5.0))
+        obs.append(Obstacle.centered(s, length, w, float(rng.uniform(-(_HALF - w / 2), _HALF - w / 2))))
+        s += length + float(rng.uniform(8.0, 25.0))
+    return Scenario(
+        speed=speed, disturbance_bound=level, obstacles=tuple(obs), meta={"layout": "dense", "obstacles": len(obs)}
+    )
+
+
+def sample_boxed_in_scenario(rng: np.random.Generator, level: float, speed_resolution: float = 0.1) -> Scenario:
+    """The ego boxed in: slower cars in both neighbouring lanes of ``LANES`` (rears U(-2, 30) m
+    ahead, speeds U(0.6, 0.95) x the ego's, ranges ±U(0.02, 0.1) x), and a slower car U(40, 90) m
+    ahead in the ego's lane with probability 0.5; 15 s of driving (at least 200 m)."""
+    speed = _round_speed(float(rng.uniform(8.0, 20.0)), speed_resolution, 8.0, 20.0)
+    lanes = [LANES[0], LANES[2]] + ([LANES[1]] if rng.random() < 0.5 else [])
+    cars = []
+    for lane in lanes:
+        f, half = float(rng.uniform(0.6, 0.95)), float(rng.uniform(0.02, 0.1))
+        rear = float(rng.uniform(40.0, 90.0)) if lane == LANES[1] else float(rng.uniform(-2.0, 30.0))
+        lo, hi = max(0.0, f - half) * speed, min(1.0, f + half) * speed
+        cars.append(Obstacle.centered(rear, *CAR, lane, speed=f * speed, speed_range=(lo, hi)))
+    return Scenario(
+        speed=speed,
+        disturbance_bound=level,
+        obstacles=tuple(cars),
+        road_length=max(200.0, 15.0 * speed),
+        meta={"layout": "boxed-in", "obstacles": len(cars), "in_ego_lane": len(lanes) == 3},
+    )
+
+
+def slalom_scenarios(n: int = 120, seed: int = 0, *, speed_resolution: float = 0.1) -> list[Scenario]:
+    """``n`` slaloms (``sample_slalom_scenario``), levels 1e-2 / 1e-3 / 1e-4 in thirds, not filtered."""
+    return _scenario_set(n, seed, sample_slalom_scenario, "slalom", None, speed_resolution, None)
+
+
+def gap_scenarios(n: int = 120, seed: int = 0, *, speed_resolution: float = 0.1) -> list[Scenario]:
+    """``n`` narrow-gap layouts (``sample_gap_scenario``), levels in thirds, not filtered."""
+    return _scenario_set(n, seed, sample_gap_scenario, "gap", None, speed_resolution, None)
+
+
+def dense_scenarios(n: int = 120, seed: int = 0, *, speed_resolution: float = 0.1) -> list[Scenario]:
+    """``n`` dense layouts (``sample_dense_scenario``), levels in thirds, not filtered."""
+    return _scenario_set(n, seed, sample_dense_scenario, "dense", None, speed_resolution, None)
+
+
+def boxed_in_scenarios(n: int = 120, seed: int = 0, *, speed_resolution: float = 0.1) -> list[Scenario]:
+    """``n`` boxed-in traffic scenarios (``sample_boxed_in_scenario``), levels in thirds, not filtered."""
+    return _scenario_set(n, seed, sample_boxed_in_scenario, "boxed-in", None, speed_resolution, None)
+
+
 SAMPLERS = {
     "paper": sample_paper_scenario,
     "multi": sample_multi_obstacle_scenario,
     "traffic": sample_traffic_scenario,
+    "slalom": sample_slalom_scenario,
+    "gap": sample_gap_scenario,
+    "dense": sample_dense_scenario,
+    "boxed-in": sample_boxed_in_scenario,
 }
+FAMILIES = {
+    "slalom": slalom_scenarios,
+    "gap": gap_scenarios,
+    "dense": dense_scenarios,
+    "boxed-in": boxed_in_scenarios,
+}  # the unfiltered families of issue 24 by name (evaluate.py and train.py --scenarios)

@@ -20,7 +20,14 @@ __all__ = ["ConstraintSchedule", "InfeasibleStartError", "as_alternatives"]
 
 
 class InfeasibleStartError(ValueError):
-    """The episode admits no verified safe continuation from its initial state (refused at reset)."""
+    """The episode admits no verified safe continuation from its initial state (refused at reset).
+
+    ``blocked_steps``: ``{alternative label: first step at which no reference path exists for the
+    tube}`` where that is the reason (``reference_path.py``), else empty."""
+
+    def __init__(self, *args: object, blocked_steps: dict[str, int] | None = None) -> None:
+        super().__init__(*args)
+        self.blocked_steps: dict[str, int] = dict(blocked_steps or {})
 
 
 @dataclass

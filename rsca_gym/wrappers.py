@@ -179,10 +179,16 @@ class SafetyWrapper(gym.Wrapper):
                     filt = self._filters[key]
                     filt.reset(self.adapter.state(self.env), ep.schedule)
                     break
-                except InfeasibleStartError:
+                except InfeasibleStartError as exc:
                     # the paper keeps only starts from which the MPC is feasible; an explicit
                     # scenario is never silently replaced
                     if self.infeasible_start == "raise" or (options and "scenario" in options) or redraws >= 100:
+                        where = [
+                            f"{label!r} at step {t}: {self.adapter.describe_step(self.env, t)}"
+                            for label, t in exc.blocked_steps.items()
+                        ]
+                        if where:  # name what blocks the path there (the filter knows only steps)
+                            raise type(exc)(f"{exc}; where the paths are blocked: " + "; ".join(where)) from exc
                         raise
                     redraws += 1
                     obs, info = self.env.reset()

@@ -25,6 +25,7 @@ from rsca_gym.corridors import BlockedRoadError
 from rsca_gym.envs import LaneKeepingEnv
 from rsca_gym.mpc import ARITHMETIC_MARGIN, SOLVER_MARGIN, CondensedMPC, MPCSolution
 from rsca_gym.qp import INF
+from rsca_gym.reference_path import PATH
 from rsca_gym.rsca import RSCAFilter, SafetyFilter, SCAFilter
 from rsca_gym.scenarios import PaperScenarioSampler, Scenario
 from rsca_gym.schedule import InfeasibleStartError, as_alternatives
@@ -33,7 +34,7 @@ from rsca_gym.schedule import InfeasibleStartError, as_alternatives
 class PlainMPC(CondensedMPC):
     """``solve`` with fresh arrays for every vector and ``min`` for the verification."""
 
-    def solve(self, x_init, stage_lb, stage_ub, psi, *, shrunk=False):
+    def solve(self, x_init, stage_lb, stage_ub, psi, *, shrunk=False, terminal_shift=None):
         n = self.n
         p_vec = np.concatenate([x_init, psi.reshape(-1)])
         mp = self._M @ p_vec
@@ -46,6 +47,8 @@ class PlainMPC(CondensedMPC):
         if not shrunk:
             lb_raw[st] += self.margin
             ub_raw[st] -= self.margin
+        if terminal_shift is not None:
+            ub_raw[self._term_slice] = self._h_term + self._HT @ terminal_shift
         lo, up = lb_raw - off_rows, ub_raw - off_rows
         res = self.backend.solve(f, lo, up)
         if res.status != "optimal":
@@ -119,6 +122,15 @@ class PlainPath:
         self._source = schedule
         self.alternatives = alts
         self.schedule = alts[0]
+        self._attach_paths()
+
+    def _attach_paths(self):
+        for label in [lb for lb, p in self._paths.items() if not np.array_equal(p.psi, self._psi)]:
+            del self._paths[label]
+        for a in self._alts:
+            if a.label in self._paths and a.empty_at is None and PATH not in a.terminals:
+                a.terminals = (*a.terminals, PATH)
+                a.t_min[PATH] = 0
 
     def _precheck(self, x_k, u_o, k):
         x_hat = self.A @ x_k + self.B @ u_o + self._Epsi[k]
@@ -223,6 +235,7 @@ def _run(
     filters: dict[str, tuple[SafetyFilter, SafetyFilter]] = {}
     pp = PurePursuit()
     compared = detections = 0
+    _run.paths = 0  # decisions whose plan ends on a reference path (issue 24)
     for ep in range(episodes):
         obs, _ = env.reset(seed=seed + ep)
         adapter.on_reset(env, obs, {})
@@ -259,18 +272,22 @@ def _run(
             _compare(a, b, f"{family}/{kind}/{driver} episode {ep} step {k}")
             compared += 1
             detections += bool(a.detection)
+            _run.paths += a.terminal == PATH
             obs, _, term, trunc, _ = env.step(adapter.to_action(a.u_applied))
             done, k = term or trunc, k + 1
     return compared, detections
 
 
-@pytest.mark.parametrize("family", ["paper", "multi", "traffic"])
+@pytest.mark.parametrize("family", ["paper", "multi", "traffic", "slalom", "boxed-in"])
 @pytest.mark.parametrize("kind", ["rsca", "sca", "sca-x0"])
 def test_fast_and_plain_paths_decide_identically(family, kind):
     n, d = _run(family, kind, "pure-pursuit", episodes=4, seed=11)
+    paths = _run.paths
     n2, d2 = _run(family, kind, "bang-bang", episodes=2, seed=23)
     # the comparison really ran, across episodes, detections and Controller steps included
     assert n + n2 > 200 and d + d2 > 0
+    if kind == "rsca" and family in ("slalom", "boxed-in"):
+        assert paths + _run.paths > 0  # plans did end on reference paths
 
 
 @pytest.mark.parametrize("family", ["paper", "traffic"])

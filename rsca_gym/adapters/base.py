@@ -84,3 +84,8 @@ class ShieldAdapter(ABC):
     def obstacle_distance(self, env: gym.Env) -> float | None:
         """Distance (m) from the vehicle's front to the next obstacle, if the env has obstacles."""
         return None
+
+    def describe_step(self, env: gym.Env, k: int) -> str:
+        """What constrains the vehicle at step ``k`` of the episode (for a refusal's message:
+        e.g. the obstacles beside it); "" if the adapter cannot say."""
+        return ""

@@ -7,10 +7,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from ..corridors import lane_corridors
+from ..corridors import _overlaps, lane_corridors
 from ..design import DEFAULT_CURVATURE_BOUND, RSCADesign, design_rsca
 from ..design_cache import cache_key
-from ..obstacles import Occupancy, predict_occupancy, refresh_occupancy
+from ..obstacles import Occupancy, car_positions, predict_occupancy, refresh_occupancy
 from .base import ShieldAdapter, ShieldEpisode
 
 __all__ = ["LaneKeepingAdapter"]
@@ -119,6 +119,21 @@ class LaneKeepingAdapter(ShieldAdapter):
         if occ is None or not self._spec.obstacles or k >= occ.rear.shape[1]:
             return False
         return not occ.contains_rears(_lane_env(env).obstacle_rears, k).all()
+
+    def describe_step(self, env: gym.Env, k: int) -> str:
+        """``"s = 67.2 m: obstacle 1 (e_y in [-8.00, -2.00] m)"``: the car's position at step ``k``
+        and the obstacles it may overlap there (as predicted; swept over the step in continuous time)."""
+        spec, occ = self._spec, self._occupancy
+        if occ is None or not 0 <= k < occ.rear.shape[1]:
+            return ""
+        s_car = car_positions(self._n_steps, spec.speed, spec.model.ts, spec.s0)
+        on = _overlaps(spec.obstacles, occ, s_car, spec.model.ts, spec.car_length, swept=self._continuous)
+        names = [
+            f"obstacle {i} (e_y in [{o.y_min:.2f}, {o.y_max:.2f}] m)" for i, o in enumerate(spec.obstacles) if on[i, k]
+        ]
+        return f"s = {s_car[k]:.1f} m: " + (
+            ", ".join(names) if names else "no obstacle beside the car (the road edges)"
+        )
 
     def on_reset(self, env: gym.Env, obs, info: dict):
         self._delta_max = float(_lane_env(env).delta_max)  # needed by to_input/to_action, also without a filter

@@ -30,7 +30,7 @@ from pathlib import Path
 
 from rsca_gym.cli._args import CLIParser, positive_int, seed_int
 
-SCENARIO_FAMILIES = ("paper", "multi", "traffic")
+SCENARIO_FAMILIES = ("paper", "multi", "traffic", "slalom", "gap", "dense", "boxed-in")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -47,8 +47,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--scenarios",
         choices=SCENARIO_FAMILIES,
         default="paper",
-        help="scenario family: the paper's Sec. VI (default), multi-obstacle layouts, or traffic (1-3 slower "
-        "cars in three lanes); --n and --seed size it",
+        help="scenario family: the paper's Sec. VI (default), multi-obstacle layouts, traffic (1-3 slower "
+        "cars in three lanes), or the layouts of issue 24: slalom, gap (narrow gaps), dense (5-8 obstacles "
+        "close together), boxed-in (slower cars on both sides); --n and --seed size it",
     )
     ap.add_argument("--n", type=positive_int, default=120, help="number of scenarios (default 120, the paper's)")
     ap.add_argument(
@@ -299,7 +300,7 @@ def format_sweep(rows: list[dict]) -> str:
 def _scenarios(args):
     from tqdm import tqdm
 
-    from rsca_gym.scenarios import multi_obstacle_scenarios, paper_scenarios, traffic_scenarios
+    from rsca_gym.scenarios import FAMILIES, multi_obstacle_scenarios, paper_scenarios, traffic_scenarios
 
     checked = args.scenarios in ("paper", "traffic")
     desc = "drawing scenarios" + (" (each start checked by the shield)" if checked else "")
@@ -308,7 +309,8 @@ def _scenarios(args):
             return paper_scenarios(n=args.n, seed=args.seed, callback=lambda i: bar.update(1))
         if args.scenarios == "traffic":
             return traffic_scenarios(n=args.n, seed=args.seed, callback=lambda i: bar.update(1))
-        out = multi_obstacle_scenarios(n=args.n, seed=args.seed)
+        make = FAMILIES.get(args.scenarios, multi_obstacle_scenarios)
+        out = make(n=args.n, seed=args.seed)
         bar.update(args.n)
         return out
 

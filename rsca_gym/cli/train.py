@@ -31,7 +31,7 @@ from pathlib import Path
 
 from rsca_gym.cli._args import CLIParser, nonneg_float, positive_float, positive_int, seed_int
 
-SCENARIO_FAMILIES = ("paper", "showcase", "multi", "traffic")
+SCENARIO_FAMILIES = ("paper", "showcase", "multi", "traffic", "slalom", "gap", "dense", "boxed-in")
 
 
 def parse_speed(text: str) -> tuple[float, float]:
@@ -92,7 +92,8 @@ def build_parser() -> argparse.ArgumentParser:
         choices=SCENARIO_FAMILIES,
         default="paper",
         help="obstacles per episode: the paper's random obstacle (default), the fixed showcase, "
-        "multi-obstacle layouts, or traffic (1-3 slower cars with uncertain speeds, drawn per step)",
+        "multi-obstacle layouts, traffic (1-3 slower cars with uncertain speeds, drawn per step), or the "
+        "layouts of issue 24: slalom, gap, dense, boxed-in (slower cars on both sides)",
     )
     ap.add_argument(
         "--intervention-penalty",
@@ -184,7 +185,7 @@ def make_env_fn(args, rank: int):
             env = LaneKeepingEnv(
                 scenario_sampler=sampler,
                 disturbance_mode=args.disturbance_mode,
-                obstacle_speed_mode="uniform" if args.scenarios == "traffic" else "constant",
+                obstacle_speed_mode="uniform" if args.scenarios in ("traffic", "boxed-in") else "constant",
             )
         env = SafetyWrapper(
             env,
