@@ -46,6 +46,7 @@ class Tally:
     steps: int = 0
     by_level: dict = field(default_factory=lambda: {lv: [0, 0] for lv in PAPER_LEVELS})  # [n, refused]
     reset_ms: list = field(default_factory=list)
+    warm_ms: list = field(default_factory=list)
     certify_us: list = field(default_factory=list)
     reasons: list = field(default_factory=list)
 
@@ -139,6 +140,8 @@ def run_family(name: str, n: int, seed: int, reference_paths: str) -> Tally:
             tally.violations += v
             tally.failures += f
             tally.steps += steps
+            env.reset(seed=seed + i, options={"scenario": sc})  # the same episode again: a warm reset
+            tally.warm_ms.append(filter_ms.pop())
             print(f"\r{name}: {i + 1}/{n}", end="", flush=True)
     finally:
         RSCAFilter.reset = orig_reset  # type: ignore[method-assign]
@@ -157,16 +160,18 @@ def main() -> None:
     out = {}
     print(
         f"{'family':9s} {'n':>4s} {'refused':>8s} {'by level 1e-2/1e-3/1e-4':>24s} {'passable':>9s} "
-        f"{'viol':>5s} {'fail':>5s} {'reset med/p99 ms':>17s} {'certify med/p99 us':>19s}"
+        f"{'viol':>5s} {'fail':>5s} {'reset med/p99 ms':>17s} {'warm med/p99 ms':>16s} {'step med/p99 us':>16s}"
     )
     for name in args.families.split(","):
         t = run_family(name, args.n, args.seed, args.reference_paths)
         lv = "/".join(f"{100 * r / max(k, 1):.0f}%" for k, r in t.by_level.values())
         rm = np.percentile(t.reset_ms, [50, 99]) if t.reset_ms else (np.nan, np.nan)
         cu = np.percentile(t.certify_us, [50, 99]) if t.certify_us else (np.nan, np.nan)
+        wm = np.percentile(t.warm_ms, [50, 99]) if t.warm_ms else (np.nan, np.nan)
         print(
             f"{name:9s} {t.n:4d} {100 * t.refused / t.n:7.1f}% {lv:>24s} {100 * t.passable / t.n:8.1f}% "
-            f"{t.violations:5d} {t.failures:5d} {rm[0]:8.1f}/{rm[1]:<8.1f} {cu[0]:9.0f}/{cu[1]:<9.0f}"
+            f"{t.violations:5d} {t.failures:5d} {rm[0]:8.1f}/{rm[1]:<8.1f} {wm[0]:7.1f}/{wm[1]:<8.1f} "
+            f"{cu[0]:7.0f}/{cu[1]:<8.0f}"
         )
         out[name] = {
             "n": t.n,
@@ -177,12 +182,14 @@ def main() -> None:
             "controller_failures": t.failures,
             "steps": t.steps,
             "reset_ms_median_p99": [float(rm[0]), float(rm[1])],
+            "warm_reset_ms_median_p99": [float(wm[0]), float(wm[1])],
             "step_us_median_p99": [float(cu[0]), float(cu[1])],
             "reasons": t.reasons[:10],
         }
     print("columns: refused = refused at reset; passable = refused although an unshielded driver passes it;")
     print("viol / fail = violations and Controller failures of the accepted episodes (adversarial drivers,")
-    print("vertex disturbances); reset = the filter's reset; certify = the shielded env step (us).")
+    print("vertex disturbances); reset = the filter's reset (first of its design: problems built, Ω, checks")
+    print("between samples); warm = the same episode reset again; step = the shielded env step (us).")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(out, fh, indent=1)

@@ -7,9 +7,11 @@ filter plans, per alternative, one nominal trajectory over the whole (padded) ep
 
     r_{t+1} = A r_t + B v_t + E psi_t,    r_t ⊕ Ω ⊆ X_t ⊖ Z,    v_t ⊕ K Ω ⊆ U ⊖ KZ ⊖ KD,
 
-ending at rest (``(A - I) r + B v = 0`` on the straight road after the end), with the checks
-between samples of every state ``r_t ⊕ Ω`` under ``v_t + K (x - r_t)`` (``between.py``) posed as
-constraints. Ω is a positively invariant set of ``A_K`` around 0 (``path_shape``). A plan may then
+with the checks between samples of every state ``r_t ⊕ Ω`` under ``v_t + K (x - r_t)``
+(``between.py``) posed as constraints. The padded schedule covers every plan end and candidate
+step of the episode (its last certify plans up to step T + N), which is all the proofs use; the
+path is not asked to end at rest (PIQP misjudged such long problems as infeasible where Clarabel
+found them feasible). Ω is a positively invariant set of ``A_K`` around 0 (``path_shape``). A plan may then
 end in the terminal condition ``x̄_L ∈ r_{t_L} ⊕ Ω`` (the terminal name ``PATH``), a polytope that
 moves with the plan's end step, admissible at every step of its alternative.
 
@@ -45,15 +47,13 @@ import scipy.sparse as sp
 
 from .model import LinearModel
 from .mpc import ARITHMETIC_MARGIN
-from .sets import Box, EmptySetError, HPolytope, Zonotope
-from .tube import closed_loop, terminal_set
+from .sets import HPolytope
 
 __all__ = ["PATH", "PATH_MARGIN", "PathShape", "ReferencePath", "blocked_step", "path_shape", "plan_path"]
 
 PATH = "path"  # the terminal name of an alternative's reference path
 PATH_MARGIN = 1e-6  # how far inside every constraint the path QP is posed (state and input units)
-PATH_INPUT_SHARE = 0.25  # Ω's input use K Ω within this share of U's half-width
-PATH_STATE_SHARE = 0.05  # Ω within this share of X's half-widths (or the tube's box, if larger)
+PATH_STATE_SHARE = 0.015  # Ω's bounding box within this share of X's half-widths (0.11 m of e_y's ±7.1 m)
 
 
 @dataclass(frozen=True)
@@ -78,38 +78,25 @@ class PathShape:
         return got
 
 
-_SHAPES: dict[str, PathShape | None] = {}
-PATH_SHAPE_D = 0.01  # Ω is made robust to this share of D: positively invariant with room to spare
+_SHAPES: dict[str, PathShape] = {}
 
 
-def path_shape(design) -> PathShape | None:
-    """Ω of ``design``: the maximal set robust to ``PATH_SHAPE_D`` x D (hence positively invariant)
-    for ``q+ = A_K q`` inside ``PATH_STATE_SHARE`` of X (or the tube's box, if larger) with ``K q``
-    within ``PATH_INPUT_SHARE`` of U: how far a plan may end from the path (a larger Ω gives the
-    agent more room, a smaller one fits narrower corridors); ``None`` if no such set is certified
-    (the filter then uses fixed terminal sets only).
-    Memoised by the design's fingerprint."""
+def path_shape(design) -> PathShape:
+    """Ω of ``design``: the tube Z scaled by ``α`` so that its bounding box lies within
+    ``PATH_STATE_SHARE`` of X's half-widths. Z is robust positively invariant (``A_K Z ⊕ D ⊆ Z``,
+    checked by ``verify_design``), so ``A_K (αZ) ⊆ α (Z ⊖ D)``: αZ is positively invariant with
+    ``αD`` to spare. Ω is how far a plan may end from the path: a larger one gives the agent more
+    room, a smaller one fits narrower corridors. Memoised by the design's fingerprint."""
     key = design.fingerprint
-    if key in _SHAPES:
-        return _SHAPES[key]
-    model, K = design.model, design.K
-    A_K = closed_loop(model.A, model.B, K)
-    half = PATH_INPUT_SHARE * 0.5 * (design.U.ub - design.U.lb)
-    W = Zonotope.from_box(Box(PATH_SHAPE_D * design.D.lb, PATH_SHAPE_D * design.D.ub))
-    zb, X = design.Z_box, design.X
-    region = Box(
-        np.minimum(zb.lb, -PATH_STATE_SHARE * X.half_widths), np.maximum(zb.ub, PATH_STATE_SHARE * X.half_widths)
-    )
-    try:
-        Omega = terminal_set(A_K, K, np.zeros(model.n), region, Box(-half, half), W, what="path shape Ω")
-    except (EmptySetError, RuntimeError):
-        _SHAPES[key] = None
-        return None
-    lb, ub = Omega.bounding_box()
-    pad = 1e-9 * (1.0 + np.abs(lb) + np.abs(ub))
-    k_hi = Omega.support(K) + 1e-9
-    k_lo = -Omega.support(-K) - 1e-9
-    got = _SHAPES[key] = PathShape(Omega, lb - pad, ub + pad, k_lo, k_hi)
+    got = _SHAPES.get(key)
+    if got is None:
+        Z, zb, K = design.Z, design.Z_box, design.K
+        alpha = float(np.min(PATH_STATE_SHARE * design.X.half_widths / np.maximum(zb.ub - zb.lb, 1e-300) * 2.0))
+        Omega = HPolytope(Z.H, alpha * Z.h, normalize=False)
+        pad = 1e-9 * (1.0 + np.abs(zb.lb) + np.abs(zb.ub))
+        k_hi = alpha * Z.support(K) + 1e-9
+        k_lo = -alpha * Z.support(-K) - 1e-9
+        got = _SHAPES[key] = PathShape(Omega, alpha * zb.lb - pad, alpha * zb.ub + pad, k_lo, k_hi)
     return got
 
 
@@ -143,6 +130,7 @@ class PathProblem:
     u_ub: np.ndarray
     psi: np.ndarray
     between: tuple | None = None
+    x0: np.ndarray | None = None  # the path starts here (the state at reset), if given
 
     def bounds(self, margin: float) -> tuple[np.ndarray, ...]:
         """``(r_lb, r_ub, v_lb, v_ub)``: the box each r_t and v_t must lie in, ``margin`` inside."""
@@ -187,13 +175,13 @@ def _finite(a: np.ndarray, sign: float) -> np.ndarray:
     return out
 
 
-_STRUCTURE: dict[tuple, tuple] = {}  # the QP's fixed matrices per (model, weights, length, end at rest)
+_STRUCTURE: dict[tuple, tuple] = {}  # the QP's fixed matrices per (model, weights, length)
 
 
-def _structure(prob: PathProblem, T: int, end_at_rest: bool):
+def _structure(prob: PathProblem, T: int, anchored: bool):
     """``(P, Qbar, Aeq)`` of the path QP over T steps (cached: only the vectors change per episode)."""
     A, B = prob.model.A, prob.model.B
-    key = (A.tobytes(), B.tobytes(), prob.Q.tobytes(), prob.R.tobytes(), T, end_at_rest)
+    key = (A.tobytes(), B.tobytes(), prob.Q.tobytes(), prob.R.tobytes(), T, anchored)
     got = _STRUCTURE.get(key)
     if got is None:
         n, m = B.shape
@@ -203,16 +191,15 @@ def _structure(prob: PathProblem, T: int, end_at_rest: bool):
         Aeq = sp.hstack(
             [sp.kron(sp.eye(T - 1, T, k=1), sp.eye(n)) - sp.kron(sp.eye(T - 1, T), A), -sp.kron(sp.eye(T - 1, T), B)]
         )
-        if end_at_rest:  # (A - I) r_{T-1} + B v_{T-1} = -E psi_{T-1}
-            sel = sp.csr_matrix((np.ones(1), ([0], [T - 1])), shape=(1, T))
-            Aeq = sp.vstack([Aeq, sp.hstack([sp.kron(sel, A - np.eye(n)), sp.kron(sel, B)])])
+        if anchored:  # r_0 = x0
+            Aeq = sp.vstack([Aeq, sp.hstack([sp.eye(n, T * n), sp.csr_matrix((n, T * m))])])
         got = _STRUCTURE[key] = (P, Qbar, sp.csc_matrix(Aeq))
         if len(_STRUCTURE) > 64:
             _STRUCTURE.pop(next(iter(_STRUCTURE)))
     return got
 
 
-def _solve(prob: PathProblem, T: int, end_at_rest: bool, rows_at: np.ndarray):
+def _solve(prob: PathProblem, T: int, rows_at: np.ndarray):
     """The path QP over steps 0..T-1 with the between-sample rows of the steps ``rows_at`` only
     (sparse, PIQP): ``(r*, v*)`` or ``None`` if infeasible (then so is every superset of rows)."""
     import piqp
@@ -225,14 +212,14 @@ def _solve(prob: PathProblem, T: int, end_at_rest: bool, rows_at: np.ndarray):
         return None
     x_l = np.concatenate([_finite(r_lb, -1).reshape(-1), np.tile(_finite(v_lb, -1), T)])
     x_u = np.concatenate([_finite(r_ub, 1).reshape(-1), np.tile(_finite(v_ub, 1), T)])
-    P, Qbar, Aeq = _structure(prob, T, end_at_rest)
+    P, Qbar, Aeq = _structure(prob, T, prob.x0 is not None)
     # cost: (r - c)' Q (r - c) + v' R v, c the middle of r's box where it is finite (else 0)
     lo_r, hi_r = x_l[: T * n], x_u[: T * n]
     mid = np.where(np.isfinite(lo_r) & np.isfinite(hi_r), 0.5 * (lo_r + hi_r), 0.0)
     c = np.concatenate([-(Qbar @ mid), np.zeros(T * m)])
     beq = (prob.psi[: T - 1] @ E.T).reshape(-1)
-    if end_at_rest:
-        beq = np.concatenate([beq, -(E @ prob.psi[T - 1])])
+    if prob.x0 is not None:
+        beq = np.concatenate([beq, prob.x0])
     G = h_l = h_u = None
     rows = prob.between_rows(PATH_MARGIN)
     if rows is not None and rows_at.size:
@@ -249,10 +236,27 @@ def _solve(prob: PathProblem, T: int, end_at_rest: bool, rows_at: np.ndarray):
     solver.settings.eps_rel = 1e-10
     solver.setup(P, c, Aeq, beq, G, h_l, h_u, x_l, x_u)
     status = solver.solve()
-    if status != piqp.PIQP_SOLVED:
+    # PIQP misjudges some long problems as infeasible: then HiGHS decides (an LP, no cost)
+    y = np.asarray(solver.result.x) if status == piqp.PIQP_SOLVED else _feasible_point(Aeq, beq, G, h_l, h_u, x_l, x_u)
+    if y is None:
         return None
-    y = np.asarray(solver.result.x)
     return y[: T * n].reshape(T, n), y[T * n :].reshape(T, m)
+
+
+def _feasible_point(Aeq, beq, G, h_l, h_u, x_l, x_u) -> np.ndarray | None:
+    """A point of the path QP's feasible set by HiGHS's LP (its tolerance, 1e-7, is below
+    ``PATH_MARGIN``, so the verified rollout keeps every margin), or ``None`` if it is empty."""
+    from scipy.optimize import linprog
+
+    A_ub = b_ub = None
+    if G is not None:
+        A_ub = sp.vstack([G, -G], format="csr")
+        b_ub = np.concatenate([h_u, -h_l])
+        keep = np.isfinite(b_ub)
+        A_ub, b_ub = A_ub[keep], b_ub[keep]
+    bounds = np.column_stack([np.where(np.isfinite(x_l), x_l, -np.inf), np.where(np.isfinite(x_u), x_u, np.inf)])
+    res = linprog(np.zeros(Aeq.shape[1]), A_ub=A_ub, b_ub=b_ub, A_eq=Aeq, b_eq=beq, bounds=bounds, method="highs")
+    return np.asarray(res.x) if res.status == 0 and res.x is not None else None
 
 
 def _rollout(prob: PathProblem, r_star: np.ndarray, v_star: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -260,7 +264,7 @@ def _rollout(prob: PathProblem, r_star: np.ndarray, v_star: np.ndarray) -> tuple
     A, B, E, K = prob.model.A, prob.model.B, prob.model.E, prob.K
     T = r_star.shape[0]
     r, v = np.empty_like(r_star), np.empty_like(v_star)
-    r[0] = r_star[0]
+    r[0] = r_star[0] if prob.x0 is None else prob.x0
     Epsi = prob.psi[:T] @ E.T
     for t in range(T):
         v[t] = v_star[t] + K @ (r[t] - r_star[t])
@@ -291,13 +295,13 @@ def _verified(prob: PathProblem, r: np.ndarray, v: np.ndarray) -> bool:
     return _bad_steps(prob, r, v, mg).size == 0
 
 
-def _path(prob: PathProblem, T: int, end_at_rest: bool) -> tuple[np.ndarray, np.ndarray] | None:
+def _path(prob: PathProblem, T: int) -> tuple[np.ndarray, np.ndarray] | None:
     """A rolled-out path over steps 0..T-1 or ``None``. The between-sample rows are added where the
     last answer breaks them (constraint generation: a central path rarely touches them); the
     answer is verified against all of them, and the last round poses them all."""
     rows_at = np.zeros(0, dtype=int)
     for rnd in range(_ROUNDS + 1):
-        got = _solve(prob, T, end_at_rest, rows_at)
+        got = _solve(prob, T, rows_at)
         if got is None:
             return None  # infeasible with a subset of the rows: infeasible with all of them
         r, v = _rollout(prob, *got)
@@ -318,7 +322,7 @@ _ROUNDS = 3  # rounds of constraint generation before all between-sample rows ar
 def plan_path(prob: PathProblem) -> ReferencePath | None:
     """The alternative's verified reference path over all its steps, or ``None`` if none exists."""
     T = prob.lb.shape[0]
-    got = _path(prob, T, end_at_rest=True)
+    got = _path(prob, T)
     if got is None or not _verified(prob, *got):
         return None
     r, v = got
@@ -329,16 +333,14 @@ def plan_path(prob: PathProblem) -> ReferencePath | None:
 
 def blocked_step(prob: PathProblem) -> int:
     """The first step ``t`` such that no path satisfies the constraints of steps 0..t (bisection
-    over the prefix length); ``T``: only the end at rest fails."""
+    over the prefix length; feasibility only shrinks as steps are added)."""
     T = prob.lb.shape[0]
-    if _path(prob, 1, end_at_rest=False) is None:
+    if _path(prob, 1) is None:
         return 0
-    if _path(prob, T, end_at_rest=False) is not None:
-        return T
-    lo, hi = 1, T  # a prefix of lo steps has a path, one of hi steps has none
+    lo, hi = 1, T  # a prefix of lo steps has a path, one of hi steps has none (the caller found none)
     while hi - lo > 1:
         mid = (lo + hi) // 2
-        if _path(prob, mid, end_at_rest=False) is None:
+        if _path(prob, mid) is None:
             hi = mid
         else:
             lo = mid

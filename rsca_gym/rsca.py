@@ -44,7 +44,7 @@ must fit every later X_τ, so one narrow place beyond the horizon (a slalom's ne
 every band. Where no fixed set is admissible at the end of the Controller's first plan
 (``reference_paths="auto"``, the default; ``"always"``, ``"never"``), ``reset`` plans per
 alternative a *reference path* r_t over the whole padded episode, a nominal trajectory with
-``r_t ⊕ Ω ⊆ X_t ⊖ Z``, ``v_t ⊕ KΩ ⊆ U ⊖ KZ ⊖ KD`` and the between-sample rows posed, ending at rest;
+``r_t ⊕ Ω ⊆ X_t ⊖ Z``, ``v_t ⊕ KΩ ⊆ U ⊖ KZ ⊖ KD`` and the between-sample rows posed;
 the terminal ``"path"`` (``PATH``) then asks ``x̄_L ∈ r_{t_L} ⊕ Ω`` and is admissible at every step
 of its alternative. The proofs above hold with it: the Corollary does not look at the terminal
 condition; in the Theorem the appended candidate input is the tracking law ``v_t + K (x̄ - r_t)``,
@@ -119,6 +119,7 @@ filter's hooks.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 from functools import partial
 
 import numpy as np
@@ -167,41 +168,47 @@ class RSCAFilter(SafetyFilter):
     def _problem_data(self, terminal: str | None):
         d = self.design
         assert terminal is not None  # every tube plan ends in a terminal set
-        if terminal == PATH:
-            shape = path_shape(d)
-            assert shape is not None  # paths exist only where Ω does
-            T = shape.Omega
-        else:
-            T = d.terminal_sets[terminal]
+        T = path_shape(d).Omega if terminal == PATH else d.terminal_sets[terminal]
         common = dict(initial_set=d.Z, terminal_set=T)
         return common, d.U_supervisor, d.U_controller, d.P
 
-    def _plan_paths(self) -> dict[str, Callable[[], int]]:
-        """A reference path per live alternative (``reference_path.py``): with ``"auto"`` only where
-        no fixed terminal set is admissible at the end of the Controller's first plan."""
-        if self.reference_paths == "never":
-            return {}
+    def _plan_paths(self, x0: np.ndarray, everywhere: bool) -> dict[str, Callable[[], int]] | None:
+        """A reference path per live alternative (``reference_path.py``), from x0 where one exists
+        (it is then itself a Controller plan at reset). ``"auto"``: first one path, in the first
+        alternative (the widest corridor) where no fixed terminal set is admissible at the end of
+        the Controller's first plan; then (``everywhere``, when that gave no plan from x0) in all
+        the others; ``"always"``: everywhere at once (more room for the agent, a dearer reset)."""
+        if self.reference_paths == "never" or (everywhere and self.reference_paths == "always"):
+            return None
         d = self.design
         shape = path_shape(d)
-        if shape is None:
-            return {}  # no Ω for this design: fixed terminal sets only
         failed: dict[str, Callable[[], int]] = {}
         chk = self._between
         U = d.U_supervisor
+        planned = False
         for a in self._alts:
-            if a.empty_at is not None:
+            if a.empty_at is not None or a.label in self._paths:
                 continue
-            if self.reference_paths == "auto":
+            if self.reference_paths == "auto" and not everywhere:
                 fixed = [a.t_min[t] for t in a.terminals if t != PATH]
                 if fixed and min(fixed) <= self._L_ctl:
                     continue
             between = None if chk is None else (chk, a.between_lb, a.between_ub)
-            prob = PathProblem(d.model, d.K, d.Q, d.R, shape, a.tight_lb, a.tight_ub, U.lb, U.ub, self._psi, between)
-            path = plan_path(prob)
+            prob = PathProblem(
+                d.model, d.K, d.Q, d.R, shape, a.tight_lb, a.tight_ub, U.lb, U.ub, self._psi, between, x0
+            )
+            planned = True
+            path = plan_path(prob)  # from x0: then it is itself a Controller plan at reset
+            if path is None:  # from anywhere (a start outside the path's box at step 0)
+                path = plan_path(replace(prob, x0=None))
             if path is None:
                 failed[a.label] = partial(blocked_step, prob)  # bisected only if the episode is refused
             else:
                 self._paths[a.label] = path
+                if self.reference_paths == "auto" and not everywhere:
+                    break  # one path (in the widest corridor that needs one) keeps resets cheap
+        if not planned:
+            return None
         self._attach_paths()
         return failed
 

@@ -131,11 +131,12 @@ class SafetyFilter(ScheduleBinding, PlanningRoles):
         """``(ū, x̄)`` to follow when no Controller QP gave a verified plan (``None``: no such plan)."""
         return None
 
-    def _plan_paths(self) -> dict[str, Callable[[], int]]:
-        """Plan the reference paths of the bound alternatives at reset (the RSCA's; none by default);
-        returns the alternatives that have none, ``{label: () -> first blocked step}`` (computed
-        only for a refusal)."""
-        return {}
+    def _plan_paths(self, x0: np.ndarray, everywhere: bool) -> dict[str, Callable[[], int]] | None:
+        """Plan the reference paths of the bound alternatives at reset (the RSCA's; none by default):
+        where they are needed, or (``everywhere``) in every alternative that has none yet. Returns
+        the alternatives left without one, ``{label: () -> first blocked step}`` (computed only for
+        a refusal), or ``None`` if nothing new was planned."""
+        return None
 
     # ---------------------------------------------------------------- episode
     def reset(self, x0: np.ndarray, schedule: ConstraintSchedule | Sequence[ConstraintSchedule]) -> None:
@@ -160,11 +161,17 @@ class SafetyFilter(ScheduleBinding, PlanningRoles):
         inside = [i for i, a in enumerate(self._alts) if np.all(x0 >= a.raw_lb[0]) and np.all(x0 <= a.raw_ub[0])]
         if not inside:
             raise InfeasibleStartError(why_outside(self._alts, x0))
-        failed = self._plan_paths()
+        failed = self._plan_paths(x0, everywhere=False)
         combos = [c for c in self._combos(None) if c[0] in inside]
         plan, status, _ = self._try("controller", combos, x0, 0, [0.0, None])
+        if plan is None:  # the paths skipped above may still give one (the fixed sets too far away)
+            more = self._plan_paths(x0, everywhere=True)
+            if more is not None:
+                failed = more
+                combos = [c for c in self._combos(None) if c[0] in inside]
+                plan, status, _ = self._try("controller", combos, x0, 0, [0.0, None])
         if plan is None:
-            blocked = {label: first() for label, first in failed.items()}  # bisected only now
+            blocked = {label: first() for label, first in (failed or {}).items()}  # bisected only now
             why = why_infeasible(self._alts, x0, status, self.design.model.ts, self._L_ctl, blocked)
             raise InfeasibleStartError(why, blocked_steps=blocked)  # the adapter names what blocks them
         self._ctl_plan = self._book = plan

@@ -190,12 +190,14 @@ class PaperScenarioSampler:
 
 @functools.lru_cache(maxsize=1024)
 def _feasibility_filter(speed: float, level: float):
-    """One RSCA filter per (speed, level), reused by every feasibility check in this process."""
+    """One RSCA filter per (speed, level), reused by every feasibility check in this process. It
+    uses the fixed terminal sets only (``reference_paths="never"``): the paper's acceptance test
+    ("the MPC at k = 0 is feasible"), so the paper and traffic families stay what they were."""
     from .design import design_rsca
     from .model import lateral_error_model
     from .rsca import RSCA
 
-    return RSCA(design_rsca(lateral_error_model(speed), level))
+    return RSCA(design_rsca(lateral_error_model(speed), level), reference_paths="never")
 
 
 def _start_is_feasible(sc: Scenario) -> bool:

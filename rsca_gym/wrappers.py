@@ -140,13 +140,16 @@ class SafetyWrapper(gym.Wrapper):
 
     def _make_filter(self, design) -> SafetyFilter:
         cls = {"rsca": RSCA, "sca": SCA, "sca-x0": SCAx0}[self.filter_name]
+        options = dict(self.filter_options)
+        if self.filter_name == "rsca" and self.adapter.reanchors_preview:
+            options.setdefault("reference_paths", "never")  # a path holds for one preview only
         return cls(
             design,
             solver=self.solver,
             handback=self.handback,
             time_budget_s=self.time_budget_s,
             input_policy=self.input_policy,
-            **self.filter_options,
+            **options,
         )
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):

@@ -45,7 +45,14 @@ class ShieldEpisode:
 
 
 class ShieldAdapter(ABC):
-    """Base class of the adapters (see the module docstring for the contract)."""
+    """Base class of the adapters (see the module docstring for the contract).
+
+    ``reanchors_preview``: the schedules it refreshes carry a new preview each step (the
+    racetrack's re-anchored track); the RSCA then plans no reference paths (a path holds for the
+    preview it was planned with only, ``reference_path.py``) unless the user asks for them.
+    """
+
+    reanchors_preview: bool = False
 
     @abstractmethod
     def episode(self, env: gym.Env) -> ShieldEpisode:

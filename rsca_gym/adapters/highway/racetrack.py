@@ -104,6 +104,8 @@ class HighwayRacetrackAdapter(HighwayAdapter):
         curvature_feedforward: terminal law ``K x + F psi`` (see ``design_tube_mpc``).
     """
 
+    reanchors_preview = True  # the preview is re-anchored on the track every step: no reference paths
+
     def __init__(
         self,
         disturbance_bound=DEFAULT_RACETRACK_D,
