@@ -34,7 +34,7 @@ from .qp import QPBackend
 from .reference_path import ReferencePath
 from .refusals import why_infeasible, why_outside
 from .roles import PlanningRoles
-from .schedule import ConstraintSchedule, InfeasibleStartError, as_alternatives
+from .schedule import ConstraintSchedule, InfeasibleStartError, LazyText, as_alternatives
 from .sets import Box
 
 __all__ = ["SafetyFilter", "SolverSpec"]
@@ -171,9 +171,14 @@ class SafetyFilter(ScheduleBinding, PlanningRoles):
                 combos = [c for c in self._combos(None) if c[0] in inside]
                 plan, status, _ = self._try("controller", combos, x0, 0, [0.0, None])
         if plan is None:
-            blocked = {label: first() for label, first in (failed or {}).items()}  # bisected only now
-            why = why_infeasible(self._alts, x0, status, self.design.model.ts, self._L_ctl, blocked)
-            raise InfeasibleStartError(why, blocked_steps=blocked)  # the adapter names what blocks them
+            err = InfeasibleStartError(blocked_steps=failed)  # the blocked steps: bisected on first use
+            alts, ts = list(self._alts), self.design.model.ts
+
+            def why() -> str:
+                return why_infeasible(alts, x0, status, ts, self._L_ctl, err.blocked_steps)
+
+            err.args = (LazyText(why),)
+            raise err
         self._ctl_plan = self._book = plan
         self.schedule = bound
 

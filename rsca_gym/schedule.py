@@ -25,9 +25,36 @@ class InfeasibleStartError(ValueError):
     ``blocked_steps``: ``{alternative label: first step at which no reference path exists for the
     tube}`` where that is the reason (``reference_path.py``), else empty."""
 
-    def __init__(self, *args: object, blocked_steps: dict[str, int] | None = None) -> None:
+    def __init__(self, *args: object, blocked_steps: dict | None = None) -> None:
         super().__init__(*args)
-        self.blocked_steps: dict[str, int] = dict(blocked_steps or {})
+        self._blocked: dict = dict(blocked_steps or {})  # values: steps, or () -> step (computed once, on use)
+
+    @property
+    def blocked_steps(self) -> dict[str, int]:
+        self._blocked = {k: (v() if callable(v) else v) for k, v in self._blocked.items()}
+        return self._blocked
+
+
+class LazyText:
+    """A message computed on first ``str()``: a refusal that is only counted (the wrapper's
+    redraws, an evaluation's row) never pays for the bisection that names its blocked step.
+    Pickles as the text itself."""
+
+    __slots__ = ("_fn", "_text")
+
+    def __init__(self, fn) -> None:
+        self._fn = fn
+        self._text: str | None = None
+
+    def __str__(self) -> str:
+        if self._text is None:
+            self._text = str(self._fn())
+        return self._text
+
+    __repr__ = __str__
+
+    def __reduce__(self):
+        return (str, (str(self),))
 
 
 @dataclass

@@ -96,8 +96,8 @@ MUTANTS = (
     Mutant(
         "the candidate's terminal set is not checked for admissibility",
         "rsca_gym/plan_book.py",
-        "if j < 0 or plan.terminal is None or alt.t_min[plan.terminal] > plan.base + L:",
-        "if j < 0 or plan.terminal is None:",
+        "    if alt.t_min[plan.terminal] > plan.base + L:",
+        "    if False:",
         (T + "test_unconditional.py",),
     ),
     Mutant(
@@ -206,6 +206,42 @@ MUTANTS = (
         "rear = (rears[:, None] + v_lo * dt[None, :] - pad).reshape(M, n_steps)",
         "rear = (rears[:, None] + v_lo * dt[None, :] + pad).reshape(M, n_steps)",
         (T + "test_traffic.py", T + "test_monitor.py"),
+    ),
+    # reference paths (issue 24)
+    Mutant(
+        "the path's between-sample rows ignore Ω",
+        "rsca_gym/reference_path.py",
+        "up = chk.up_z + self.shape.support(V) + margin",
+        "up = chk.up_z + margin",
+        (T + "test_reference_paths.py",),
+    ),
+    Mutant(
+        "a changed preview keeps the paths",
+        "rsca_gym/binding.py",
+        "if p.psi is not self._psi]",
+        "if False]",
+        (T + "test_reference_paths.py",),
+    ),
+    Mutant(
+        "the path's rollout without the feedback",
+        "rsca_gym/reference_path.py",
+        "v[t] = v_star[t] + K @ (r[t] - r_star[t])",
+        "v[t] = v_star[t] + 0.0 * K @ (r[t] - r_star[t])",
+        (T + "test_reference_paths.py",),
+    ),
+    Mutant(
+        "the path is not verified after its rollout",
+        "rsca_gym/reference_path.py",
+        "if got is None or not _verified(prob, *got):",
+        "if got is None:",
+        (T + "test_reference_paths.py",),
+    ),
+    Mutant(
+        "the candidate past a path's plan uses the fixed sets' law",
+        "rsca_gym/plan_book.py",
+        "if terminal == PATH:",
+        "if False:",
+        (T + "test_reference_paths.py",),
     ),
 )
 

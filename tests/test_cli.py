@@ -87,3 +87,33 @@ def test_every_entry_point_writes_the_same_json(tmp_path):
     assert a.read_bytes() == b.read_bytes()
     assert f"wrote {b}" in pb.stdout
     assert len(json.loads(a.read_text())["scenarios"]) == 4
+
+
+def test_ctrl_c_in_training_saves_the_model_and_the_log_in_a_few_lines(tmp_path):
+    """SIGINT to the whole process group (what a terminal's Ctrl-C does) once learning runs:
+    exit code 130, the model and the log so far saved, a few lines and no traceback."""
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    p = subprocess.Popen(
+        [sys.executable, "train.py", "--timesteps", "400000", "--out", str(out), "--no-progress-bar"],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        env={**os.environ, "PYTHONWARNINGS": "ignore"},
+    )
+    t0 = time.time()
+    while not (out / "tb").exists() and time.time() - t0 < 180 and p.poll() is None:
+        time.sleep(0.5)
+    time.sleep(3)  # a few rollouts into learning
+    os.killpg(p.pid, signal.SIGINT)
+    _, err = p.communicate(timeout=180)
+    assert p.returncode == 130, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) <= 3, err
+    assert "interrupted after" in err and "--overwrite" in err
+    assert (out / "model.zip").stat().st_size > 1000
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] is True and summary["timesteps"] > 0

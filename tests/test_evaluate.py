@@ -95,3 +95,32 @@ def test_plots_are_written(tmp_path):
     evaluate.main(["--n", "3", "--no-progress", "--plots", str(tmp_path / "figs")])
     for f in ("showcase.png", "success_rates.png", "detection_distances.png"):
         assert (tmp_path / "figs" / f).stat().st_size > 5000
+
+
+def test_outputs_are_checked_before_any_work(tmp_path, capsys):
+    """An existing file is not replaced without --overwrite, and an unwritable place is named,
+    both in one line with exit code 2 before a single episode runs."""
+    existing = tmp_path / "old.json"
+    existing.write_text("keep me")
+    blocker = tmp_path / "afile"
+    blocker.write_text("x")
+    cases = [
+        (["--json", str(existing)], "exists: pass --overwrite"),
+        (["--csv", str(blocker / "sub" / "rows.csv")], "cannot write into"),
+        (["--json", "/proc/rsca.json"], "cannot write into /proc"),
+    ]
+    for argv, msg in cases:
+        with pytest.raises(SystemExit) as exc:
+            evaluate.main(["--n", "3", "--no-progress", *argv])
+        assert exc.value.code == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and msg in err[0], err
+    assert existing.read_text() == "keep me"
+    figs = tmp_path / "figs"
+    figs.mkdir()
+    (figs / "showcase.png").write_bytes(b"old")
+    with pytest.raises(SystemExit):
+        evaluate.main(["--n", "3", "--no-progress", "--plots", str(figs)])
+    assert "already holds showcase.png" in capsys.readouterr().err
+    assert evaluate.main(["--n", "3", "--no-progress", "--json", str(existing), "--overwrite"]) == 0
+    assert json.loads(existing.read_text())["summary"]

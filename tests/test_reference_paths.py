@@ -26,7 +26,7 @@ from rsca_gym.model import lateral_error_model
 from rsca_gym.obstacles import Obstacle
 from rsca_gym.reference_path import PATH, PathProblem, blocked_step, path_shape
 from rsca_gym.rsca import RSCA, InfeasibleStartError
-from rsca_gym.scenarios import Scenario, slalom_scenarios
+from rsca_gym.scenarios import FAMILIES, Scenario, slalom_scenarios
 
 from .test_unconditional import _attacked_episode, _Sleeper
 
@@ -217,3 +217,122 @@ def test_a_changed_preview_drops_the_paths_and_their_plans():
     dec = f.certify(x, np.zeros(1), 1, bent)
     assert not f._paths and PATH not in f._alts[0].terminals
     assert not (dec.candidate and dec.terminal == PATH)  # never follows a dropped path
+
+
+def _family_campaign(name: str, n: int, seed: int) -> dict:
+    """Every scenario of a family under adversarial drivers and vertex disturbances; refusals counted."""
+    out = {"episodes": 0, "refused": 0, "violations": 0, "failures": 0, "path_plans": 0}
+    for i, sc in enumerate(FAMILIES[name](n, seed=seed)):
+        env = _env(sc, handback="certified" if i % 2 else "never")
+        driver = AdversarialDriver(1 if i % 2 else -1) if i % 3 else RandomDriver(seed=i, bang_bang=True)
+        try:
+            r = _episode(env, driver, seed + i, sc)
+        except InfeasibleStartError:
+            out["refused"] += 1
+            continue
+        out["episodes"] += 1
+        for key in ("violations", "failures", "path_plans"):
+            out[key] += r[key]
+    return out
+
+
+@pytest.mark.parametrize("name", ["slalom", "gap", "dense", "boxed-in"])
+def test_the_new_families_are_accepted_and_safe(name):
+    t = _family_campaign(name, 8, seed=31)
+    print(f"{name}: {t}")
+    assert t["violations"] == 0 and t["failures"] == 0, t
+    assert t["refused"] <= 1 and t["episodes"] >= 7, t  # ~0-5 % refused at 300 (bench_refusals.py)
+    if name in ("slalom", "gap"):
+        assert t["path_plans"] > 0, t  # only paths can serve them
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["slalom", "gap", "dense", "boxed-in"])
+def test_the_new_families_long_campaign(name):
+    t = _family_campaign(name, 300, seed=77)
+    print(f"{name}: {t}, refusal rate {100 * t['refused'] / 300:.1f}%")
+    assert t["violations"] == 0 and t["failures"] == 0, t
+    assert t["refused"] <= 0.2 * 300 / 3, t  # at most 20 % of one level's 100 (the issue's bound per level)
+
+
+def test_a_path_solver_answer_that_breaks_a_constraint_is_never_used(monkeypatch):
+    """The QP's answer is rolled out and verified: a solver that returns a path 0.3 m off inside
+    one step's corridor (or with a NaN) gives no path, never a path that leaves the corridor."""
+    import rsca_gym.reference_path as rp
+
+    sc = _slalom(reach=10.0, spacing=30.0)
+    design = design_rsca(lateral_error_model(12.0), 1e-2, between=(0,))
+    steps = int(np.ceil(sc.length / 1.2)) + 1
+    zb = design.Z_box
+    alts = lane_corridors(C, 0.1, 12.0, steps, sc.obstacles, min_width=zb.ub[0] - zb.lb[0], continuous=True)
+    honest = rp._solve
+    for bad in ("offset", "nan", "input bound"):
+
+        def lying(prob, T, rows_at, bad=bad):
+            got = honest(prob, T, rows_at)
+            if got is None:
+                return None
+            r, v = got[0].copy(), got[1].copy()
+            t = int(np.argmin(prob.ub[:T, 0] - r[:, 0]))  # the tightest step: push it over the edge
+            if bad == "offset":
+                v[max(t - 1, 0)] += 0.3  # one wrong input: the rollout carries it on
+            elif bad == "nan":
+                v[t] = np.nan
+            else:  # one input 1 mrad past its bound where the path is central (the rows between samples hold)
+                t = int(np.argmax(np.minimum(r[:, 0] - prob.lb[:T, 0], prob.ub[:T, 0] - r[:, 0])))
+                v[t] = prob.bounds(0.0)[3] + 1e-3
+            return r, v
+
+        monkeypatch.setattr(rp, "_solve", lying)
+        f = RSCA(design)
+        with pytest.raises(InfeasibleStartError):
+            f.reset(np.zeros(4), alts)
+        assert not f._paths
+    monkeypatch.setattr(rp, "_solve", honest)
+    f = RSCA(design)
+    f.reset(np.zeros(4), alts)  # the honest solver: accepted on its path
+    assert f._paths
+
+
+def test_a_path_answer_with_tiny_input_errors_is_rolled_out_back_onto_it(monkeypatch):
+    """Inputs off by 1e-8 (inside HiGHS's 1e-7 tolerance): the rollout's feedback keeps the
+    path on the answer (within its margin), where an open-loop rollout would drift out of it."""
+    import rsca_gym.reference_path as rp
+
+    sc = _slalom(reach=10.0, spacing=30.0)
+    design = design_rsca(lateral_error_model(12.0), 1e-2, between=(0,))
+    steps = int(np.ceil(sc.length / 1.2)) + 1
+    zb = design.Z_box
+    alts = lane_corridors(C, 0.1, 12.0, steps, sc.obstacles, min_width=zb.ub[0] - zb.lb[0], continuous=True)
+    honest = rp._solve
+    rng = np.random.default_rng(0)
+
+    def noisy(prob, T, rows_at):
+        got = honest(prob, T, rows_at)
+        return None if got is None else (got[0], got[1] + 1e-8 * rng.choice([-1.0, 1.0], size=got[1].shape))
+
+    monkeypatch.setattr(rp, "_solve", noisy)
+    f = RSCA(design)
+    f.reset(np.zeros(4), alts)
+    assert f._paths
+
+
+def test_the_rollout_stays_within_half_the_path_margin_of_a_slightly_wrong_answer():
+    """What the margins rely on: inputs off by 1e-8 move the rolled-out path by far less than
+    ``PATH_MARGIN`` (the feedback ``K (r_t - r*_t)`` stops the drift an open loop would pile up)."""
+    import rsca_gym.reference_path as rp
+
+    sc = _slalom(reach=10.0, spacing=30.0)
+    design = design_rsca(lateral_error_model(12.0), 1e-2, between=(0,))
+    steps = int(np.ceil(sc.length / 1.2)) + 1
+    zb = design.Z_box
+    f = RSCA(design)
+    f._bind(lane_corridors(C, 0.1, 12.0, steps, sc.obstacles, min_width=zb.ub[0] - zb.lb[0], continuous=True))
+    a, U = f._alts[0], design.U_supervisor
+    prob = PathProblem(
+        design.model, design.K, design.Q, design.R, path_shape(design), a.tight_lb, a.tight_ub, U.lb, U.ub, f._psi
+    )
+    r_star, v_star = rp._solve(prob, prob.lb.shape[0], np.zeros(0, dtype=int))
+    noise = 1e-8 * np.random.default_rng(1).choice([-1.0, 1.0], size=v_star.shape)
+    r, _ = rp._rollout(prob, r_star, v_star + noise)
+    assert np.abs(r - r_star).max() < rp.PATH_MARGIN / 2

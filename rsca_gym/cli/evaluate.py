@@ -26,6 +26,7 @@ import argparse
 import csv
 import json
 import sys
+import tempfile
 from pathlib import Path
 
 from rsca_gym.cli._args import CLIParser, positive_int, seed_int
@@ -86,6 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--json", type=Path, default=None, help="write summary and per-scenario rows to this JSON file")
     ap.add_argument("--csv", type=Path, default=None, help="write the per-scenario rows to this CSV file")
     ap.add_argument("--plots", type=Path, default=None, help="write the figures (PNG) to this folder")
+    ap.add_argument("--overwrite", action="store_true", help="replace existing --json, --csv or --plots files")
     ap.add_argument(
         "--showcase-sweep",
         action="store_true",
@@ -119,13 +121,40 @@ def _check_controllers(names: list[str]) -> None:
         )
 
 
+PLOT_FILES = ("showcase.png", "success_rates.png", "detection_distances.png")
+
+
+def _writable(path: Path, flag: str) -> None:
+    """``path`` can be created: its nearest existing ancestor is a writable folder."""
+    parent = path.parent
+    while not parent.exists():
+        parent = parent.parent
+    try:  # a probe file: permissions alone say nothing for root or a read-only mount
+        if not parent.is_dir():
+            raise OSError("not a folder")
+        tempfile.TemporaryFile(dir=parent).close()
+    except OSError as exc:
+        raise ValueError(f"--{flag} {path}: cannot write into {parent} ({exc.strerror or exc})") from None
+
+
 def _check_outputs(args) -> None:
-    if args.plots is not None and args.plots.exists() and not args.plots.is_dir():
-        raise ValueError(f"--plots {args.plots} is a file: give a folder for the figures")
+    """Every output path before any work: writable, and not replaced without ``--overwrite``."""
+    if args.plots is not None:
+        if args.plots.exists() and not args.plots.is_dir():
+            raise ValueError(f"--plots {args.plots} is a file: give a folder for the figures")
+        _writable(args.plots / PLOT_FILES[0], "plots")
+        there = [f for f in PLOT_FILES if (args.plots / f).exists()]
+        if there and not args.overwrite:
+            raise ValueError(f"--plots {args.plots} already holds {', '.join(there)}: pass --overwrite to replace them")
     for flag in ("json", "csv"):
         path = getattr(args, flag)
-        if path is not None and path.is_dir():
+        if path is None:
+            continue
+        if path.is_dir():
             raise ValueError(f"--{flag} {path} is a folder: give a file name")
+        _writable(path, flag)
+        if path.exists() and not args.overwrite:
+            raise ValueError(f"--{flag} {path} exists: pass --overwrite to replace it")
 
 
 _ENV_CACHE: dict = {}
@@ -357,6 +386,12 @@ def main(argv: list[str] | None = None) -> int:
         rows = execute(jobs, args.workers, args.backend, args.ray_address, not args.no_progress)
     except ValueError as exc:
         ap.error(str(exc))
+    except KeyboardInterrupt:
+        print(
+            "\ninterrupted: nothing written (the table and files need every episode); rerun to evaluate",
+            file=sys.stderr,
+        )
+        return 130
     summary = summarize(rows)
     summary["config"] = {
         "n": args.n,

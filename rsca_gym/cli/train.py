@@ -239,31 +239,42 @@ def train(args, progress: bool = True):
         k: (list(v) if isinstance(v, tuple) else str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()
     }
     (args.out / "config.json").write_text(json.dumps(config, indent=2))
-    fns = [make_env_fn(args, i) for i in range(args.n_envs)]
-    venv = SubprocVecEnv(fns) if args.n_envs > 1 else DummyVecEnv(fns)
-    venv.seed(args.seed)
-    if args.normalize:
-        venv = VecNormalize(venv, norm_obs=True, norm_reward=True)
-    n_steps = max(64, args.n_steps)
-    model = PPO(
-        "MlpPolicy",
-        venv,
-        n_steps=n_steps,
-        batch_size=min(256, n_steps * args.n_envs),
-        learning_rate=args.learning_rate,
-        seed=args.seed,
-        device=args.device,
-        verbose=0,
-        tensorboard_log=str(args.out / "tb"),
-    )
+    try:
+        fns = [make_env_fn(args, i) for i in range(args.n_envs)]
+        venv = SubprocVecEnv(fns) if args.n_envs > 1 else DummyVecEnv(fns)
+        venv.seed(args.seed)
+        if args.normalize:
+            venv = VecNormalize(venv, norm_obs=True, norm_reward=True)
+        n_steps = max(64, args.n_steps)
+        model = PPO(
+            "MlpPolicy",
+            venv,
+            n_steps=n_steps,
+            batch_size=min(256, n_steps * args.n_envs),
+            learning_rate=args.learning_rate,
+            seed=args.seed,
+            device=args.device,
+            verbose=0,
+            tensorboard_log=str(args.out / "tb"),
+        )
+    except KeyboardInterrupt:  # Ctrl-C before the first step: leave nothing a rerun would refuse
+        shutil.rmtree(args.out, ignore_errors=True)
+        raise
     cb = ShieldStatsCallback()
     t0 = time.perf_counter()
-    model.learn(total, callback=cb, progress_bar=progress and not args.no_progress_bar)
+    interrupted = False
+    try:
+        model.learn(total, callback=cb, progress_bar=progress and not args.no_progress_bar)
+    except KeyboardInterrupt:  # Ctrl-C: keep what was learnt (the policy lives in this process)
+        interrupted = True
     wall = time.perf_counter() - t0
     model.save(args.out / "model.zip")
     if args.normalize:
         venv.save(str(args.out / "vecnormalize.pkl"))
-    venv.close()
+    try:
+        venv.close()
+    except (EOFError, BrokenPipeError, ConnectionResetError):  # workers already stopped by the Ctrl-C
+        pass
     with open(args.out / "training_log.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(cb.history[0]) if cb.history else ["timesteps"])
         w.writeheader()
@@ -279,6 +290,7 @@ def train(args, progress: bool = True):
         "first_intervention_rate": cb.history[0]["intervention_rate"] if cb.history else None,
         "final_intervention_rate": last.get("intervention_rate"),
         "final_episode_return": last.get("episode_return"),
+        "interrupted": interrupted,
     }
     summary = _strict(summary)
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False))
@@ -336,12 +348,26 @@ def main(argv: list[str] | None = None) -> int:
         f"filter {args.filter}, scenarios {args.scenarios}, into {args.out}/",
         flush=True,
     )
-    summary, _ = train(args, progress=not args.no_progress_bar)
+    try:
+        summary, _ = train(args, progress=not args.no_progress_bar)
+    except KeyboardInterrupt:  # before the first rollout (designs, workers): nothing worth keeping
+        print(
+            f"\ninterrupted before training started; rerun with --overwrite to start over in {args.out}/",
+            file=sys.stderr,
+        )
+        return 130
     print(json.dumps(summary, indent=2))
     files = ["model.zip", "config.json", "training_log.csv", "training.png", "summary.json", "tb/"]
     if args.normalize:
         files.insert(1, "vecnormalize.pkl")
     print(f"wrote {', '.join(files)} in {args.out}/")
+    if summary["interrupted"]:
+        print(
+            f"interrupted after {summary['timesteps']:,} steps: the model and the log so far are saved in {args.out}/; "
+            f"evaluate it with rsca-evaluate --controllers ppo:{args.out}, or rerun with --overwrite to start over",
+            file=sys.stderr,
+        )
+        return 130
     return 0
 
 
