@@ -7,7 +7,7 @@ import gymnasium as gym
 
 import rsca_gym
 
-env = rsca_gym.SafetyWrapper(gym.make("rsca_gym/LaneKeeping-v0", scenario=rsca_gym.showcase_scenario()))
+env = rsca_gym.SafetyWrapper(gym.make("rsca_gym/LaneKeeping-v1", scenario=rsca_gym.showcase_scenario()))
 obs, info = env.reset(seed=0)
 done = False
 while not done:

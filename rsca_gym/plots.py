@@ -6,10 +6,13 @@ from pathlib import Path
 
 import numpy as np
 
+from .extras import require
+
 __all__ = ["detection_histogram", "showcase_figure", "success_bars"]
 
 
 def _plt():
+    require("matplotlib", "the figures")
     import matplotlib
 
     matplotlib.use("Agg")

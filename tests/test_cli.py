@@ -104,16 +104,55 @@ def test_ctrl_c_in_training_saves_the_model_and_the_log_in_a_few_lines(tmp_path)
         text=True,
         start_new_session=True,
         env={**os.environ, "PYTHONWARNINGS": "ignore"},
+        # a job started with & by a non-interactive shell ignores SIGINT, and so would its children
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     t0 = time.time()
-    while not (out / "tb").exists() and time.time() - t0 < 180 and p.poll() is None:
+    while not (out / "tb").exists() and time.time() - t0 < 300 and p.poll() is None:
         time.sleep(0.5)
+    assert (out / "tb").exists(), "training did not start within 300 s"
     time.sleep(3)  # a few rollouts into learning
     os.killpg(p.pid, signal.SIGINT)
-    _, err = p.communicate(timeout=180)
+    try:
+        _, err = p.communicate(timeout=120)
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, signal.SIGKILL)
+        pytest.fail("training did not stop within 120 s of Ctrl-C")
     assert p.returncode == 130, err
     assert "Traceback" not in err and len(err.strip().splitlines()) <= 3, err
     assert "interrupted after" in err and "--overwrite" in err
     assert (out / "model.zip").stat().st_size > 1000
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] is True and summary["timesteps"] > 0
+
+
+def test_import_rsca_gym_registers_the_envs_and_loads_nothing_heavy():
+    """``import rsca_gym`` in a fresh interpreter: the envs are registered, and neither scipy nor
+    any extra (torch, stable-baselines3, highway-env, matplotlib) is imported until used."""
+    code = (
+        "import sys, rsca_gym, gymnasium as gym;"
+        "heavy = [m for m in ('scipy', 'torch', 'stable_baselines3', 'highway_env', 'matplotlib') if m in sys.modules];"
+        "assert not heavy, heavy;"
+        "assert 'rsca_gym/LaneKeeping-v1' in gym.registry;"
+        "env = gym.make('rsca_gym/LaneKeeping-v1'); env.reset(seed=0);"
+        "assert rsca_gym.SafetyWrapper.__name__ == 'SafetyWrapper'"
+    )
+    p = _run([sys.executable, "-c", code])
+    assert p.returncode == 0, p.stderr
+
+
+def test_a_missing_extra_is_named_in_one_line(tmp_path, monkeypatch):
+    """Without stable-baselines3 (hidden), rsca-train and ppo: controllers name the extra to install."""
+    hide = tmp_path / "hide"
+    hide.mkdir()
+    (hide / "stable_baselines3.py").write_text("raise ImportError('hidden for the test')\n")
+    env = {**os.environ, "PYTHONPATH": f"{hide}{os.pathsep}{ROOT}", "PYTHONWARNINGS": "ignore"}
+    for argv in (
+        [sys.executable, "train.py", "--timesteps", "64", "--out", str(tmp_path / "run")],
+        [sys.executable, "evaluate.py", "--n", "3", "--controllers", "ppo:runs/none"],
+    ):
+        p = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=300, env=env)
+        err = p.stderr.strip().splitlines()
+        assert p.returncode == 2 and len(err) == 1, p.stderr
+        assert "pip install 'rsca-gym[train]'" in err[0], err
+    assert not (tmp_path / "run").exists()

@@ -60,3 +60,36 @@ def test_shell_commands_name_real_scripts_and_valid_flags():
             parsers[job]().parse_args(args)  # exits with code 2 on a bad flag
             checked += 1
     assert checked >= 5
+
+
+class _PasteChecker:
+    """The interactive interpreter's reading of a pasted block, without running it: a statement
+    after an indented block with no blank line between them is a SyntaxError there (not in a file)."""
+
+    def __init__(self) -> None:
+        import code
+
+        outer = self
+        self.errors: list[str] = []
+
+        class Console(code.InteractiveConsole):
+            def runcode(self, code_obj):  # compile only
+                return None
+
+            def showsyntaxerror(self, filename=None, **kwargs):
+                outer.errors.append("syntax error")
+
+        self.console = Console()
+
+    def paste(self, block: str) -> list[str]:
+        more = False
+        for line in block.splitlines():
+            more = self.console.push(line)
+        if more:
+            self.console.push("")
+        return self.errors
+
+
+@pytest.mark.parametrize("code", PYTHON, ids=[f"python-{i}" for i in range(len(PYTHON))])
+def test_python_snippet_pastes_into_the_interactive_interpreter(code):
+    assert _PasteChecker().paste(code) == [], f"this block fails when pasted into python's prompt:\n{code}"

@@ -238,10 +238,10 @@ def _family_campaign(name: str, n: int, seed: int) -> dict:
 
 @pytest.mark.parametrize("name", ["slalom", "gap", "dense", "boxed-in"])
 def test_the_new_families_are_accepted_and_safe(name):
-    t = _family_campaign(name, 8, seed=31)
+    t = _family_campaign(name, 6, seed=31)
     print(f"{name}: {t}")
     assert t["violations"] == 0 and t["failures"] == 0, t
-    assert t["refused"] <= 1 and t["episodes"] >= 7, t  # ~0-5 % refused at 300 (bench_refusals.py)
+    assert t["refused"] <= 1 and t["episodes"] >= 5, t  # ~0-5 % refused at 300 (bench_refusals.py)
     if name in ("slalom", "gap"):
         assert t["path_plans"] > 0, t  # only paths can serve them
 

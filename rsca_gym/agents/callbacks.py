@@ -3,7 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
-from stable_baselines3.common.callbacks import BaseCallback
+
+from ..extras import require
+
+require("stable_baselines3", "the shield's training callback")
+
+from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
 
 __all__ = ["ShieldStatsCallback"]
 

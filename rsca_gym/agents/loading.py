@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..extras import require
+
 __all__ = ["LoadedPolicy", "load_policy"]
 
 
@@ -43,6 +45,7 @@ def load_policy(path: str | Path, device: str = "cpu") -> LoadedPolicy:
 
     Raises ``FileNotFoundError`` naming the missing file.
     """
+    require("stable_baselines3", "loading a trained policy (ppo:PATH)")
     from stable_baselines3 import PPO
 
     p = Path(path)

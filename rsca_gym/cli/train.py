@@ -213,10 +213,17 @@ def validate(args, progress: bool = True) -> None:
         raise ValueError(f"--out {args.out} exists and is not empty: pass --overwrite to replace it")
     if args.torch_threads < 0:
         raise ValueError(f"--torch-threads must be >= 0 (0: torch's default), got {args.torch_threads}")
+    from rsca_gym.extras import MissingExtraError, require
+
+    try:
+        for module in ("torch", "stable_baselines3", "tensorboard", "matplotlib"):
+            require(module, "rsca-train")
+    except MissingExtraError as exc:
+        raise ValueError(str(exc)) from None
     check_designs(args, progress)
 
 
-def train(args, progress: bool = True):
+def train(args, progress: bool = True, validated: bool = False):
     """Run one training; returns ``(summary, model)`` (the summary is also in ``summary.json``).
 
     Raises ``ValueError`` naming the flag for bad input, before anything is written.
@@ -226,7 +233,8 @@ def train(args, progress: bool = True):
 
     from rsca_gym.agents.callbacks import ShieldStatsCallback
 
-    validate(args, progress)
+    if not validated:  # (main validated already: one "shield designs" bar, not two)
+        validate(args, progress)
     if args.torch_threads:
         import torch
 
@@ -260,6 +268,9 @@ def train(args, progress: bool = True):
     except KeyboardInterrupt:  # Ctrl-C before the first step: leave nothing a rerun would refuse
         shutil.rmtree(args.out, ignore_errors=True)
         raise
+    if str(model.device) != str(args.device):  # e.g. --device cuda on a CPU machine: record what ran
+        config["device"] = str(model.device)
+        (args.out / "config.json").write_text(json.dumps(config, indent=2))
     cb = ShieldStatsCallback()
     t0 = time.perf_counter()
     interrupted = False
@@ -339,22 +350,19 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     total = rollout_total(args)
     try:
-        validate(args, progress=not args.no_progress_bar)
-    except ValueError as exc:
-        ap.error(str(exc))
-    note = "" if total == args.timesteps else f" (--timesteps {args.timesteps} rounded up to whole rollouts)"
-    print(
-        f"training PPO for {total:,} steps{note}: {args.n_envs} env(s) x {max(64, args.n_steps)} steps a rollout, "
-        f"filter {args.filter}, scenarios {args.scenarios}, into {args.out}/",
-        flush=True,
-    )
-    try:
-        summary, _ = train(args, progress=not args.no_progress_bar)
-    except KeyboardInterrupt:  # before the first rollout (designs, workers): nothing worth keeping
+        try:
+            validate(args, progress=not args.no_progress_bar)
+        except ValueError as exc:
+            ap.error(str(exc))
+        note = "" if total == args.timesteps else f" (--timesteps {args.timesteps} rounded up to whole rollouts)"
         print(
-            f"\ninterrupted before training started; rerun with --overwrite to start over in {args.out}/",
-            file=sys.stderr,
+            f"training PPO for {total:,} steps{note}: {args.n_envs} env(s) x {max(64, args.n_steps)} steps a "
+            f"rollout, filter {args.filter}, scenarios {args.scenarios}, into {args.out}/",
+            flush=True,
         )
+        summary, _ = train(args, progress=not args.no_progress_bar, validated=True)
+    except KeyboardInterrupt:  # before the first rollout (designs, workers): nothing is kept
+        print("\ninterrupted before training started: nothing written", file=sys.stderr)
         return 130
     print(json.dumps(summary, indent=2))
     files = ["model.zip", "config.json", "training_log.csv", "training.png", "summary.json", "tb/"]

@@ -68,6 +68,9 @@ class LaneRenderer:
 
     def show(self, frame: np.ndarray) -> None:
         """Display a frame in a matplotlib window (render_mode="human")."""
+        from ..extras import require
+
+        require("matplotlib", 'render_mode="human"')
         import matplotlib.pyplot as plt
 
         if self._fig is None:

@@ -94,14 +94,25 @@ class HPolytope:
         return float(np.max(self.H @ np.asarray(x, dtype=float) - self.h))
 
     def support(self, directions: np.ndarray) -> np.ndarray:
-        """Support values by LP; raises ``EmptySetError`` / returns ``inf`` if unbounded."""
+        """Support values by LP; raises ``EmptySetError`` / returns ``inf`` if unbounded.
+
+        A direction far from unit length is solved as the unit one and scaled back (``h(c) = |c|
+        h(c / |c|)``): the solvers' tolerances are absolute, so a direction of norm 1e-8 would
+        otherwise make every vertex look optimal."""
         C = _as_directions(directions, self.dim)
         out = np.empty(C.shape[0])
         for i, c in enumerate(C):
-            res = maximize(c, self.H, self.h)
+            norm = float(np.linalg.norm(c))
+            if norm == 0.0:
+                if self.is_empty():
+                    raise EmptySetError("support function of an empty polytope")
+                out[i] = 0.0
+                continue
+            scale = 1.0 if 0.5 <= norm <= 2.0 else norm  # (unit-like directions keep their bits)
+            res = maximize(c / scale, self.H, self.h)
             if res.status == "infeasible":
                 raise EmptySetError("support function of an empty polytope")
-            out[i] = res.value
+            out[i] = scale * res.value
         return out
 
     # ---------------------------------------------------------- set operations
