@@ -138,10 +138,13 @@ def success_bars(summary: dict, path: Path) -> None:
             hi.append(b)
             ns.append(g["n"])
         rates, lo, hi = (100 * np.array(v) for v in (rates, lo, hi))
-        ax.bar(x, rates, width, label=name, yerr=[rates - lo, hi - rates], capsize=3, error_kw={"lw": 0.8})
-        for xi, n, top in zip(x, ns, hi, strict=True):
-            if n:
-                ax.text(xi, top + 1.5, f"n={n}", ha="center", va="bottom", fontsize=6, color="0.25")
+        bars = ax.bar(x, rates, width, label=name, yerr=[rates - lo, hi - rates], capsize=3, error_kw={"lw": 0.8})
+        colour = bars.patches[0].get_facecolor() if bars.patches else None
+        for xi, n, top, rate in zip(x, ns, hi, rates, strict=True):
+            if n:  # the value itself, so a 0 % bar (no height) still shows what it is
+                ax.text(xi, top + 1.5, f"{rate:.0f} %\nn={n}", ha="center", va="bottom", fontsize=6, color="0.25")
+                if rate == 0:
+                    ax.plot([xi - width / 2, xi + width / 2], [0.4, 0.4], color=colour, lw=3, solid_capstyle="butt")
     ax.set_xticks(np.arange(len(levels)) + width * (len(entries) - 1) / 2, [f"d = {lv}" for lv in levels])
     ax.set(
         ylabel="success (%)",
@@ -171,8 +174,9 @@ def detection_histogram(rows, path: Path) -> None:
     bins = np.histogram_bin_edges(every, bins=20) if every else 20
     for flt, d in dists.items():
         if d:
-            ax.hist(d, bins=bins, histtype="step", lw=1.8, label=f"{flt} (n = {len(d)})")
-            ax.hist(d, bins=bins, alpha=0.2)
+            _, _, outline = ax.hist(d, bins=bins, histtype="step", lw=1.8, label=f"{flt} (n = {len(d)})")
+            colour = outline[0].get_edgecolor()  # the fill in the outline's (and the legend's) colour
+            ax.hist(d, bins=bins, alpha=0.2, color=colour)
     ax.yaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set(
         xlabel="distance from the car's front to the obstacle at the first detection (m)",

@@ -124,3 +124,46 @@ def test_outputs_are_checked_before_any_work(tmp_path, capsys):
     assert "already holds showcase.png" in capsys.readouterr().err
     assert evaluate.main(["--n", "3", "--no-progress", "--json", str(existing), "--overwrite"]) == 0
     assert json.loads(existing.read_text())["summary"]
+
+
+def test_a_zero_success_bar_is_labelled_and_histogram_fills_match_their_outlines(tmp_path, monkeypatch):
+    """Figures: a filter with 0 % success still shows its value (no bar height to see), and each
+    histogram fill has the colour of its outline and legend entry."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from rsca_gym import plots
+
+    figs = []
+    monkeypatch.setattr(plt, "close", lambda fig=None: figs.append(fig))
+    summary = {
+        "by_filter_controller": {
+            "rsca/pp": {"failures_by_level": {"0.01": {"n": 5, "failures": 0}}},
+            "none/pp": {"failures_by_level": {"0.01": {"n": 5, "failures": 5}}},
+        }
+    }
+    plots.success_bars(summary, tmp_path / "s.png")
+    texts = [t.get_text() for t in figs[-1].axes[0].texts]
+    assert "0 %\nn=5" in texts and "100 %\nn=5" in texts
+    from types import SimpleNamespace
+
+    rows = [
+        SimpleNamespace(filter=f, first_detection_distance_m=d)  # the two fields the histogram reads
+        for f, d in [("rsca", 3.0), ("rsca", 4.0), ("sca", 5.0), ("sca", 6.0)]
+    ]
+    plots.detection_histogram(rows, tmp_path / "h.png")
+    ax = figs[-1].axes[0]
+    outlines = [p for p in ax.patches if not p.get_fill()]
+    fills = [p for p in ax.patches if p.get_fill()]
+    assert {matplotlib.colors.to_hex(p.get_edgecolor()) for p in outlines} == {
+        matplotlib.colors.to_hex(p.get_facecolor()) for p in fills
+    }
+
+
+def test_tables_list_the_filters_in_the_order_given(capsys):
+    assert evaluate.main(["--n", "3", "--no-progress", "--filters", "sca,rsca,none"]) == 0
+    lines = [ln.split()[0] for ln in capsys.readouterr().out.splitlines() if ln.endswith("m") or "%" in ln]
+    first = [ln for ln in lines if ln.endswith("/pure-pursuit")][:3]
+    assert first == ["sca/pure-pursuit", "rsca/pure-pursuit", "none/pure-pursuit"], first

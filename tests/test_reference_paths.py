@@ -43,6 +43,15 @@ def _slalom(reach: float, spacing: float, speed: float = 12.0, level: float = 1e
     return Scenario(speed=speed, disturbance_bound=level, obstacles=tuple(obs))
 
 
+def _design_and_corridors(sc: Scenario):
+    """The continuous-time design at 12 m/s, 1e-2 and the tube-wide corridors of ``sc`` (the env's)."""
+    design = design_rsca(lateral_error_model(12.0), 1e-2, between=(0,))
+    steps = int(np.ceil(sc.length / 1.2)) + 1
+    zb = design.Z_box
+    alts = lane_corridors(C, 0.1, 12.0, steps, sc.obstacles, min_width=zb.ub[0] - zb.lb[0], continuous=True)
+    return design, alts
+
+
 def _episode(env, driver, seed: int, sc) -> dict:
     obs, _ = env.reset(seed=seed, options={"scenario": sc})
     out = {"violations": 0, "failures": 0, "detections": 0, "path_plans": 0, "steps": 0}
@@ -135,11 +144,9 @@ def test_no_path_at_all_is_refused_naming_the_step_an_oracle_confirms():
     assert re.search(rf"at step {step}: s = [\d.]+ m: obstacle \d \(e_y in \[", str(e.value)), str(e.value)
     # rebuild the same problem and confirm the step with Clarabel: a path over 0..step-1 exists,
     # none over 0..step
-    design = design_rsca(lateral_error_model(12.0), 1e-2, between=(0,))
+    design, alts = _design_and_corridors(sc)
     f = RSCA(design)
-    steps = int(np.ceil(sc.length / 1.2)) + 1
-    zb = design.Z_box
-    f._bind(lane_corridors(C, 0.1, 12.0, steps, sc.obstacles, min_width=zb.ub[0] - zb.lb[0], continuous=True))
+    f._bind(alts)
     a = f._alts[0]
     U = design.U_supervisor
     chk = f._between
@@ -202,11 +209,8 @@ def test_the_path_is_exact_in_floating_point_and_inside_every_constraint():
 
 def test_a_changed_preview_drops_the_paths_and_their_plans():
     sc = _slalom(reach=10.0, spacing=30.0)
-    design = design_rsca(lateral_error_model(12.0), 1e-2, between=(0,))
+    design, alts = _design_and_corridors(sc)
     f = RSCA(design)
-    steps = int(np.ceil(sc.length / 1.2)) + 1
-    zb = design.Z_box
-    alts = lane_corridors(C, 0.1, 12.0, steps, sc.obstacles, min_width=zb.ub[0] - zb.lb[0], continuous=True)
     x = np.zeros(4)
     f.reset(x, alts)
     assert PATH in f._alts[0].terminals
@@ -261,10 +265,7 @@ def test_a_path_solver_answer_that_breaks_a_constraint_is_never_used(monkeypatch
     import rsca_gym.reference_path as rp
 
     sc = _slalom(reach=10.0, spacing=30.0)
-    design = design_rsca(lateral_error_model(12.0), 1e-2, between=(0,))
-    steps = int(np.ceil(sc.length / 1.2)) + 1
-    zb = design.Z_box
-    alts = lane_corridors(C, 0.1, 12.0, steps, sc.obstacles, min_width=zb.ub[0] - zb.lb[0], continuous=True)
+    design, alts = _design_and_corridors(sc)
     honest = rp._solve
     for bad in ("offset", "nan", "input bound"):
 
@@ -300,10 +301,7 @@ def test_a_path_answer_with_tiny_input_errors_is_rolled_out_back_onto_it(monkeyp
     import rsca_gym.reference_path as rp
 
     sc = _slalom(reach=10.0, spacing=30.0)
-    design = design_rsca(lateral_error_model(12.0), 1e-2, between=(0,))
-    steps = int(np.ceil(sc.length / 1.2)) + 1
-    zb = design.Z_box
-    alts = lane_corridors(C, 0.1, 12.0, steps, sc.obstacles, min_width=zb.ub[0] - zb.lb[0], continuous=True)
+    design, alts = _design_and_corridors(sc)
     honest = rp._solve
     rng = np.random.default_rng(0)
 
@@ -323,11 +321,9 @@ def test_the_rollout_stays_within_half_the_path_margin_of_a_slightly_wrong_answe
     import rsca_gym.reference_path as rp
 
     sc = _slalom(reach=10.0, spacing=30.0)
-    design = design_rsca(lateral_error_model(12.0), 1e-2, between=(0,))
-    steps = int(np.ceil(sc.length / 1.2)) + 1
-    zb = design.Z_box
+    design, alts = _design_and_corridors(sc)
     f = RSCA(design)
-    f._bind(lane_corridors(C, 0.1, 12.0, steps, sc.obstacles, min_width=zb.ub[0] - zb.lb[0], continuous=True))
+    f._bind(alts)
     a, U = f._alts[0], design.U_supervisor
     prob = PathProblem(
         design.model, design.K, design.Q, design.R, path_shape(design), a.tight_lb, a.tight_ub, U.lb, U.ub, f._psi

@@ -405,6 +405,10 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 130
     summary = summarize(rows)
+    # the tables list the filters and controllers in the order given (the JSON sorts its keys anyway)
+    given = {f"{f}/{c}": i for i, (f, c) in enumerate((f, c) for f in filters for c in controllers)}
+    table = summary["by_filter_controller"]
+    summary["by_filter_controller"] = dict(sorted(table.items(), key=lambda kv: given.get(kv[0], len(given))))
     summary["config"] = {
         "n": args.n,
         "seed": args.seed,
