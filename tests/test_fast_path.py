@@ -278,8 +278,11 @@ def _run(
     return compared, detections
 
 
-@pytest.mark.parametrize("family", ["paper", "multi", "traffic", "slalom", "boxed-in"])
-@pytest.mark.parametrize("kind", ["rsca", "sca", "sca-x0"])
+CASES = [(f, k) for f in ("paper", "multi", "traffic") for k in ("rsca", "sca", "sca-x0")]
+CASES += [("slalom", "rsca"), ("boxed-in", "rsca")]  # the reference paths' families (the SCAs have none)
+
+
+@pytest.mark.parametrize("family, kind", CASES)
 def test_fast_and_plain_paths_decide_identically(family, kind):
     n, d = _run(family, kind, "pure-pursuit", episodes=4, seed=11)
     paths = _run.paths
