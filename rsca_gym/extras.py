@@ -20,8 +20,9 @@ EXTRAS = {
 }
 
 
-class MissingExtraError(ImportError):
-    """An optional dependency is not installed; the message names the extra to install."""
+class MissingExtraError(ImportError, ValueError):
+    """An optional dependency is not installed; the message names the extra to install. A
+    ``ValueError`` too, so the CLIs report it as bad input: one line, exit code 2."""
 
 
 def require(module: str, purpose: str) -> ModuleType:

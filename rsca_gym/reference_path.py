@@ -285,20 +285,19 @@ def _bad_steps(prob: PathProblem, r: np.ndarray, v: np.ndarray, margin: float) -
     return np.flatnonzero(~ok.all(axis=1))
 
 
-def _verified(prob: PathProblem, r: np.ndarray, v: np.ndarray) -> bool:
-    """Every constraint of the path holds with ``2 ARITHMETIC_MARGIN`` to spare (NaN fails)."""
-    mg = 2.0 * ARITHMETIC_MARGIN
-    r_lb, r_ub, v_lb, v_ub = prob.bounds(mg)
+def _in_boxes(prob: PathProblem, r: np.ndarray, v: np.ndarray) -> bool:
+    """Every r_t and v_t inside its box with ``2 ARITHMETIC_MARGIN`` to spare (NaN fails); the rows
+    between samples are checked by ``_bad_steps``."""
+    r_lb, r_ub, v_lb, v_ub = prob.bounds(2.0 * ARITHMETIC_MARGIN)
     T = r.shape[0]
-    if not (np.all(r >= r_lb[:T]) and np.all(r <= r_ub[:T]) and np.all(v >= v_lb) and np.all(v <= v_ub)):
-        return False
-    return _bad_steps(prob, r, v, mg).size == 0
+    return bool(np.all(r >= r_lb[:T]) and np.all(r <= r_ub[:T]) and np.all(v >= v_lb) and np.all(v <= v_ub))
 
 
 def _path(prob: PathProblem, T: int) -> tuple[np.ndarray, np.ndarray] | None:
-    """A rolled-out path over steps 0..T-1 or ``None``. The between-sample rows are added where the
-    last answer breaks them (constraint generation: a central path rarely touches them); the
-    answer is verified against all of them, and the last round poses them all."""
+    """A rolled-out path over steps 0..T-1 that every constraint verifies with ``2 ARITHMETIC_MARGIN``
+    to spare, or ``None``. The between-sample rows are added where the last answer breaks them
+    (constraint generation: a central path rarely touches them), and the last round poses them
+    all; the boxes are posed in every round, so a rollout outside them ends the search."""
     rows_at = np.zeros(0, dtype=int)
     for rnd in range(_ROUNDS + 1):
         got = _solve(prob, T, rows_at)
@@ -307,7 +306,7 @@ def _path(prob: PathProblem, T: int) -> tuple[np.ndarray, np.ndarray] | None:
         r, v = _rollout(prob, *got)
         bad = _bad_steps(prob, r, v, 2.0 * ARITHMETIC_MARGIN)
         if bad.size == 0:
-            return r, v
+            return (r, v) if _in_boxes(prob, r, v) else None
         if rnd == _ROUNDS - 1:
             rows_at = np.arange(T)
         else:  # the failing steps and their neighbours
@@ -321,9 +320,8 @@ _ROUNDS = 3  # rounds of constraint generation before all between-sample rows ar
 
 def plan_path(prob: PathProblem) -> ReferencePath | None:
     """The alternative's verified reference path over all its steps, or ``None`` if none exists."""
-    T = prob.lb.shape[0]
-    got = _path(prob, T)
-    if got is None or not _verified(prob, *got):
+    got = _path(prob, prob.lb.shape[0])
+    if got is None:
         return None
     r, v = got
     for a in (r, v):
@@ -333,7 +331,7 @@ def plan_path(prob: PathProblem) -> ReferencePath | None:
 
 def blocked_step(prob: PathProblem) -> int:
     """The first step ``t`` such that no path satisfies the constraints of steps 0..t (bisection
-    over the prefix length; feasibility only shrinks as steps are added)."""
+    over the prefix length with ``plan_path``'s own test; feasibility only shrinks as steps are added)."""
     T = prob.lb.shape[0]
     if _path(prob, 1) is None:
         return 0

@@ -118,7 +118,6 @@ filter's hooks.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import replace
 from functools import partial
 
@@ -172,23 +171,22 @@ class RSCAFilter(SafetyFilter):
         common = dict(initial_set=d.Z, terminal_set=T)
         return common, d.U_supervisor, d.U_controller, d.P
 
-    def _plan_paths(self, x0: np.ndarray, everywhere: bool) -> dict[str, Callable[[], int]] | None:
+    def _plan_paths(self, x0: np.ndarray, everywhere: bool) -> bool:
         """A reference path per live alternative (``reference_path.py``), from x0 where one exists
         (it is then itself a Controller plan at reset). ``"auto"``: first one path, in the first
         alternative (the widest corridor) where no fixed terminal set is admissible at the end of
         the Controller's first plan; then (``everywhere``, when that gave no plan from x0) in all
         the others; ``"always"``: everywhere at once (more room for the agent, a dearer reset)."""
         if self.reference_paths == "never" or (everywhere and self.reference_paths == "always"):
-            return None
+            return False
         d = self.design
         shape = path_shape(d)
-        failed: dict[str, Callable[[], int]] = {}
         chk = self._between
         U = d.U_supervisor
         planned = False
         for a in self._alts:
-            if a.empty_at is not None or a.label in self._paths:
-                continue
+            if a.empty_at is not None or a.label in self._paths or a.label in self._no_path:
+                continue  # (each alternative is tried once per reset)
             if self.reference_paths == "auto" and not everywhere:
                 fixed = [a.t_min[t] for t in a.terminals if t != PATH]
                 if fixed and min(fixed) <= self._L_ctl:
@@ -202,15 +200,14 @@ class RSCAFilter(SafetyFilter):
             if path is None:  # from anywhere (a start outside the path's box at step 0)
                 path = plan_path(replace(prob, x0=None))
             if path is None:
-                failed[a.label] = partial(blocked_step, prob)  # bisected only if the episode is refused
+                self._no_path[a.label] = partial(blocked_step, prob)  # bisected only if the episode is refused
             else:
                 self._paths[a.label] = path
                 if self.reference_paths == "auto" and not everywhere:
                     break  # one path (in the widest corridor that needs one) keeps resets cheap
-        if not planned:
-            return None
-        self._attach_paths()
-        return failed
+        if planned:
+            self._attach_paths()
+        return planned
 
     def _tile_boxes(self) -> dict:
         return {"Z": self.design.Z_box, "D": self.design.D}

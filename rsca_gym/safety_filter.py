@@ -107,6 +107,7 @@ class SafetyFilter(ScheduleBinding, PlanningRoles):
         self._book: Plan | None = None  # the last verified plan: the Theorem's candidate (plan_book.py)
         self._between: BetweenSamples | None = None  # continuous-time checks of the bound schedule
         self._paths: dict[str, ReferencePath] = {}  # reference paths by alternative label (reference_path.py)
+        self._no_path: dict[str, Callable[[], int]] = {}  # alternatives tried at reset without one
 
     # ------------------------------------------------------------ hooks
     _with_terminal: bool = True
@@ -131,12 +132,12 @@ class SafetyFilter(ScheduleBinding, PlanningRoles):
         """``(ū, x̄)`` to follow when no Controller QP gave a verified plan (``None``: no such plan)."""
         return None
 
-    def _plan_paths(self, x0: np.ndarray, everywhere: bool) -> dict[str, Callable[[], int]] | None:
+    def _plan_paths(self, x0: np.ndarray, everywhere: bool) -> bool:
         """Plan the reference paths of the bound alternatives at reset (the RSCA's; none by default):
-        where they are needed, or (``everywhere``) in every alternative that has none yet. Returns
-        the alternatives left without one, ``{label: () -> first blocked step}`` (computed only for
-        a refusal), or ``None`` if nothing new was planned."""
-        return None
+        where they are needed, or (``everywhere``) in every alternative not tried yet. An
+        alternative without one goes to ``_no_path`` (``{label: () -> first blocked step}``, computed
+        only for a refusal). Returns whether anything new was tried."""
+        return False
 
     # ---------------------------------------------------------------- episode
     def reset(self, x0: np.ndarray, schedule: ConstraintSchedule | Sequence[ConstraintSchedule]) -> None:
@@ -155,23 +156,22 @@ class SafetyFilter(ScheduleBinding, PlanningRoles):
         self.stats = FilterStats()
         self.mode = "operating"
         self._paths.clear()  # a new episode's paths only (the law shares this dict)
+        self._no_path.clear()
         self._bind(schedule)
         bound = self.schedule
         self.schedule = None
         inside = [i for i, a in enumerate(self._alts) if np.all(x0 >= a.raw_lb[0]) and np.all(x0 <= a.raw_ub[0])]
         if not inside:
             raise InfeasibleStartError(why_outside(self._alts, x0))
-        failed = self._plan_paths(x0, everywhere=False)
+        self._plan_paths(x0, everywhere=False)
         combos = [c for c in self._combos(None) if c[0] in inside]
         plan, status, _ = self._try("controller", combos, x0, 0, [0.0, None])
         if plan is None:  # the paths skipped above may still give one (the fixed sets too far away)
-            more = self._plan_paths(x0, everywhere=True)
-            if more is not None:
-                failed = more
+            if self._plan_paths(x0, everywhere=True):
                 combos = [c for c in self._combos(None) if c[0] in inside]
                 plan, status, _ = self._try("controller", combos, x0, 0, [0.0, None])
         if plan is None:
-            err = InfeasibleStartError(blocked_steps=failed)  # the blocked steps: bisected on first use
+            err = InfeasibleStartError(blocked_steps=dict(self._no_path))  # the blocked steps: bisected on first use
             alts, ts = list(self._alts), self.design.model.ts
 
             def why() -> str:

@@ -230,10 +230,10 @@ MUTANTS = (
         (T + "test_reference_paths.py",),
     ),
     Mutant(
-        "the path is not verified after its rollout",
+        "the path's rollout is not checked against its boxes",
         "rsca_gym/reference_path.py",
-        "if got is None or not _verified(prob, *got):",
-        "if got is None:",
+        "return (r, v) if _in_boxes(prob, r, v) else None",
+        "return (r, v)",
         (T + "test_reference_paths.py",),
     ),
     Mutant(

@@ -30,6 +30,7 @@ import tempfile
 from pathlib import Path
 
 from rsca_gym.cli._args import CLIParser, positive_int, seed_int
+from rsca_gym.extras import require
 
 SCENARIO_FAMILIES = ("paper", "multi", "traffic", "slalom", "gap", "dense", "boxed-in")
 
@@ -112,7 +113,7 @@ def _check_controllers(names: list[str]) -> None:
         if c in ("pure-pursuit", "random", "adversarial"):
             continue
         if c.startswith("ppo:"):
-            _needs("stable_baselines3", "--controllers ppo:PATH")
+            require("stable_baselines3", "--controllers ppo:PATH")
             p = Path(c[4:])
             if not (p / "model.zip").exists() and not (p.is_file() and p.suffix == ".zip"):
                 raise ValueError(f"--controllers: no trained policy at {p} (expected {p / 'model.zip'})")
@@ -120,16 +121,6 @@ def _check_controllers(names: list[str]) -> None:
         raise ValueError(
             f"--controllers: unknown controller {c!r}; choose from pure-pursuit, random, adversarial, ppo:PATH"
         )
-
-
-def _needs(module: str, flag: str) -> None:
-    """``ValueError`` naming the flag and the extra when an optional dependency is missing."""
-    from rsca_gym.extras import MissingExtraError, require
-
-    try:
-        require(module, flag)
-    except MissingExtraError as exc:
-        raise ValueError(str(exc)) from None
 
 
 PLOT_FILES = ("showcase.png", "success_rates.png", "detection_distances.png")
@@ -151,7 +142,7 @@ def _writable(path: Path, flag: str) -> None:
 def _check_outputs(args) -> None:
     """Every output path before any work: writable, and not replaced without ``--overwrite``."""
     if args.plots is not None:
-        _needs("matplotlib", "--plots")
+        require("matplotlib", "--plots")
         if args.plots.exists() and not args.plots.is_dir():
             raise ValueError(f"--plots {args.plots} is a file: give a folder for the figures")
         _writable(args.plots / PLOT_FILES[0], "plots")

@@ -213,13 +213,10 @@ def validate(args, progress: bool = True) -> None:
         raise ValueError(f"--out {args.out} exists and is not empty: pass --overwrite to replace it")
     if args.torch_threads < 0:
         raise ValueError(f"--torch-threads must be >= 0 (0: torch's default), got {args.torch_threads}")
-    from rsca_gym.extras import MissingExtraError, require
+    from rsca_gym.extras import require
 
-    try:
-        for module in ("torch", "stable_baselines3", "tensorboard", "matplotlib"):
-            require(module, "rsca-train")
-    except MissingExtraError as exc:
-        raise ValueError(str(exc)) from None
+    for module in ("torch", "stable_baselines3", "tensorboard", "matplotlib"):
+        require(module, "rsca-train")  # a MissingExtraError is a ValueError: one line, exit 2
     check_designs(args, progress)
 
 
