@@ -1,10 +1,15 @@
 """Train PPO (stable-baselines3, the env's own occupancy-grid observation) on ``racetrack-v0`` with
 and without the shield, and count what happens while it learns.
 
-Run: ``python examples/train_racetrack.py --filter rsca --timesteps 20000 --out runs/racetrack_rsca``
-and the same with ``--filter none``; each writes ``log.csv`` (per rollout: crashes, off-road steps,
-intervention rate, breaches, mean return) and ``summary.json``. The env runs at ``policy_frequency``
-15 (what the shield needs, see the README) with one IDM car and 40 s episodes.
+    python examples/train_racetrack.py --filter rsca --timesteps 20000 --out runs/racetrack_rsca
+    python examples/train_racetrack.py --filter none --timesteps 20000 --out runs/racetrack_none
+
+Each run writes ``model.zip``, ``log.csv`` (per rollout: crashes, off-road steps, intervention
+rate, breaches, mean return) and ``summary.json`` (strict JSON: a missing value is null) into
+``--out``, and prints one line per rollout while it learns. The env runs at ``policy_frequency``
+15 (what the shield needs, see the README) with one IDM car and 40 s episodes. Ctrl-C stops the
+run and keeps the model and the log so far. One torch thread per process by default: with
+SubprocVecEnv workers, torch's own threads fight them for the cores (6x slower measured on 2).
 """
 
 from __future__ import annotations
@@ -12,6 +17,11 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
+import multiprocessing
+import signal
+import sys
+import tempfile
 import time
 import warnings
 from pathlib import Path
@@ -26,6 +36,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from rsca_gym import SafetyWrapper
 from rsca_gym.adapters.highway import HighwayRacetrackAdapter
+from rsca_gym.cli._args import CLIParser, positive_int, seed_int
 
 CONFIG = {"policy_frequency": 15, "other_vehicles": 1, "duration": 40}
 
@@ -33,6 +44,8 @@ CONFIG = {"policy_frequency": 15, "other_vehicles": 1, "duration": 40}
 def make_env(shielded: bool):
     def _init():
         warnings.simplefilter("ignore")
+        if multiprocessing.parent_process() is not None:  # a SubprocVecEnv worker: Ctrl-C is the main process's
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
         env = gym.make("racetrack-v0", config=CONFIG)
         if shielded:
             env = SafetyWrapper(env, adapter=HighwayRacetrackAdapter())
@@ -72,6 +85,8 @@ class RacetrackStats(BaseCallback):
 
     def _on_rollout_end(self) -> None:
         c = self._c
+        if not c["steps"]:
+            return
         self.totals["crashes"] += c["crashes"]
         self.totals["off_road"] += c["off_road"]
         self.rows.append(
@@ -82,53 +97,113 @@ class RacetrackStats(BaseCallback):
                 "intervention_rate": c["intervened"] / max(c["steps"], 1),
                 "breaches": c["breaches"],
                 "episodes": len(c["returns"]),
-                "mean_return": float(np.mean(c["returns"])) if c["returns"] else float("nan"),
+                "mean_return": float(np.mean(c["returns"])) if c["returns"] else None,
             }
+        )
+        r = self.rows[-1]
+        ret = "-" if r["mean_return"] is None else f"{r['mean_return']:.1f}"
+        print(
+            f"{r['timesteps']:>8d} steps  crashes {r['crashes']:3d}  off-road {r['off_road_steps']:4d}  "
+            f"intervened {100 * r['intervention_rate']:5.1f} %  breaches {r['breaches']:3d}  "
+            f"episodes {r['episodes']:3d}  mean return {ret}",
+            flush=True,
         )
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--filter", choices=["rsca", "none"], default="rsca")
-    p.add_argument("--timesteps", type=int, default=20_000)
-    p.add_argument("--n-envs", type=int, default=2)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, default=Path("runs/racetrack_rsca"))
-    a = p.parse_args()
-    if a.timesteps < 1:
-        p.error(f"--timesteps must be >= 1, got {a.timesteps}")
-    if a.n_envs < 1:
-        p.error(f"--n-envs must be >= 1, got {a.n_envs}")
-    a.out.mkdir(parents=True, exist_ok=True)
+def parse(argv: list[str] | None = None) -> argparse.Namespace:
+    p = CLIParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument(
+        "--filter", choices=["rsca", "none"], default="rsca", help="shield the agent (rsca) or not (default rsca)"
+    )
+    p.add_argument(
+        "--timesteps", type=positive_int, default=20_000, help="environment steps to learn for (default 20000)"
+    )
+    p.add_argument(
+        "--n-envs", type=positive_int, default=2, help="parallel envs; >1 runs SubprocVecEnv workers (default 2)"
+    )
+    p.add_argument("--seed", type=seed_int, default=0, help="seed of the envs and of PPO (default 0)")
+    p.add_argument(
+        "--out", type=Path, default=Path("runs/racetrack_rsca"), help="output folder (default runs/racetrack_rsca)"
+    )
+    p.add_argument("--overwrite", action="store_true", help="replace the files of an existing --out folder")
+    p.add_argument(
+        "--torch-threads", type=int, default=1, help="torch threads per process; 0 keeps torch's default (default 1)"
+    )
+    a = p.parse_args(argv)
+    if a.torch_threads < 0:
+        p.error(f"--torch-threads must be >= 0, got {a.torch_threads}")
+    if a.out.exists() and not a.out.is_dir():
+        p.error(f"--out {a.out} is a file: give a folder")
+    if a.out.is_dir() and any(a.out.iterdir()) and not a.overwrite:
+        p.error(f"--out {a.out} exists and is not empty: pass --overwrite to replace its files")
+    parent = a.out
+    while not parent.exists():
+        parent = parent.parent
+    try:  # a probe file: nothing is learned for a result that cannot be written
+        tempfile.TemporaryFile(dir=parent).close()
+    except OSError as exc:
+        p.error(f"--out {a.out}: cannot write into {parent} ({exc.strerror or exc})")
+    return a
+
+
+def _finite(v):
+    return v if not isinstance(v, float) or math.isfinite(v) else None
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = parse(argv)
+    if a.torch_threads:
+        import torch
+
+        torch.set_num_threads(a.torch_threads)
     fns = [make_env(a.filter == "rsca") for _ in range(a.n_envs)]
+    print(f"racetrack-v0 at 15 Hz, {a.n_envs} env(s), filter {a.filter}: building the envs ...", flush=True)
     venv = SubprocVecEnv(fns) if a.n_envs > 1 else DummyVecEnv(fns)
     venv.seed(a.seed)
     model = PPO("MlpPolicy", venv, n_steps=512, batch_size=128, seed=a.seed, device="cpu", verbose=0)
     cb = RacetrackStats()
     t0 = time.perf_counter()
-    model.learn(a.timesteps, callback=cb)
+    interrupted = False
+    print(f"learning {a.timesteps} steps (a line per rollout of {512 * a.n_envs} steps) ...", flush=True)
+    try:
+        model.learn(a.timesteps, callback=cb)
+    except KeyboardInterrupt:
+        interrupted = True
     wall = time.perf_counter() - t0
-    venv.close()
+    try:
+        venv.close()
+    except (BrokenPipeError, EOFError, ConnectionResetError):  # workers already gone after Ctrl-C
+        pass
+    a.out.mkdir(parents=True, exist_ok=True)
     model.save(a.out / "model.zip")
-    with open(a.out / "log.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(cb.rows[0]))
-        w.writeheader()
-        w.writerows(cb.rows)
+    if cb.rows:
+        with open(a.out / "log.csv", "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(cb.rows[0]))
+            w.writeheader()
+            w.writerows(cb.rows)
     summary = {
         "filter": a.filter,
+        "status": "interrupted" if interrupted else "finished",
         "timesteps": int(model.num_timesteps),
         "wall_time_s": wall,
-        "steps_per_s": model.num_timesteps / wall,
+        "steps_per_s": model.num_timesteps / max(wall, 1e-9),
+        "torch_threads": a.torch_threads,
         "crashes_while_learning": cb.totals["crashes"],
         "off_road_steps_while_learning": cb.totals["off_road"],
-        "first_intervention_rate": cb.rows[0]["intervention_rate"],
-        "last_intervention_rate": cb.rows[-1]["intervention_rate"],
+        "first_intervention_rate": cb.rows[0]["intervention_rate"] if cb.rows else None,
+        "last_intervention_rate": cb.rows[-1]["intervention_rate"] if cb.rows else None,
         "breaches": sum(r["breaches"] for r in cb.rows),
-        "final_mean_return": cb.rows[-1]["mean_return"],
+        "final_mean_return": cb.rows[-1]["mean_return"] if cb.rows else None,
     }
-    (a.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    summary = {k: _finite(v) for k, v in summary.items()}
+    (a.out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False))
+    if interrupted:
+        print(f"interrupted after {model.num_timesteps} steps: model and log so far in {a.out}", file=sys.stderr)
+        print(f"rerun with --out {a.out} --overwrite to start again", file=sys.stderr)
+        return 130
     print(json.dumps(summary, indent=2))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

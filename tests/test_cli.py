@@ -156,3 +156,31 @@ def test_a_missing_extra_is_named_in_one_line(tmp_path, monkeypatch):
         assert p.returncode == 2 and len(err) == 1, p.stderr
         assert "pip install 'rsca-gym[train]'" in err[0], err
     assert not (tmp_path / "run").exists()
+
+
+# ---------------------------------------------------------------- examples/train_racetrack.py
+RACETRACK = str(ROOT / "examples" / "train_racetrack.py")
+
+
+def test_train_racetrack_help_explains_every_option():
+    p = _run([sys.executable, RACETRACK, "--help"], timeout=120)
+    assert p.returncode == 0
+    for flag in ("--filter", "--timesteps", "--n-envs", "--seed", "--out", "--overwrite", "--torch-threads"):
+        assert flag in p.stdout
+    assert "Ctrl-C" in p.stdout and "(default 20000)" in p.stdout
+
+
+def test_train_racetrack_refuses_bad_flags_before_any_work(tmp_path):
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "model.zip").write_text("earlier result")
+    cases = [
+        (["--seed", "-1"], "--seed"),
+        (["--timesteps", "0"], "--timesteps"),
+        (["--torch-threads", "-2"], "--torch-threads"),
+        (["--out", str(tmp_path / "run")], "--overwrite"),
+    ]
+    for args, flag in cases:
+        p = _run([sys.executable, RACETRACK, *args], timeout=120)
+        assert p.returncode == 2, (args, p.stderr)
+        assert len(p.stderr.strip().splitlines()) <= 2 and flag in p.stderr, p.stderr  # usage + one line
+    assert (tmp_path / "run" / "model.zip").read_text() == "earlier result"
