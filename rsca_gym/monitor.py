@@ -88,16 +88,18 @@ class AssumptionMonitor:
         psi_k: np.ndarray,
         x_next: np.ndarray,
         occupancy_breach: bool = False,
+        preview_breach: bool = False,
     ) -> bool:
-        """True if this step left the assumptions: the residual outside D (beyond ``tol``) or an
-        obstacle outside its predicted occupancy (``occupancy_breach``, from the adapter)."""
+        """True if this step left the assumptions: the residual outside D (beyond ``tol``), an
+        obstacle outside its predicted occupancy (``occupancy_breach``, from the adapter), or a
+        preview entry a plan's tail relies on outside the design's Psi (``preview_breach``)."""
         r = self.residual(design, x_k, u_k, psi_k, x_next)
         self.last_residual = r
         tol = self.tol
         # r_i - ub_i <= tol and lb_i - r_i <= tol for every i, in plain floats (four comparisons
         # are cheaper than numpy calls); a NaN fails both comparisons, so it counts as a breach
         off = not all(v - hi <= tol and lo - v <= tol for v, (lo, hi) in zip(r.tolist(), self._D_bounds, strict=True))
-        if not off and not occupancy_breach:
+        if not off and not occupancy_breach and not preview_breach:
             return False
         kinds = []
         if off:
@@ -106,13 +108,19 @@ class AssumptionMonitor:
             kinds.append(f"the one-step model residual {np.array2string(r, precision=4)} left D by {excess.max():.3g}")
         if occupancy_breach:
             kinds.append("an obstacle left its predicted occupancy (its declared speed range or lane)")
+        if preview_breach:
+            kinds.append("the road's preview left the Psi the terminal sets are robust to")
         if not kinds:
             return False
         self.breaches += 1
         message = "assumption breach: " + "; ".join(kinds) + " (the shield's guarantee does not cover this step)"
         if self.raise_on_breach:
             raise AssumptionBreachError(message)
-        for kind in ("residual" if off else None, "occupancy" if occupancy_breach else None):
+        for kind in (
+            "residual" if off else None,
+            "occupancy" if occupancy_breach else None,
+            "preview" if preview_breach else None,
+        ):
             if self.warn and kind is not None and kind not in self._warned:
                 self._warned.add(kind)
                 warnings.warn(message, stacklevel=3)

@@ -23,8 +23,10 @@ solve_time_s        wall time of the QP solves this step (s)
 clipped             the agent's input was outside U and was clipped
 controller_failure  no verified Controller plan and no valid candidate (the fallback plan was applied)
 assumption_breach   this step left what the guarantee assumes: the one-step model residual
-                    outside D, or an obstacle outside its predicted occupancy
-                    (``monitor.AssumptionMonitor``; never on the built-in env)
+                    outside D, an obstacle outside its predicted occupancy, or the preview
+                    outside Psi (``monitor.AssumptionMonitor``; never on the built-in env)
+preview_breach      the re-anchored preview left the design's Psi where a plan's tail
+                    relies on it (one of the causes of ``assumption_breach``)
 k                   step index within the episode
 episode             only on the last step: steps, interventions, detections,
                     controller_failures, timeouts, assumption_breaches, mode_steps,
@@ -59,6 +61,19 @@ from .rsca import MODES, RSCA, SCA, InfeasibleStartError, SafetyFilter, SCAx0
 __all__ = ["FILTERS", "SafetyWrapper"]
 
 FILTERS = ("rsca", "sca", "sca-x0", "none")
+
+
+def preview_outside_psi(schedule, design, k: int) -> bool:
+    """Whether a preview entry from step ``k + N - 1`` on (N the design's horizon: where the
+    Controller's plan ends and its terminal law takes over) lies outside ``design.psi_bound``, in
+    any alternative of ``schedule`` (a ``ConstraintSchedule`` or a sequence of them)."""
+    lo, hi = design.psi_bound
+    start = k + design.horizon - 1
+    for sc in (schedule,) if hasattr(schedule, "psi") else schedule:
+        w = sc.psi[start:]
+        if w.size and (w.min() < lo or w.max() > hi):
+            return True
+    return False
 
 
 class SafetyWrapper(gym.Wrapper):
@@ -274,6 +289,7 @@ class SafetyWrapper(gym.Wrapper):
             "clipped": False,
             "controller_failure": False,
             "assumption_breach": False,
+            "preview_breach": False,
             "k": k,
         }
         return obs, reward, term, trunc, info, shield
@@ -287,6 +303,9 @@ class SafetyWrapper(gym.Wrapper):
         refresh_breach = refreshed is not None and bool(np.any(getattr(self.adapter, "breach", False)))
         filt = self.filter
         assert filt is not None  # set by reset() for every shielded filter
+        # a re-anchored preview outside the Psi the terminal sets are robust to, where a plan's tail
+        # relies on it (from the end of the Controller's horizon on): also a breach of this step
+        preview_breach = refreshed is not None and preview_outside_psi(refreshed, filt.design, k)
         dec = filt.certify(x_k, u_o, k, refreshed)
         self._certified = True
         self.last_decision = dec
@@ -314,6 +333,7 @@ class SafetyWrapper(gym.Wrapper):
             filt.preview(k),
             self.adapter.state(self.env),
             self.adapter.assumption_breach(self.env, k + 1) or refresh_breach,
+            preview_breach,
         )
         if dec.intervened:
             a_o = self.adapter.to_action(dec.u_operating)
@@ -331,6 +351,7 @@ class SafetyWrapper(gym.Wrapper):
             "clipped": dec.clipped,
             "controller_failure": dec.controller_failure,
             "assumption_breach": breach,
+            "preview_breach": preview_breach,
             "k": k,
         }
         ep["assumption_breaches"] += breach

@@ -43,7 +43,7 @@ def _make(other_vehicles: int = 0, shielded: bool = True, **config):
 
 def _run(env, driver, episodes: int, steps: int, seed: int = 0) -> dict:
     out = {"steps": 0, "off_road": 0, "crashed": 0, "breaches": 0, "bad_without_breach": 0, "failures": 0}
-    out["max_residual_share"] = 0.0
+    out["max_residual_share"], out["preview_breaches"] = 0.0, 0
     D = np.asarray(HighwayRacetrackAdapter().disturbance_bound)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the monitor warns once per kind of breach
@@ -61,9 +61,10 @@ def _run(env, driver, episodes: int, steps: int, seed: int = 0) -> dict:
                     sh = info["shield"]
                     breach_seen |= sh["assumption_breach"]
                     out["breaches"] += sh["assumption_breach"]
+                    out["preview_breaches"] += sh["preview_breach"]
                     out["failures"] += sh["controller_failure"]
                     out["bad_without_breach"] += bad and not breach_seen
-                    if not sh["assumption_breach"]:  # residuals inside D wherever no breach is reported
+                    if not sh["assumption_breach"] or sh["preview_breach"]:  # residuals inside D unless reported
                         share = np.abs(env.monitor.last_residual) / D
                         assert np.all(share <= 1.0 + 1e-6), share
                         out["max_residual_share"] = max(out["max_residual_share"], float(share.max()))
@@ -103,8 +104,30 @@ def test_the_default_5_hz_configuration_is_refused_with_the_measured_numbers():
 
 @pytest.mark.parametrize("kind", DRIVERS)
 def test_drivers_stay_on_the_road_under_the_shield(kind):
+    """No off-road step, crash or Controller failure; the only breaches reported are the preview
+    leaving Psi (at 15 Hz the design's Psi is 0.13 rad/s and the preview reaches 0.141 near some
+    curvature changes: a few steps per lap, reported, not hidden; no design exists at 0.141)."""
     r = _run(_make(), Driver(kind, seed=3), episodes=1, steps=240)
-    assert r["off_road"] == 0 and r["crashed"] == 0 and r["failures"] == 0 and r["breaches"] == 0, r
+    assert r["off_road"] == 0 and r["crashed"] == 0 and r["failures"] == 0, r
+    assert r["breaches"] == r["preview_breaches"] <= 0.03 * r["steps"], r
+
+
+def test_a_preview_outside_psi_is_reported_where_a_plan_relies_on_it():
+    """``preview_outside_psi`` looks at the entries from the end of the Controller's horizon on."""
+    from types import SimpleNamespace
+
+    from rsca_gym.wrappers import preview_outside_psi
+
+    design = SimpleNamespace(psi_bound=(-0.1, 0.1), horizon=5)
+    psi = np.zeros((20, 1))
+    psi[3] = 0.5  # inside the horizon of step 0: the stage constraints use it as it is
+    sc = SimpleNamespace(psi=psi)
+    assert not preview_outside_psi(sc, design, 0)
+    psi[4] = -0.2  # step 0's plan ends at 4 = 0 + 5 - 1: its terminal law relies on this entry
+    assert preview_outside_psi(sc, design, 0) and preview_outside_psi(
+        [SimpleNamespace(psi=np.zeros((20, 1))), sc], design, 0
+    )
+    assert not preview_outside_psi(sc, design, 5)  # passed already
 
 
 def test_unshielded_they_leave_the_road():
@@ -124,7 +147,8 @@ def test_traffic_every_crash_or_off_road_step_comes_after_a_reported_breach():
 def test_drivers_stay_on_the_road_long(kind):
     r = _run(_make(), Driver(kind, seed=11), episodes=20, steps=200)
     print(kind, r)
-    assert r["off_road"] == 0 and r["crashed"] == 0 and r["failures"] == 0 and r["breaches"] == 0, r
+    assert r["off_road"] == 0 and r["crashed"] == 0 and r["failures"] == 0, r
+    assert r["breaches"] == r["preview_breaches"] <= 0.03 * r["steps"], r
 
 
 @pytest.mark.slow
