@@ -243,6 +243,56 @@ MUTANTS = (
         "if False:",
         (T + "test_reference_paths.py",),
     ),
+    # issue 30: the proven disturbance box (targeted tests: any edit of the proof's source also
+    # makes the shipped certificate stale, which test_the_shipped_certificate_is_current reports)
+    Mutant(
+        "interval sin ignores a crest inside the interval",
+        "rsca_gym/interval.py",
+        "top = wide | (math.pi / 2 + _TWO_PI * k_top <= hi + _SLACK)",
+        "top = wide",
+        (T + "test_proven_box.py::test_interval_encloses_values_and_slopes",),
+    ),
+    Mutant(
+        "the interval product rule drops a term",
+        "rsca_gym/interval.py",
+        "return Interval(lo, hi, _down(a_lo + b_lo), _up(a_hi + b_hi))",
+        "return Interval(lo, hi, _down(b_lo), _up(b_hi))",
+        (T + "test_proven_box.py::test_interval_encloses_values_and_slopes",),
+    ),
+    Mutant(
+        "the mean-value form spans half the box",
+        "rsca_gym/interval.py",
+        "dlo, dhi = _down(lo - c), _up(hi - c)  # X - c, rounded outward",
+        "dlo, dhi = 0.5 * _down(lo - c), 0.5 * _up(hi - c)",
+        (
+            T + "test_proven_box.py::test_bound_is_never_below_a_sampled_value",
+            T + "test_proven_box.py::test_bound_on_functions_with_known_maxima",
+        ),
+    ),
+    Mutant(
+        "a box closes when one output is done",
+        "rsca_gym/bound.py",
+        "open_ = np.any(box_up > target, axis=1)",
+        "open_ = np.all(box_up > target, axis=1)",
+        (
+            T + "test_proven_box.py::test_bound_on_functions_with_known_maxima",
+            T + "test_proven_box.py::test_bound_is_never_below_a_sampled_value",
+        ),
+    ),
+    Mutant(
+        "the foot point's gradient drops its s0 term",
+        "rsca_gym/adapters/highway/lane_keeping_proof.py",
+        "parts = [(inv, qx), (inv * yp1, qy), (inv * g_s0, s0)]",
+        "parts = [(inv, qx), (inv * yp1, qy)]",
+        (T + "test_proven_box.py::test_the_foot_point_and_its_gradient_are_enclosed",),
+    ),
+    Mutant(
+        "the foot point's polish on the lane is skipped",
+        "rsca_gym/adapters/highway/lane_keeping.py",
+        "_POLISH = 2  # Newton steps",
+        "_POLISH = 0  # Newton steps",
+        (T + "test_proven_box.py::test_the_residual_function_is_highway_envs_step",),
+    ),
 )
 
 

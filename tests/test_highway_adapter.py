@@ -160,9 +160,9 @@ def test_lane_table_matches_the_sine_lane(env_ad):
         p = np.asarray(lane.position(si, 0.0)) + lat * np.array([-np.sin(h), np.cos(h)])
         s_exact, lat_exact = _project_exact(lane, p)
         s_tab, lat_tab, h_tab = table.project(p, float(lane.local_coordinates(p)[0]))
-        assert s_tab == pytest.approx(s_exact, abs=1e-5)  # the table's linear interpolation at 0.05 m
+        assert s_tab == pytest.approx(s_exact, abs=1e-9)  # polished on the lane itself
         assert lat_tab == pytest.approx(lat_exact, abs=1e-8)  # exact lane functions at the foot point
-        assert h_tab == pytest.approx(lane.heading_at(s_exact), abs=1e-6)
+        assert h_tab == pytest.approx(lane.heading_at(s_exact), abs=1e-9)
         assert lat_exact == pytest.approx(lat, abs=1e-6)
 
 

@@ -6,7 +6,8 @@ yaw inertia, half-lengths), discretised the way highway-env integrates it (one R
 policy period). Everything the linear model misses (tyre-slip arctan, sin/cos of the heading
 error, the lane's curvature changing within a step) is a disturbance:
 ``estimate_disturbance_box`` measures one-step residuals on rollouts and the design uses that
-bound with a margin, so the guarantee rests on a measured box.
+bound with a margin, so the guarantee rests on a measured box (a proven one is built in
+``lane_keeping_proof``, opt-in: ``disturbance_bound="proven"``).
 
 Four choices are forced by the env and documented here:
 
@@ -53,10 +54,12 @@ from ...schedule import ConstraintSchedule
 from ...sets import Box, EmptySetError
 from ..base import ShieldEpisode
 from .common import HighwayAdapter, wrap_angle
+from .lane_keeping_proof import ProvenBox
 
 __all__ = ["ExplorationPolicy", "HighwayLaneKeepingAdapter", "LaneTable", "highway_vehicle_params"]
 
 TERMINAL = "centre"
+_POLISH = 2  # Newton steps of the foot point on the lane itself after the table ones
 
 
 def highway_vehicle_params(vehicle_cls) -> VehicleParams:
@@ -112,7 +115,15 @@ class LaneTable:
             # (far off the lane, past the centre of curvature, the factor is clamped: still a descent step)
             slope = float(np.interp(s, grid, self.speed)) * max(1.0 - float(np.interp(s, grid, self.kappa)) * lat, 0.1)
             s = min(max(s + (dx * math.cos(h) + dy * math.sin(h)) / slope, grid[0]), grid[-1])
-        # the final offset and heading from the lane itself: exact at the foot point found above
+        # polished on the lane's own geometry (the tables' foot point is ~1e-7 m off), then the
+        # offset and heading from the lane itself at the foot point: what the proven D assumes
+        for _ in range(_POLISH):
+            h = float(self.lane.heading_at(s))
+            c = self.lane.position(s, 0.0)
+            dx, dy = px - float(c[0]), py - float(c[1])
+            lat = -dx * math.sin(h) + dy * math.cos(h)
+            slope = float(np.interp(s, grid, self.speed)) * max(1.0 - float(np.interp(s, grid, self.kappa)) * lat, 0.1)
+            s = min(max(s + (dx * math.cos(h) + dy * math.sin(h)) / slope, grid[0]), grid[-1])
         h = float(self.lane.heading_at(s))
         c = self.lane.position(s, 0.0)
         dx, dy = px - float(c[0]), py - float(c[1])
@@ -135,8 +146,14 @@ class HighwayLaneKeepingAdapter(HighwayAdapter):
     """Shield ``lane-keeping-v0`` with the lateral error model of its own vehicle.
 
     Args:
-        disturbance_bound: the box D (half-widths (4,), a scalar, or a ``Box``); measure it with
-            ``estimate_disturbance_box``. Required for ``episode``.
+        disturbance_bound: the box D: half-widths (4,), a scalar or a ``Box`` (measured with
+            ``estimate_disturbance_box``, say); ``None`` (default: not known yet, only for
+            measuring it); or ``"proven"``: the bound proven over X x U and every place on the
+            lane (``lane_keeping_proof``; computed on first use, long, and cached; needs
+            ``model_fit="minimax"``).
+        model_fit: ``"rk4"`` (default: highway-env's RK4 step of the linear bicycle, a small
+            typical residual) or ``"minimax"`` (the rows [A B E] that minimise the worst residual
+            over the proof's domain: the model a proven D is for).
         start_s: where ``on_reset`` puts the car on the sine lane (m along it): a number, or an
             interval ``(lo, hi)`` sampled with the env's ``np_random`` (seeded by ``reset``);
             the default covers one period of the lane.
@@ -155,6 +172,7 @@ class HighwayLaneKeepingAdapter(HighwayAdapter):
         self,
         disturbance_bound=None,
         *,
+        model_fit: str = "rk4",
         start_s: float | tuple[float, float] = (0.0, 100.0),
         max_steps: int = 200,
         horizon: int = 30,
@@ -166,7 +184,19 @@ class HighwayLaneKeepingAdapter(HighwayAdapter):
         curvature_feedforward: bool = True,
     ) -> None:
         super().__init__()
+        if isinstance(disturbance_bound, str) and disturbance_bound != "proven":
+            raise ValueError(
+                f'disturbance_bound must be "proven", None, a number, half-widths or a Box, got {disturbance_bound!r}'
+            )
+        if model_fit not in ("minimax", "rk4"):
+            raise ValueError(f'model_fit must be "minimax" or "rk4", got {model_fit!r}')
+        if isinstance(disturbance_bound, str) and model_fit != "minimax":
+            raise ValueError(
+                'the proven D is for model_fit="minimax"; with "rk4" pass disturbance_bound (None until measured)'
+            )
         self.disturbance_bound = disturbance_bound
+        self.model_fit = model_fit
+        self._certs: dict[str, ProvenBox] = {}
         self.start_s = (float(start_s),) * 2 if np.isscalar(start_s) else tuple(float(v) for v in start_s)
         if len(self.start_s) != 2 or not self.start_s[0] <= self.start_s[1]:
             raise ValueError(f"start_s must be a number or an interval (lo, hi), got {start_s!r}")
@@ -230,6 +260,25 @@ class HighwayLaneKeepingAdapter(HighwayAdapter):
         )
 
     def model(self, env: gym.Env) -> LinearModel:
+        """The shield's model: the minimax fit the proven D is for (``model_fit="minimax"``,
+        from ``certificate``) or highway-env's RK4 step of the linear bicycle (``"rk4"``)."""
+        if self.model_fit == "rk4":
+            return self.rk4_model(env)
+        cert = self.certificate(env)
+        return LinearModel(cert.A, cert.B, cert.E, ts=self._ts(env), vx=float(env.unwrapped.vehicle.speed))
+
+    def certificate(self, env: gym.Env, progress: bool = True) -> ProvenBox:
+        """The proven residual bound and its model for this env (``lane_keeping_proof.proven_box``:
+        shipped, cached or computed once), memoised per input."""
+        from ...design_cache import cache_key
+        from .lane_keeping_proof import LaneKeepingPhysics, proof_inputs, proven_box
+
+        key = cache_key(proof_inputs(env, self, LaneKeepingPhysics.from_env(env, self)))
+        if key not in self._certs:
+            self._certs[key] = proven_box(env, self, progress=progress)
+        return self._certs[key]
+
+    def rk4_model(self, env: gym.Env) -> LinearModel:
         """The lateral error model of the env's vehicle, discretised the way highway-env integrates it.
 
         highway-env advances the vehicle with one classical RK4 step per simulation period; for a
@@ -291,16 +340,17 @@ class HighwayLaneKeepingAdapter(HighwayAdapter):
     def design(self, env: gym.Env, psi: np.ndarray | None = None) -> RSCADesign:
         """The tube-MPC design for this env (memoised); ``psi``: the preview whose range Psi must
         cover (default: the episode's, see ``_reach``)."""
-        if self.disturbance_bound is None:
-            raise ValueError(
-                "HighwayLaneKeepingAdapter needs disturbance_bound: measure it with estimate_disturbance_box"
-            )
         c = self.constraints(env)
         model = self.model(env)
         psi = self._reach(env) if psi is None else psi
         # Psi: the preview's range rounded up to 0.005 rad/s, so that every start shares a design
         bound = math.ceil(200.0 * float(np.max(np.abs(psi))) + 1e-9) / 200.0
-        D = self.disturbance_bound
+        if self.disturbance_bound is None:
+            raise ValueError("HighwayLaneKeepingAdapter(None) has no D yet: measure it with estimate_disturbance_box")
+        if isinstance(self.disturbance_bound, str):
+            D = Box.symmetric(self.certificate(env).bound)
+        else:
+            D = self.disturbance_bound
         dpsi = self.preview_change_bound(env)
         D_box = D if isinstance(D, Box) else Box.symmetric(np.broadcast_to(np.asarray(D, float), (model.n,)))
         # a plan made at step k predicts step k + 1 with the preview anchored at step k; the
@@ -320,26 +370,56 @@ class HighwayLaneKeepingAdapter(HighwayAdapter):
             }
         )
         if key not in self._designs:
-            X, U = c.state_box(model.ts), c.input_box()
             try:
-                self._designs[key] = design_tube_mpc(
-                    model,
-                    D_box,
-                    X,
-                    U,
-                    terminal_regions=lambda zb: {TERMINAL: (X, np.zeros(model.n))},
-                    psi_bound=(-bound, bound),
-                    R=np.array([[self.R]]),
-                    horizon=self.horizon,
-                    curvature_feedforward=self.curvature_feedforward,
-                )
+                self._designs[key] = self._build(model, D_box, bound, c)
                 self._designs[key].diagnostics["preview_change_bound"] = dpsi
             except EmptySetError as exc:
+                what = "proven" if isinstance(self.disturbance_bound, str) else "given"
                 raise DesignEnvelopeError(
-                    f"no shield for lane-keeping-v0 at vx = {model.vx} m/s with D = ±{np.round(D_box.ub, 4)} "
-                    f"and |psi_dot_des| <= {bound} rad/s: {exc}"
+                    f"no shield for lane-keeping-v0 at vx = {model.vx} m/s with the {what} D = ±{np.round(D_box.ub, 4)} "
+                    f"and |psi_dot_des| <= {bound} rad/s: {exc}; {self._largest_workable(model, D_box, bound, c)}"
                 ) from exc
         return self._designs[key]
+
+    def _build(self, model: LinearModel, D_box: Box, bound: float, c: LaneConstraints) -> RSCADesign:
+        X, U = c.state_box(model.ts), c.input_box()
+        return design_tube_mpc(
+            model,
+            D_box,
+            X,
+            U,
+            terminal_regions=lambda zb: {TERMINAL: (X, np.zeros(model.n))},
+            psi_bound=(-bound, bound),
+            R=np.array([[self.R]]),
+            horizon=self.horizon,
+            curvature_feedforward=self.curvature_feedforward,
+        )
+
+    def _largest_workable(self, model: LinearModel, D_box: Box, bound: float, c: LaneConstraints) -> str:
+        """Which component of D blocks the design, and the largest D (a uniform scale of this one,
+        by bisection to 2 %) for which a design exists."""
+
+        def works(ub: np.ndarray) -> bool:
+            try:
+                self._build(model, Box(-ub, ub), bound, c)
+            except EmptySetError:
+                return False
+            return True
+
+        ub = D_box.ub
+        lo, hi = 0.0, 1.0
+        if not works(0.02 * ub):
+            return "no design exists even with 2 % of this D"
+        lo = 0.02
+        while hi - lo > 0.02:
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if works(mid * ub) else (lo, mid)
+        names = ("e_y", "de_y", "e_psi", "de_psi")
+        alone = [names[i] for i in range(ub.size) if works(np.where(np.arange(ub.size) == i, lo * ub, ub))]
+        blame = (
+            f"shrinking {' or '.join(alone)} alone to {lo:.2f}x gives one" if alone else "no single component blocks it"
+        )
+        return f"the largest D that works is about ±{np.round(lo * ub, 4)} ({lo:.2f}x); {blame}"
 
     def preview_change_bound(self, env: gym.Env) -> float:
         """Largest change (rad/s) of a preview entry between two consecutive re-anchorings.

@@ -1,0 +1,148 @@
+"""Proven bounds of max |f_j| over a box by branch and bound on interval enclosures.
+
+``prove_max_abs(f, lo, hi)`` returns, for each output ``f_j`` of ``f`` (written for
+``rsca_gym.interval``: it runs on floats and on Intervals), a number ``U_j`` with
+``|f_j(z)| <= U_j`` for *every* z in the box (a theorem, up to the libm assumption stated in
+``interval.py``), and the largest ``|f_j|`` found at the centres of the boxes visited (``L_j``, a
+lower bound of the true maximum, attained). Boxes are split in two along the variable that
+contributes most to the enclosure widths (|∇f| x width) until, for every output, each box's
+enclosure is within ``rel_tol`` of the best value found (``U_j <= (1 + rel_tol) L_j``), or the
+box budget runs out (then ``U_j`` is still proven, only looser; ``converged`` says which).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from .interval import enclose
+
+__all__ = ["ProvenBound", "prove_max_abs"]
+
+
+@dataclass(frozen=True)
+class ProvenBound:
+    """``upper`` (q,): proven sup of |f_j|; ``lower`` (q,): the largest |f_j| attained at a
+    visited point (``argmax``: (q, p) those points); ``boxes``: boxes evaluated; ``converged``:
+    ``upper <= (1 + rel_tol) lower`` for every output."""
+
+    upper: np.ndarray
+    lower: np.ndarray
+    argmax: np.ndarray
+    boxes: int
+    converged: bool
+    seconds: float
+
+
+def prove_max_abs(
+    f: Callable[..., list],
+    lo: np.ndarray,
+    hi: np.ndarray,
+    *,
+    rel_tol: float = 0.05,
+    abs_tol: float | np.ndarray = 0.0,
+    max_boxes: int = 2_000_000,
+    batch: int = 16384,
+    initial_splits: np.ndarray | None = None,
+    seed_points: np.ndarray | None = None,
+    known_lower: np.ndarray | None = None,
+    progress: Callable[[int, np.ndarray, np.ndarray], None] | None = None,
+) -> ProvenBound:
+    """Proven ``max |f_j|`` over the box ``[lo, hi]`` ((p,) each); see the module docstring.
+
+    ``abs_tol`` (scalar or (q,)): a box also counts as done for output j when its enclosure is
+    within ``abs_tol_j`` of the best value. ``initial_splits`` ((p,) ints): the box is first cut
+    into this many equal parts per variable (a grid), which helps periodic variables.
+    ``seed_points`` ((k, p)): points of the box where f is evaluated first, so that the best value
+    starts high (the box's vertices, where residual maxima often lie) and boxes close sooner.
+    ``known_lower`` ((q,)): values |f_j| attains somewhere (e.g. elsewhere in a larger box this one
+    is a slice of): a box closes against them too; the bound stays a bound of this box.
+    ``progress(boxes, upper, lower, pending)`` is called after every batch (``pending``: boxes still open).
+    """
+    import time
+
+    t0 = time.perf_counter()
+    lo, hi = np.asarray(lo, float).ravel(), np.asarray(hi, float).ravel()
+    if lo.shape != hi.shape or np.any(~(lo <= hi)):
+        raise ValueError(f"prove_max_abs: need lo <= hi of one shape, got {lo} and {hi}")
+    p = lo.size
+    cuts = np.ones(p, int) if initial_splits is None else np.asarray(initial_splits, int)
+    grids = [np.linspace(lo[i], hi[i], cuts[i] + 1) for i in range(p)]
+    idx = np.stack(np.meshgrid(*[np.arange(c) for c in cuts], indexing="ij"), axis=-1).reshape(-1, p)
+    q_lo = np.stack([grids[i][idx[:, i]] for i in range(p)], axis=1)
+    q_hi = np.stack([grids[i][idx[:, i] + 1] for i in range(p)], axis=1)
+    q_lo[:, cuts == 1], q_hi[:, cuts == 1] = lo[cuts == 1], hi[cuts == 1]  # exact ends
+    stack_lo, stack_hi = [q_lo], [q_hi]
+    lower = upper = argmax = None
+    done_upper = None
+    seed_at = None
+    if seed_points is not None:
+        pts = np.clip(np.atleast_2d(np.asarray(seed_points, float)), lo, hi)
+        seed_at = (
+            np.nan_to_num(np.abs(np.stack([np.asarray(v, float) for v in f(*pts.T)], axis=1))),
+            pts,
+        )  # the largest enclosure bound among the boxes already closed, per output
+    boxes = 0
+    while stack_lo:
+        b_lo, b_hi = np.concatenate(stack_lo), np.concatenate(stack_hi)
+        stack_lo, stack_hi = [], []
+        if b_lo.shape[0] > batch:  # work on the newest boxes first (depth first keeps memory small)
+            stack_lo.append(b_lo[:-batch])
+            stack_hi.append(b_hi[:-batch])
+            b_lo, b_hi = b_lo[-batch:], b_hi[-batch:]
+        e_lo, e_hi, at_c, gmag = enclose(f, b_lo, b_hi)
+        boxes += b_lo.shape[0]
+        mid = 0.5 * (b_lo + b_hi)
+        at = np.abs(at_c)  # values attained at the centres (up to rounding)
+        box_up = np.nan_to_num(np.maximum(np.abs(e_lo), np.abs(e_hi)), nan=np.inf)
+        at = np.nan_to_num(at, nan=0.0)
+        if lower is None:
+            q = at.shape[1]
+            lower, argmax, done_upper = np.zeros(q), np.zeros((q, p)), np.zeros(q)
+            tol_abs = np.broadcast_to(np.asarray(abs_tol, float), (q,))
+            if seed_at is not None:
+                k = np.argmax(seed_at[0], axis=0)
+                lower, argmax = seed_at[0][k, np.arange(q)].copy(), seed_at[1][k].copy()
+        best = np.argmax(at, axis=0)
+        for j in range(lower.size):
+            if at[best[j], j] > lower[j]:
+                lower[j], argmax[j] = at[best[j], j], mid[best[j]]
+        best_known = lower if known_lower is None else np.maximum(lower, known_lower)
+        target = np.maximum((1.0 + rel_tol) * best_known, best_known + tol_abs)
+        open_ = np.any(box_up > target, axis=1)
+        if boxes >= max_boxes:
+            open_[:] = False  # out of budget: close everything at its current enclosure
+        closed = ~open_
+        if np.any(closed):
+            done_upper = np.maximum(done_upper, box_up[closed].max(axis=0))
+        if np.any(open_):
+            o_lo, o_hi = b_lo[open_], b_hi[open_]
+            g = _split_dim(o_lo, o_hi, gmag[open_], box_up[open_] > target[None, :])
+            m = np.arange(o_lo.shape[0])
+            cut = 0.5 * (o_lo[m, g] + o_hi[m, g])
+            left_hi, right_lo = o_hi.copy(), o_lo.copy()
+            left_hi[m, g], right_lo[m, g] = cut, cut
+            stack_lo += [o_lo, right_lo]
+            stack_hi += [left_hi, o_hi]
+        upper = done_upper.copy()
+        pending = sum(b.shape[0] for b in stack_lo)
+        if progress is not None:
+            progress(boxes, upper, lower, pending)
+        if not pending:
+            break
+    assert upper is not None and lower is not None and argmax is not None
+    ref = lower if known_lower is None else np.maximum(lower, known_lower)
+    conv = bool(np.all(upper <= np.maximum((1.0 + rel_tol) * ref, ref + tol_abs) * (1 + 1e-12)))
+    return ProvenBound(upper, lower, argmax, boxes, conv and boxes < max_boxes, time.perf_counter() - t0)
+
+
+def _split_dim(lo: np.ndarray, hi: np.ndarray, gmag: np.ndarray, open_out: np.ndarray) -> np.ndarray:
+    """Per box, the variable to cut: the largest sum over the still-open outputs of
+    max |∂f_j/∂z_i| x width_i (``gmag``: (m, q, p))."""
+    w = hi - lo
+    score = np.einsum("mq,mqp->mp", open_out.astype(float), gmag) * w
+    score[w <= 0.0] = -math.inf
+    return np.argmax(score, axis=1)

@@ -1,0 +1,80 @@
+"""Prove the disturbance box of ``lane-keeping-v0`` and ship it with the package (issue 30).
+
+    python scripts/prove_boxes.py            # prove, write the certificate, print the table
+    python scripts/prove_boxes.py --check    # only compare the shipped certificate with a fresh
+                                             # exploration (no proof)
+
+The certificate lands in ``rsca_gym/adapters/highway/certificates/`` under its input key; any
+change to the proof's source, to highway-env or to the adapter's defaults changes the key, and
+``tests/test_proven_box.py`` fails until this script is rerun. Prints the proven bound beside the
+largest residual found in the box, the exploration's sampled maximum and their ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import warnings
+
+import gymnasium as gym
+import highway_env  # noqa: F401  (registers lane-keeping-v0)
+import numpy as np
+
+from rsca_gym.adapters.highway import HighwayLaneKeepingAdapter, estimate_disturbance_box
+from rsca_gym.adapters.highway import lane_keeping_proof as lkp
+from rsca_gym.design_cache import cache_key
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--check", action="store_true", help="no proof: load the shipped certificate and cross-check it")
+    ap.add_argument("--episodes", type=int, default=10, help="exploration episodes of the cross-check (default 10)")
+    ap.add_argument("--max-boxes", type=int, default=100_000_000, help="branch-and-bound budget (default 100,000,000)")
+    ap.add_argument("--workers", type=int, default=2, help="processes, each proving a slice of the lane (default 2)")
+    args = ap.parse_args(argv)
+    warnings.filterwarnings("ignore", message=".*is out of date.*")
+    env = gym.make("lane-keeping-v0")
+    ad = HighwayLaneKeepingAdapter()
+    obs, info = env.reset(seed=0)
+    ad.on_reset(env, obs, info)
+    phys = lkp.LaneKeepingPhysics.from_env(env, ad)
+    inputs = lkp.proof_inputs(env, ad, phys)
+    path = lkp.SHIPPED / f"lane_keeping_{cache_key(inputs)}.json"
+    if args.check:
+        cert = ad.certificate(env, progress=False)
+    else:
+        last = [0.0]
+
+        def tick(boxes, upper, lower, pending):
+            if time.perf_counter() - last[0] > 10.0:
+                last[0] = time.perf_counter()
+                print(
+                    f"  {boxes:>11,d} boxes, {pending:>9,d} open  bound {np.array2string(upper, precision=5)}",
+                    flush=True,
+                )
+
+        cert = lkp.compute_proven_box(env, ad, max_boxes=args.max_boxes, workers=args.workers, progress=tick)
+        if not cert.converged:
+            print(f"not converged: {cert.bound}")
+            return 1
+        lkp.SHIPPED.mkdir(exist_ok=True)
+        for old in lkp.SHIPPED.glob("lane_keeping_*.json"):
+            old.unlink()
+        path.write_text(cert.to_json(inputs) + "\n")
+        print(f"wrote {path} ({cert.boxes:,d} boxes, {cert.seconds:.0f} s)")
+    sampled = estimate_disturbance_box(gym.make("lane-keeping-v0"), ad, episodes=args.episodes, seed=1000, margin=1.0)
+    names = ("e_y [m]", "de_y [m/s]", "e_psi [rad]", "de_psi [rad/s]")
+    print(
+        "\n| component | proven D | largest found in the box | proven / found | exploration max | proven / exploration |"
+    )
+    print("|---|---|---|---|---|---|")
+    for i, n in enumerate(names):
+        b, a, e = cert.bound[i], cert.attained[i], sampled.ub[i]
+        print(f"| {n} | {b:.4g} | {a:.4g} | {b / a:.3f} | {e:.4g} | {b / e:.2f} |")
+    print(f"\nfit's worst sample residual {np.array2string(cert.fit_worst, precision=4)}; s0 in {cert.s_range} m")
+    print(f"branch and bound: {cert.boxes:,d} boxes, {cert.seconds:.0f} s (proof, fit and conformance check)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
