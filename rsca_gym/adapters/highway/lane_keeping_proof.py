@@ -99,16 +99,18 @@ class LaneKeepingPhysics:
             raise ValueError("the proof assumes the sine lane's base starts at the origin along +x")
         model = adapter.rk4_model(env)  # A, B, E replaced by the fit's where the proof needs it
         table = adapter.lane_table(env)
-        cls_ = type(veh)
+        from .lane_keeping import highway_vehicle_params  # (that module imports this one)
+
+        p = highway_vehicle_params(type(veh))
         return cls(
             v=float(veh.speed),
             ts=float(model.ts),
-            l_f=float(cls_.LENGTH_A),
-            l_r=float(cls_.LENGTH_B),
-            C_f=float(cls_.FRICTION_FRONT),
-            C_r=float(cls_.FRICTION_REAR),
-            mass=float(cls_.MASS),
-            I_z=float(cls_.INERTIA_Z),
+            l_f=p.l_f,
+            l_r=p.l_r,
+            C_f=p.C_af,
+            C_r=p.C_ar,
+            mass=p.m,
+            I_z=p.I_z,
             a=float(lane.amplitude),
             w=float(lane.pulsation),
             phi=float(lane.phase),
