@@ -34,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     warnings.filterwarnings("ignore", message=".*is out of date.*")
     env = gym.make("lane-keeping-v0")
-    ad = HighwayLaneKeepingAdapter()
+    ad = HighwayLaneKeepingAdapter("proven", model_fit="minimax")  # the model the proof is for
     obs, info = env.reset(seed=0)
     ad.on_reset(env, obs, info)
     phys = lkp.LaneKeepingPhysics.from_env(env, ad)
