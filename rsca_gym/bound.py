@@ -20,7 +20,12 @@ import numpy as np
 
 from .interval import enclose
 
-__all__ = ["ProvenBound", "prove_max_abs"]
+__all__ = ["ProvenBound", "box_vertices", "prove_max_abs"]
+
+
+def box_vertices(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The 2^p vertices ((2^p, p)) of the box ``[lo, hi]`` ((p,) each)."""
+    return np.array(np.meshgrid(*zip(lo, hi, strict=True), indexing="ij")).reshape(len(lo), -1).T
 
 
 @dataclass(frozen=True)

@@ -77,7 +77,7 @@ def _mul_bounds(alo, ahi, blo, bhi) -> tuple[np.ndarray, np.ndarray]:
 
 class Interval:
     """Enclosures of a function's value (``lo``, ``hi``: (m,)) and, if tracked, of its gradient
-    (``glo``, ``ghi``: (m, p)) over ``m`` boxes. Build inputs with ``variables`` or ``const``."""
+    (``glo``, ``ghi``: (m, p)) over ``m`` boxes. Build inputs with ``variables``."""
 
     __slots__ = ("ghi", "glo", "hi", "lo")
     __array_priority__ = 100  # numpy scalars and arrays defer to Interval's operators
@@ -93,21 +93,6 @@ class Interval:
         self.glo, self.ghi = glo, ghi
         if np.any(self.lo > self.hi):
             raise ValueError("an interval's lower bound exceeds its upper bound")
-
-    # ------------------------------------------------------------ constructors
-    @staticmethod
-    def const(value: float, like: Interval) -> Interval:
-        """The exact real ``value`` (a float, i.e. exactly representable) with zero gradient."""
-        v = np.full(like.lo.shape, float(value))
-        g = None if like.glo is None else np.zeros_like(like.glo)
-        return Interval(v, v, g, None if g is None else g.copy())
-
-    @staticmethod
-    def enclosing(value: float, like: Interval) -> Interval:
-        """An interval two ulps around a real given only to double precision (pi, say)."""
-        v = np.full(like.lo.shape, float(value))
-        g = None if like.glo is None else np.zeros_like(like.glo)
-        return Interval(_down(_down(v)), _up(_up(v)), g, None if g is None else g.copy())
 
     @property
     def has_grad(self) -> bool:
@@ -186,9 +171,6 @@ class Interval:
         hi = _up(np.maximum(a, b) ** 2)
         two_lo, two_hi = 2.0 * self.lo, 2.0 * self.hi  # exact
         return Interval(lo, hi, *self._chain(two_lo, two_hi))
-
-    def hull(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.lo, self.hi
 
     def __repr__(self) -> str:
         return f"Interval(lo={self.lo!r}, hi={self.hi!r}, grad={'yes' if self.has_grad else 'no'})"

@@ -22,7 +22,6 @@ import numpy as np
 
 from rsca_gym.adapters.highway import HighwayLaneKeepingAdapter, estimate_disturbance_box
 from rsca_gym.adapters.highway import lane_keeping_proof as lkp
-from rsca_gym.design_cache import cache_key
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -37,9 +36,8 @@ def main(argv: list[str] | None = None) -> int:
     ad = HighwayLaneKeepingAdapter("proven", model_fit="minimax")  # the model the proof is for
     obs, info = env.reset(seed=0)
     ad.on_reset(env, obs, info)
-    phys = lkp.LaneKeepingPhysics.from_env(env, ad)
-    inputs = lkp.proof_inputs(env, ad, phys)
-    path = lkp.SHIPPED / f"lane_keeping_{cache_key(inputs)}.json"
+    inputs, key = lkp.certificate_key(env, ad)
+    path = lkp.SHIPPED / f"lane_keeping_{key}.json"
     if args.check:
         cert = ad.certificate(env, progress=False)
     else:

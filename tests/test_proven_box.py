@@ -13,7 +13,7 @@ import pytest
 from rsca_gym import interval as iv
 from rsca_gym.adapters.highway import HighwayLaneKeepingAdapter
 from rsca_gym.adapters.highway import lane_keeping_proof as lkp
-from rsca_gym.bound import prove_max_abs
+from rsca_gym.bound import box_vertices, prove_max_abs
 from rsca_gym.design import DesignEnvelopeError
 
 
@@ -174,7 +174,7 @@ def _spot_checked_certificate(env, ad):
     lo, hi = lkp.proof_domain(env, ad)
     A, B, E, worst = lkp.fit_minimax_model(phys, lo, hi)
     fit = replace(phys, A=A, B=B, E=E)
-    corners = np.array(np.meshgrid(*zip(lo[:5], hi[:5], strict=True), indexing="ij")).reshape(5, -1).T
+    corners = box_vertices(lo[:5], hi[:5])
     s = np.linspace(lo[5], hi[5], 311)
     pts = np.c_[np.repeat(corners, s.size, 0), np.tile(s, corners.shape[0])]
     at = np.abs(np.array(fit.residual(*pts.T))).T
@@ -250,7 +250,7 @@ def test_a_proof_on_a_corner_of_the_domain_holds_for_dense_samples(lk):
     sub_lo = np.r_[0.8 * hi[:5], 40.0]
     sub_hi = np.r_[hi[:5], 41.0]
     sub_lo[2], sub_hi[2] = lo[2], 0.8 * lo[2]  # e_psi against the others: the largest slip
-    corners = np.array(np.meshgrid(*zip(sub_lo, sub_hi, strict=True), indexing="ij")).reshape(6, -1).T
+    corners = box_vertices(sub_lo, sub_hi)
     res = prove_max_abs(phys.residual, sub_lo, sub_hi, rel_tol=0.05, max_boxes=200_000, seed_points=corners)
     assert res.converged
     rng = np.random.default_rng(6)

@@ -270,12 +270,11 @@ class HighwayLaneKeepingAdapter(HighwayAdapter):
     def certificate(self, env: gym.Env, progress: bool = True) -> ProvenBox:
         """The proven residual bound and its model for this env (``lane_keeping_proof.proven_box``:
         shipped, cached or computed once), memoised per input."""
-        from ...design_cache import cache_key
-        from .lane_keeping_proof import LaneKeepingPhysics, proof_inputs, proven_box
+        from .lane_keeping_proof import certificate_key, proven_box
 
-        key = cache_key(proof_inputs(env, self, LaneKeepingPhysics.from_env(env, self)))
+        inputs, key = certificate_key(env, self)
         if key not in self._certs:
-            self._certs[key] = proven_box(env, self, progress=progress)
+            self._certs[key] = proven_box(env, self, progress=progress, inputs_key=(inputs, key))
         return self._certs[key]
 
     def rk4_model(self, env: gym.Env) -> LinearModel:

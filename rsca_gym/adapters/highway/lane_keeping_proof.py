@@ -30,6 +30,7 @@ branch and bound (``rsca_gym.bound``). What the theorem assumes, stated:
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -40,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from ... import interval as iv
-from ...bound import ProvenBound, prove_max_abs
+from ...bound import ProvenBound, box_vertices, prove_max_abs
 from ...interval import Interval, PiecewiseLinear
 
 __all__ = [
@@ -50,6 +51,7 @@ __all__ = [
     "LaneKeepingPhysics",
     "ProofError",
     "ProvenBox",
+    "certificate_key",
     "check_certificate",
     "compute_proven_box",
     "conformance",
@@ -276,7 +278,7 @@ def fit_minimax_model(phys: LaneKeepingPhysics, lo: np.ndarray, hi: np.ndarray, 
     (HiGHS). The fit is only a choice of model: the bound is then proven for it over the box."""
     from scipy.optimize import linprog
 
-    corners = np.array(np.meshgrid(*zip(lo[:5], hi[:5], strict=True), indexing="ij")).reshape(5, -1).T
+    corners = box_vertices(lo[:5], hi[:5])
     s_grid = np.arange(math.floor(lo[5]), math.ceil(hi[5]) + 1.0)
     s_grid = np.clip(s_grid, lo[5], hi[5])
     pts = np.c_[np.repeat(corners, s_grid.size, 0), np.tile(s_grid, corners.shape[0])]
@@ -402,7 +404,9 @@ class ProvenBox:
         return cls(**vals), {"inputs": data["inputs"]}
 
 
+@functools.lru_cache(maxsize=1)
 def _source_digest() -> str:
+    """The proof's source text, hashed once per process (it cannot change under a running one)."""
     root = Path(__file__).resolve().parents[2]
     h = hashlib.sha256()
     for rel in _SOURCES:
@@ -450,11 +454,20 @@ def proof_inputs(env, adapter, phys: LaneKeepingPhysics, rel_tol: float = REL_TO
     }
 
 
-def _prove_slice(args) -> ProvenBound:
+def _prove_slice(args, progress=None) -> ProvenBound:
+    """One worker's share: the bound over a slice ``[lo, hi]`` of the lane, closing boxes against
+    the values ``known`` found along the whole lane."""
     phys, lo, hi, rel_tol, max_boxes, known = args
     cuts = np.array([2, 2, 2, 2, 2, max(1, math.ceil((hi[5] - lo[5]) / 1.5))])
     return prove_max_abs(
-        phys.residual, lo, hi, rel_tol=rel_tol, max_boxes=max_boxes, initial_splits=cuts, known_lower=known
+        phys.residual,
+        lo,
+        hi,
+        rel_tol=rel_tol,
+        max_boxes=max_boxes,
+        initial_splits=cuts,
+        known_lower=known,
+        progress=progress,
     )
 
 
@@ -474,7 +487,7 @@ def compute_proven_box(
         raise ProofError(f"the residual function differs from highway-env's step by {err:.3g} (> {CONFORMANCE_TOL:g})")
     A, B, E, worst = fit_minimax_model(rk4, lo, hi)
     phys = replace(rk4, A=A, B=B, E=E)
-    corners = np.array(np.meshgrid(*zip(lo[:5], hi[:5], strict=True), indexing="ij")).reshape(5, -1).T
+    corners = box_vertices(lo[:5], hi[:5])
     s_grid = np.linspace(lo[5], hi[5], 1241)
     seeds = np.c_[np.repeat(corners, s_grid.size, 0), np.tile(s_grid, corners.shape[0])]
     at = np.abs(np.array(phys.residual(*seeds.T))).T  # attained values, (k, 4)
@@ -487,19 +500,7 @@ def compute_proven_box(
         s_lo[5], s_hi[5] = edges[i], edges[i + 1]
         tasks.append((phys, s_lo, s_hi, rel_tol, max_boxes // workers, known))
     if workers == 1:
-        cuts = np.array([2, 2, 2, 2, 2, max(1, math.ceil((hi[5] - lo[5]) / 1.5))])
-        results = [
-            prove_max_abs(
-                phys.residual,
-                lo,
-                hi,
-                rel_tol=rel_tol,
-                max_boxes=max_boxes,
-                initial_splits=cuts,
-                known_lower=known,
-                progress=progress,
-            )
-        ]
+        results = [_prove_slice(tasks[0], progress)]
     else:
         from concurrent.futures import ProcessPoolExecutor
 
@@ -539,7 +540,7 @@ def check_certificate(cert: ProvenBox, env, adapter) -> None:
     if not np.allclose(got, cert.attained, rtol=1e-9, atol=1e-15):
         raise ProofError(f"the certificate's model attains {got}, not the recorded {cert.attained}")
     rng = np.random.default_rng(12345)
-    corners = np.array(np.meshgrid(*zip(lo[:5], hi[:5], strict=True), indexing="ij")).reshape(5, -1).T
+    corners = box_vertices(lo[:5], hi[:5])
     pts = np.r_[np.c_[corners, rng.uniform(lo[5], hi[5], corners.shape[0])], rng.uniform(lo, hi, (2000, 6))]
     d = np.abs(np.array(phys.residual(*pts.T))).max(axis=1)
     if np.any(d > cert.bound):
@@ -552,16 +553,24 @@ def check_certificate(cert: ProvenBox, env, adapter) -> None:
 SHIPPED = Path(__file__).with_name("certificates")
 
 
-def proven_box(env, adapter, *, progress: bool = True) -> ProvenBox:
+def certificate_key(env, adapter) -> tuple[dict, str]:
+    """``(inputs, key)``: everything the certificate for this env and adapter depends on, and its
+    cache key (``design_cache.cache_key`` of the inputs)."""
+    from ... import design_cache
+
+    inputs = proof_inputs(env, adapter, LaneKeepingPhysics.from_env(env, adapter))
+    return inputs, design_cache.cache_key(inputs)
+
+
+def proven_box(env, adapter, *, progress: bool = True, inputs_key: tuple[dict, str] | None = None) -> ProvenBox:
     """The certificate for this env and adapter: shipped with the package, else from the user's
     cache (``design_cache.cache_dir() / "proofs"``), else computed (minutes, with a progress
     bar) and stored there. Any entry is used only if its inputs equal these exactly and it
-    passes ``check_certificate``; otherwise one warning and a rebuild."""
+    passes ``check_certificate``; otherwise one warning and a rebuild. ``inputs_key``: what
+    ``certificate_key`` gives, if the caller has it already."""
     from ... import design_cache
 
-    rk4 = LaneKeepingPhysics.from_env(env, adapter)
-    inputs = proof_inputs(env, adapter, rk4)
-    key = design_cache.cache_key(inputs)
+    inputs, key = certificate_key(env, adapter) if inputs_key is None else inputs_key
     name = f"lane_keeping_{key}.json"
 
     def decode(data: bytes):
