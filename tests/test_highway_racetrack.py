@@ -128,6 +128,8 @@ def test_a_preview_outside_psi_is_reported_where_a_plan_relies_on_it():
         [SimpleNamespace(psi=np.zeros((20, 1))), sc], design, 0
     )
     assert not preview_outside_psi(sc, design, 5)  # passed already
+    psi[4], psi[9] = 0.0, 0.2  # above Psi, later in the tail
+    assert preview_outside_psi(sc, design, 0) and preview_outside_psi(sc, design, 5)
 
 
 def test_unshielded_they_leave_the_road():
