@@ -29,6 +29,10 @@ class Decision:
     (infeasible, unverified, an error or a time-out: ``solver_status`` says which) and the input is
     the Theorem's candidate, the plan behind ``solution`` shifted to this step (past its end, its
     terminal law), verified again against the current schedule (``plan_book.py``).
+    ``nominal``: ``(x̄_k, ū_k, x̄_{k+1})`` of the earlier plan the applied input follows (a backup or
+    a candidate; ``None`` for a plan made at this step). The tube's step relies on the residual
+    against the preview that plan was made with, ``x_{k+1} - x̄_{k+1} - A (x_k - x̄_k) - B (u - ū_k)``,
+    which the monitor checks (``AssumptionMonitor.check``).
     """
 
     mode: str
@@ -47,6 +51,7 @@ class Decision:
     corridor: str | None = None
     qp_solves: int = 0
     candidate: bool = False
+    nominal: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @classmethod
     def from_plan(
@@ -62,6 +67,7 @@ class Decision:
         *,
         detection: bool = False,
         candidate: bool = False,
+        nominal: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> Decision:
         """The Decision of a step whose input ``u`` follows the verified ``plan`` (a ``plan_book.Plan``)."""
         return cls(
@@ -80,6 +86,7 @@ class Decision:
             corridor=plan.corridor,
             qp_solves=solves,
             candidate=candidate,
+            nominal=nominal,
         )
 
     @property

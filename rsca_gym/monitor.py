@@ -7,6 +7,13 @@ the built-in env both hold by construction (D is the env's own disturbance box);
 (highway-env) D is a measured bound and vehicles follow their own logic, so the assumptions can
 fail, and the shield must say so rather than certify silently.
 
+A step that follows a plan made earlier (a backup, or the Theorem's candidate) relies on a
+second residual too: the one against the preview *that plan* was made with, which differs from
+this step's where the adapter re-anchors the preview every step (the racetrack). With the plan's
+nominal step ``(x̄_k, ū_k, x̄_{k+1})`` (``Decision.nominal``) it is
+``x_{k+1} - x̄_{k+1} - A (x_k - x̄_k) - B (u_k - ū_k)``: the tube's error moves by
+``e_{k+1} = A_K e_k + d`` exactly when this lies in D, so it is checked against D as well.
+
 ``AssumptionMonitor.check`` runs after every shielded step (``SafetyWrapper`` calls it) and
 returns whether this step breached an assumption; the wrapper reports it as
 ``info["shield"]["assumption_breach"]`` and counts breaches per episode. A residual counts as
@@ -35,7 +42,8 @@ class AssumptionMonitor:
     """Checks one step at a time that the residual lies in D and obstacles in their predictions.
 
     Attributes after each ``check``: ``last_residual`` (n,) and ``last_excess`` (how far outside D,
-    per component, 0 inside), ``breaches`` (count since ``reset``).
+    per component, 0 inside), ``last_plan_residual`` (n,) (against the followed plan's preview;
+    ``None`` on a step with a plan of its own), ``breaches`` (count since ``reset``).
     """
 
     def __init__(self, tol: float = ARITHMETIC_MARGIN, warn: bool = True, raise_on_breach: bool = False) -> None:
@@ -45,11 +53,13 @@ class AssumptionMonitor:
         self._warned: set[str] = set()
         self.breaches = 0
         self.last_residual: np.ndarray | None = None
+        self.last_plan_residual: np.ndarray | None = None
         self._design_fp: str | None = None  # the design the cached [A B E] and D belong to
 
     def reset(self) -> None:
         self.breaches = 0
         self.last_residual = None
+        self.last_plan_residual = None
 
     @property
     def last_excess(self) -> np.ndarray | None:
@@ -57,7 +67,17 @@ class AssumptionMonitor:
         r = self.last_residual
         if r is None:
             return None
+        return self._excess(r)
+
+    def _excess(self, r: np.ndarray) -> np.ndarray:
         return np.maximum(np.maximum(r - self._D_ub, self._D_lb - r), 0.0)
+
+    def _outside(self, r: np.ndarray) -> bool:
+        """``r`` outside D by more than ``tol`` in some component (a NaN counts as outside)."""
+        tol = self.tol
+        # r_i - ub_i <= tol and lb_i - r_i <= tol for every i, in plain floats (four comparisons
+        # are cheaper than numpy calls); a NaN fails both comparisons
+        return not all(v - hi <= tol and lo - v <= tol for v, (lo, hi) in zip(r.tolist(), self._D_bounds, strict=True))
 
     def _bind(self, design: RSCADesign) -> None:
         """Cache ``[A B E]`` and D of ``design`` (keyed by its fingerprint: its whole content)."""
@@ -80,6 +100,20 @@ class AssumptionMonitor:
         w[:i], w[i:j], w[j:] = x_k, u_k, psi_k
         return np.asarray(x_next, float) - self._ABE @ w
 
+    def plan_residual(
+        self, design: RSCADesign, x_k: np.ndarray, u_k: np.ndarray, nominal, x_next: np.ndarray
+    ) -> np.ndarray:
+        """``x_{k+1} - x̄_{k+1} - A (x_k - x̄_k) - B (u_k - ū_k)`` with ``nominal = (x̄_k, ū_k, x̄_{k+1})``:
+        the residual against the preview of the plan the step follows (module docstring)."""
+        self._bind(design)
+        xb, ub, xb1 = nominal
+        m = design.model
+        return (
+            (np.asarray(x_next, float) - xb1)
+            - m.A @ (np.asarray(x_k, float) - xb)
+            - m.B @ (np.asarray(u_k, float) - ub)
+        )
+
     def check(
         self,
         design: RSCADesign,
@@ -89,23 +123,32 @@ class AssumptionMonitor:
         x_next: np.ndarray,
         occupancy_breach: bool = False,
         preview_breach: bool = False,
+        nominal: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> bool:
-        """True if this step left the assumptions: the residual outside D (beyond ``tol``), an
-        obstacle outside its predicted occupancy (``occupancy_breach``, from the adapter), or a
-        preview entry a plan's tail relies on outside the design's Psi (``preview_breach``)."""
+        """True if this step left the assumptions: the residual outside D (beyond ``tol``), the
+        residual against the followed plan's preview outside D (``nominal``: ``Decision.nominal``,
+        for a backup or a candidate step), an obstacle outside its predicted occupancy
+        (``occupancy_breach``, from the adapter), or a preview entry a plan's tail relies on
+        outside the design's Psi (``preview_breach``)."""
         r = self.residual(design, x_k, u_k, psi_k, x_next)
         self.last_residual = r
-        tol = self.tol
-        # r_i - ub_i <= tol and lb_i - r_i <= tol for every i, in plain floats (four comparisons
-        # are cheaper than numpy calls); a NaN fails both comparisons, so it counts as a breach
-        off = not all(v - hi <= tol and lo - v <= tol for v, (lo, hi) in zip(r.tolist(), self._D_bounds, strict=True))
-        if not off and not occupancy_breach and not preview_breach:
+        off = self._outside(r)
+        rp = None if nominal is None else self.plan_residual(design, x_k, u_k, nominal, x_next)
+        self.last_plan_residual = rp
+        plan_off = rp is not None and self._outside(rp)
+        if not off and not plan_off and not occupancy_breach and not preview_breach:
             return False
         kinds = []
         if off:
-            excess = self.last_excess
-            assert excess is not None  # set by this check
-            kinds.append(f"the one-step model residual {np.array2string(r, precision=4)} left D by {excess.max():.3g}")
+            kinds.append(
+                f"the one-step model residual {np.array2string(r, precision=4)} left D by {self._excess(r).max():.3g}"
+            )
+        if plan_off:
+            assert rp is not None
+            kinds.append(
+                f"the residual {np.array2string(rp, precision=4)} against the preview of the plan this step "
+                f"follows (a backup or the Theorem's candidate) left D by {self._excess(rp).max():.3g}"
+            )
         if occupancy_breach:
             kinds.append("an obstacle left its predicted occupancy (its declared speed range or lane)")
         if preview_breach:
@@ -118,6 +161,7 @@ class AssumptionMonitor:
             raise AssumptionBreachError(message)
         for kind in (
             "residual" if off else None,
+            "plan residual" if plan_off else None,
             "occupancy" if occupancy_breach else None,
             "preview" if preview_breach else None,
         ):

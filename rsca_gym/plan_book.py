@@ -41,7 +41,7 @@ from .alternatives import BoundAlternative
 from .mpc import ARITHMETIC_MARGIN, MPCSolution
 from .reference_path import PATH
 
-__all__ = ["Plan", "TerminalLaw", "candidate_step"]
+__all__ = ["Plan", "TerminalLaw", "candidate_step", "next_nominal"]
 
 
 @dataclass(slots=True)
@@ -76,6 +76,14 @@ class Plan:
     def base(self) -> int:
         """The step of the plan's state 0."""
         return self.k + 1 if self.role == "supervisor" else self.k
+
+
+def next_nominal(plan: Plan, k: int) -> np.ndarray:
+    """x̄ of step ``k + 1`` on ``plan`` (n,): where its nominal step k -> k + 1 lands (a stored state,
+    or the extension ``candidate_step`` computed up to step k + 1)."""
+    j = k - plan.base + 1
+    L = plan.u_bar.shape[0]
+    return plan.x_bar[j] if j <= L else plan.ext_x[j - L - 1]
 
 
 class TerminalLaw:

@@ -29,7 +29,7 @@ from .binding import ScheduleBinding
 from .decision import Decision, FilterStats
 from .design import RSCADesign
 from .mpc import CondensedMPC
-from .plan_book import Plan
+from .plan_book import Plan, next_nominal
 from .qp import QPBackend
 from .reference_path import ReferencePath
 from .refusals import why_infeasible, why_outside
@@ -310,7 +310,10 @@ class SafetyFilter(ScheduleBinding, PlanningRoles):
         if got is not None:  # no verified QP answer: the Theorem's candidate, with no QP at all
             assert book is not None
             u = self._feedback(got[0], got[1], x_k)
-            return Decision.from_plan("controller", u_o, u, st, budget[0], book, clipped, solves, candidate=True)
+            nominal = (got[1], got[0], next_nominal(book, k))
+            return Decision.from_plan(
+                "controller", u_o, u, st, budget[0], book, clipped, solves, candidate=True, nominal=nominal
+            )
         u = self._fallback(x_k, k)
         return Decision(
             "controller", False, u_o, u, False, st, budget[0], None, clipped, controller_failure=True, qp_solves=solves
@@ -331,11 +334,12 @@ class SafetyFilter(ScheduleBinding, PlanningRoles):
             plan = cp
         j = self._backup_index(plan)
         u = self._feedback(plan.u_bar[j], plan.x_bar[j], x_k)
+        nominal = (plan.x_bar[j], plan.u_bar[j], plan.x_bar[j + 1])
         self.mode = "controller"
         self.stats.detections += 1
         if self.stats.first_detection_step is None:
             self.stats.first_detection_step = k
-        return Decision.from_plan("backup", u_o, u, status, t, plan, clipped, solves, detection=True)
+        return Decision.from_plan("backup", u_o, u, status, t, plan, clipped, solves, detection=True, nominal=nominal)
 
     def _fallback(self, x_k: np.ndarray, k: int) -> np.ndarray:
         self.stats.controller_failures += 1

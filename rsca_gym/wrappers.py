@@ -23,8 +23,10 @@ solve_time_s        wall time of the QP solves this step (s)
 clipped             the agent's input was outside U and was clipped
 controller_failure  no verified Controller plan and no valid candidate (the fallback plan was applied)
 assumption_breach   this step left what the guarantee assumes: the one-step model residual
-                    outside D, an obstacle outside its predicted occupancy, or the preview
-                    outside Psi (``monitor.AssumptionMonitor``; never on the built-in env)
+                    outside D (against this step's preview, and on a backup or candidate
+                    step against the preview of the plan it follows), an obstacle outside
+                    its predicted occupancy, or the preview outside Psi
+                    (``monitor.AssumptionMonitor``; never on the built-in env)
 preview_breach      the re-anchored preview left the design's Psi where a plan's tail
                     relies on it (one of the causes of ``assumption_breach``)
 k                   step index within the episode
@@ -334,6 +336,7 @@ class SafetyWrapper(gym.Wrapper):
             self.adapter.state(self.env),
             self.adapter.assumption_breach(self.env, k + 1) or refresh_breach,
             preview_breach,
+            dec.nominal,
         )
         if dec.intervened:
             a_o = self.adapter.to_action(dec.u_operating)

@@ -96,6 +96,52 @@ def test_the_track_and_its_holes_match_highway_envs_road():
     assert found > 0 and missed == 0, (found, missed)
 
 
+def _corner_reach(tr, s: float, e: float, tilt: float, length: float, width: float) -> float:
+    """The largest |s(corner) - s| (m) of a ``length`` x ``width`` rectangle centred ``e`` off the
+    centre line at arc length ``s`` and tilted by ``tilt`` against it (corners by ``Track.project``)."""
+    i = int(np.searchsorted(tr.s, s)) % tr.x.size
+    h = float(tr.heading_at(tr.s[i]))
+    cx, cy = tr.x[i] - e * math.sin(h), tr.y[i] + e * math.cos(h)
+    worst = 0.0
+    for a in (-0.5, 0.5):
+        for b in (-0.5, 0.5):
+            dx, dy = a * length, b * width
+            c, sn = math.cos(h + tilt), math.sin(h + tilt)
+            ps = tr.project(np.array([cx + c * dx - sn * dy, cy + sn * dx + c * dy]), float(tr.s[i]))[0]
+            d = (ps - float(tr.s[i]) + tr.length / 2) % tr.length - tr.length / 2
+            worst = max(worst, abs(d))
+    return worst
+
+
+def test_every_corner_of_every_footprint_lies_inside_its_declared_extent_along_s():
+    """On every curve: each corner of another vehicle anywhere in its declared lane envelope at any
+    tilt it may have, and of the ego anywhere in X at its largest tilt, projects within half the
+    declared length of its centre's s (``along_extent``; unscaled lengths miss by up to 0.56 m)."""
+    env = _make(other_vehicles=3)
+    env.reset(seed=0)
+    ad = env.adapter
+    tr, veh = ad.track, type(env.unwrapped.vehicle)
+    ego_len, ego_w = ad._ego_extent(env.env)
+    t_ego = math.asin((ego_w - veh.WIDTH) / veh.LENGTH)
+    cases = [(veh.LENGTH, veh.WIDTH, t_ego, -ad.edge_limit(env.env), ad.edge_limit(env.env), ego_len)]
+    for v, ev in zip(ad._others(env.env), ad._envelopes, strict=True):
+        t = ad.vehicle_heading_error
+        reach = v.WIDTH / 2 + v.LENGTH / 2 * math.sin(t)  # its centre's room inside the envelope
+        cases.append((v.LENGTH, v.WIDTH, t, ev.y_min + reach, ev.y_max - reach, ev.length))
+    over = []
+    curved = np.abs(tr.curvature(tr.s)) > 0.5 * tr.kappa_bound
+    for length, width, t, e_lo, e_hi, declared in cases:
+        worst = 0.0
+        for s in tr.s[curved][::3]:
+            for e in np.linspace(e_lo, e_hi, 5):
+                for tilt in (-t, 0.0, t):
+                    worst = max(worst, _corner_reach(tr, float(s), float(e), tilt, length, width))
+        over.append((worst, declared / 2))
+    assert all(w <= half for w, half in over), over
+    # and the scaling is what makes it hold: an unscaled length would be exceeded on the curves
+    assert any(w > math.hypot(case[0], case[1]) / 2 for (w, _), case in zip(over, cases, strict=True)), over
+
+
 def test_the_default_5_hz_configuration_is_refused_with_the_measured_numbers():
     env = SafetyWrapper(gym.make("racetrack-v0"), adapter=HighwayRacetrackAdapter())
     with pytest.raises(DesignEnvelopeError, match=r"policy_frequency.*0\.121"):

@@ -103,3 +103,74 @@ def test_an_obstacle_outside_its_prediction_is_reported():
     with pytest.warns(UserWarning, match="obstacle left its predicted occupancy"):
         flags = [env.step(np.zeros(1))[4]["shield"]["assumption_breach"] for _ in range(12)]
     assert flags[7] and not any(flags[:7])  # the step whose outcome put it outside (k = 7 -> 8)
+
+
+class _Silent:
+    """A QP backend that answers until ``armed[0]`` is set, then never in time: the Controller
+    follows the Theorem's candidate (the last plan shifted, then its terminal law) with no QP."""
+
+    def __init__(self, armed: list) -> None:
+        from rsca_gym.qp import DAQPBackend
+
+        self.armed, self.inner = armed, DAQPBackend()
+
+    def setup(self, H, G, n_bounded) -> None:
+        self.inner.setup(H, G, n_bounded)
+
+    def solve(self, f, lower, upper):
+        from rsca_gym.qp import QPResult
+
+        return QPResult("timeout", None, 1.0) if self.armed[0] else self.inner.solve(f, lower, upper)
+
+
+def test_the_residual_against_the_followed_plan_is_checked_on_backup_and_candidate_steps():
+    """On the built-in env the preview never changes, so on every backup and candidate step the
+    residual against the followed plan's preview equals the step's own (a wrong nominal step,
+    e.g. x̄ of the wrong index or the input's feedback left out, breaks the equality), and it is
+    ``None`` on a step with a plan of its own."""
+    armed = [False]
+    env = SafetyWrapper(
+        LaneKeepingEnv(showcase_scenario(1e-2), disturbance_mode="vertex"), solver=lambda role: _Silent(armed)
+    )
+    seen = {"backup": 0, "candidate": 0, "own": 0}
+    for seed, drv in enumerate([AdversarialDriver(+1), AdversarialDriver(-1)]):
+        armed[0] = False
+        obs, _ = env.reset(seed=seed)
+        done, t = False, 0
+        while not done:
+            armed[0] = t >= 60  # the solver goes silent some steps after the first detection
+            obs, _, term, trunc, info = env.step(drv.predict(obs)[0])
+            dec, mon = env.last_decision, env.monitor
+            follows = dec.mode == "backup" or dec.candidate
+            if follows:
+                assert mon.last_plan_residual is not None
+                np.testing.assert_allclose(mon.last_plan_residual, mon.last_residual, rtol=0, atol=1e-9)
+                seen["candidate" if dec.candidate else "backup"] += 1
+            else:
+                assert mon.last_plan_residual is None
+                seen["own"] += 1
+            assert not info["shield"]["assumption_breach"] and not info["constraint_violation"]
+            done, t = term or trunc, t + 1
+    assert seen["backup"] >= 2 and seen["candidate"] >= 20 and seen["own"] >= 50, seen
+
+
+def test_a_plan_residual_outside_D_is_a_breach_even_when_the_step_residual_is_inside():
+    """Where the preview is re-anchored, a backup's plan was made with another preview entry than
+    the step's: its residual can leave D while the step's stays inside. Reported, with its kind."""
+    env = SafetyWrapper(LaneKeepingEnv(showcase_scenario(1e-2)))
+    env.reset(seed=0)
+    design = env.filter.design
+    m = design.model
+    rng = np.random.default_rng(3)
+    x, u, psi = rng.normal(size=m.n) * 0.1, np.array([0.01]), np.array([0.02])
+    x1 = m.A @ x + m.B @ u + m.E @ psi  # the step's residual is 0
+    xb, ub = x + 0.01, u - 0.002
+    consistent = (xb, ub, m.A @ xb + m.B @ ub + m.E @ psi)  # the plan made with the same preview
+    mon = AssumptionMonitor(warn=False)
+    assert not mon.check(design, x, u, psi, x1, nominal=consistent)
+    np.testing.assert_allclose(mon.last_plan_residual, 0.0, atol=1e-12)
+    shifted = (xb, ub, consistent[2] + 2.0 * design.D.ub)  # made with a preview 2 D away
+    mon = AssumptionMonitor(raise_on_breach=True)
+    with pytest.raises(AssumptionBreachError, match="against the preview of the plan this step follows"):
+        mon.check(design, x, u, psi, x1, nominal=shifted)
+    np.testing.assert_allclose(mon.last_residual, 0.0, atol=1e-12)

@@ -149,6 +149,8 @@ class HighwayRacetrackAdapter(HighwayAdapter):
         self._fp_key: tuple | None = None
         self._fp = (0.0, 0.0, 0.0)
         self._prev_preview: np.ndarray | None = None
+        self._car_s: tuple[np.ndarray, np.ndarray] | None = None  # the ego's last progress prediction
+        self.ego_breach = False  # the ego left its own progress prediction this episode
         self._episode: ShieldEpisode | None = None
         self._occupancy: Occupancy | None = None
         self.max_steps = 1500
@@ -290,7 +292,7 @@ class HighwayRacetrackAdapter(HighwayAdapter):
 
     def psi_max(self, env: gym.Env) -> float:
         """The largest |psi_dot_des| over the track at any offset the shield allows (rad/s)."""
-        e, k = self.edge_limit(env), self.track.kappa_max
+        e, k = self.edge_limit(env), self.track.kappa_bound
         return self.speed(env) * k / (1.0 - k * e)
 
     def psi_bound(self, env: gym.Env) -> float:
@@ -386,11 +388,31 @@ class HighwayRacetrackAdapter(HighwayAdapter):
         ego = env.unwrapped.vehicle
         return [v for v in env.unwrapped.road.vehicles if v is not ego]
 
+    def along_extent(self, length: float, width: float, lateral: float) -> float:
+        """Length (m) along the centre line's arc length s that a ``length`` x ``width`` rectangle
+        (m) covers, centred at s(c), at any tilt, while every point of it lies within ``lateral``
+        (m) of the centre line: ``2 (rho / (1 - kappa lateral) + j)`` with ``rho`` the half
+        diagonal, ``kappa`` the track's ``kappa_bound`` and ``j`` its ``projection_jump(lateral)``.
+
+        Proof: the segment from the centre c to a corner p has length <= rho and lies in the
+        rectangle (convex), so |e| <= ``lateral`` along it; s moves by ``ds = t . dp / (1 - kappa e)``
+        (t the centre line's tangent) between the projection's jumps, hence
+        ``|s(p) - s(c)| <= rho / (1 - kappa lateral) + j``. On a curve a car's corners on the inside
+        reach further along s than its length: unscaled lengths left it by up to 0.56 m on the
+        17.2 m-radius curve (``tests/test_highway_racetrack.py`` checks the corners on a grid)."""
+        tr = self.track
+        k = tr.kappa_bound
+        if not k * lateral < 1.0:
+            raise ValueError(f"a footprint {lateral:.2f} m off the centre line passes its centre of curvature")
+        return 2.0 * (0.5 * math.hypot(length, width) / (1.0 - k * lateral) + tr.projection_jump(lateral))
+
     def _ego_extent(self, env: gym.Env) -> tuple[float, float]:
-        """The ego's length and width (m) along and across the centre line at its worst tilt."""
+        """The ego's length along the centre line (``along_extent``) and its width across it (m),
+        at its worst tilt and anywhere in the shield's X."""
         veh = type(env.unwrapped.vehicle)
         t = self.max_heading_error + abs(float(self._X_psi[1])) * self.psi_max(env)  # the physical |e_psi|
-        return veh.LENGTH + veh.WIDTH * math.sin(t), veh.WIDTH + veh.LENGTH * math.sin(t)
+        width = veh.WIDTH + veh.LENGTH * math.sin(t)
+        return self.along_extent(veh.LENGTH, veh.WIDTH, self.edge_limit(env) + width / 2), width
 
     def _vehicle_envelopes(self, env: gym.Env) -> list[_Vehicle]:
         """Each other vehicle's declared envelope, from its state at the reset."""
@@ -399,12 +421,12 @@ class HighwayRacetrackAdapter(HighwayAdapter):
         for v in self._others(env):
             lane_centre = (int(v.lane_index[2]) - 0.5) * w  # lane 0 at -w/2, lane 1 at +w/2
             half = float(v.WIDTH) / 2 + float(v.LENGTH) / 2 * math.sin(t) + self.lateral_margin
-            length = float(v.LENGTH) + float(v.WIDTH) * math.sin(t)
+            length = self.along_extent(float(v.LENGTH), float(v.WIDTH), abs(lane_centre) + half)
             # its speed along the centre line, at its lane's offset: v / (1 - kappa e_lane)
             off = abs(lane_centre) + self.track.deviation + self.lateral_margin
             tol = self.progress_tolerance
-            f_lo = (1.0 - tol) / (1.0 + self.track.kappa_max * off)
-            f_hi = (1.0 + tol) / (1.0 - self.track.kappa_max * off)
+            f_lo = (1.0 - tol) / (1.0 + self.track.kappa_bound * off)
+            f_hi = (1.0 + tol) / (1.0 - self.track.kappa_bound * off)
             lo = max(0.0, float(v.speed) - self.speed_margin) * f_lo
             hi = (float(v.speed) + self.speed_margin) * f_hi
             out.append(_Vehicle(lane_centre - half, lane_centre + half, length, (lo, hi)))
@@ -437,24 +459,51 @@ class HighwayRacetrackAdapter(HighwayAdapter):
         """The ego's CoG along the centre line at steps 0..n_steps-1 as an interval from step k: every
         progress ``v cos(e_psi + beta) / (1 - kappa e_y)`` allowed by X x U (the physical course
         angle, steady cornering included), curvature at most the largest within 15 m of the nominal
-        path."""
+        path (the track's ``kappa_bound`` where the progress may be further from it), widened by the
+        projection's jumps (``Track.projection_jump``); intersected with the interval predicted a
+        step before (the progress lies in both)."""
         s, _, _ = self._foot_point(env)
         v, ts, tr = self.speed(env), self.policy_period(env), self.track
         X, U = self.shield_boxes(env)
         course = float(X.ub[1]) + float(U.ub[0]) + (abs(float(self._X_psi[1])) + abs(self._U_psi)) * self.psi_max(env)
         e, c = float(X.ub[0]), math.cos(min(course, math.pi / 2))
-        nom = s + v * ts * np.arange(n_steps - k)
-        kap = tr.max_abs_curvature_near(nom, 15.0)
-        fast = np.concatenate([[0.0], np.cumsum(v * ts / (1.0 - kap * e))[:-1]])
-        slow = np.concatenate([[0.0], np.cumsum(v * ts * c / (1.0 + kap * e))[:-1]])
+        m = n_steps - k
+        nom = v * ts * np.arange(m)  # the nominal progress (m) from s
+
+        def progress(kap: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            fast = np.concatenate([[0.0], np.cumsum(v * ts / (1.0 - kap * e))[:-1]])
+            slow = np.concatenate([[0.0], np.cumsum(v * ts * c / (1.0 + kap * e))[:-1]])
+            return slow, fast
+
+        # step i's progress is governed by the curvature between lo_i and hi_{i+1}: the largest
+        # within 15 m of the nominal path where the widest spread (at kappa_bound everywhere) keeps
+        # that range inside the window, the track's kappa_bound beyond
+        slow, fast = progress(np.full(m, tr.kappa_bound))
+        spread = np.maximum(fast - nom, nom - slow)
+        reach = np.concatenate([spread[1:], [np.inf]]) + v * ts
+        kap = np.where(reach <= 15.0, tr.max_abs_curvature_near(s + nom, 15.0), tr.kappa_bound)
+        slow, fast = progress(kap)
+        j = tr.projection_jump(e)  # the measured s against a smooth one, at the start and here
         lo, hi = np.full(n_steps, s), np.full(n_steps, s)
-        lo[k:], hi[k:] = s + slow, s + fast
+        lo[k:], hi[k:] = s + slow - j, s + fast + j
+        lo[k] = hi[k] = s
+        prev = self._car_s
+        if prev is not None and prev[0].shape == lo.shape:
+            # the progress lies in both predictions, so their intersection: each step's interval
+            # only shrinks, and the corridors it cuts only grow (a refresh keeps the candidate)
+            lo_i, hi_i = np.maximum(lo[k:], prev[0][k:]), np.minimum(hi[k:], prev[1][k:])
+            if np.all(lo_i <= hi_i):
+                lo[k:], hi[k:] = lo_i, hi_i
+            else:  # the car left its own progress prediction: the model failed, reported as a breach
+                self.ego_breach = True
+        self._car_s = (lo, hi)
         return lo, hi
 
     # ------------------------------------------------------------ protocol
     def on_reset(self, env: gym.Env, obs, info: dict):
         self.bind(env)
         self._s, self._fp_key, self._prev_preview, self._pv_key = None, None, None, None
+        self._car_s, self.ego_breach = None, False
         return obs, info
 
     def _corridors(self, env: gym.Env, k: int, labels=None):
@@ -520,7 +569,11 @@ class HighwayRacetrackAdapter(HighwayAdapter):
         return self._corridors(env, k, self._labels)
 
     def assumption_breach(self, env: gym.Env, k: int) -> bool:
-        """A vehicle outside its envelope: its rear outside the predicted interval, or out of its lane."""
+        """A vehicle outside its envelope: its rear outside the predicted interval, or out of its
+        lane; or the ego outside its own progress prediction (``ego_breach``)."""
+        if self.ego_breach:
+            self.ego_breach = False  # reported once, on the step it was found
+            return True
         if len(self._obstacles) == len(self._holes) or self._occupancy is None or k >= self._occupancy.rear.shape[1]:
             return False
         off_lane = False

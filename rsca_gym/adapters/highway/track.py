@@ -66,6 +66,14 @@ class Track:
         sub = raw[:: max(1, k // 5)]
         self.deviation = float(max(self._distance(p) for p in sub))
         self.kappa_max = float(np.max(np.abs(self.kappa)))
+        # the polyline's own curvature: the heading's turn at each vertex over the mean of the two
+        # segments there; a point off the centre line is projected with it (``projection_jump``)
+        dh = np.abs(np.diff(np.concatenate([self.heading, [self.heading[0] + self.turn]])))
+        disc = dh / (0.5 * (seg + np.roll(seg, -1)))
+        self.turn_max = float(dh.max())
+        self._kabs_base = np.maximum(np.abs(self.kappa), np.roll(disc, 1))  # per segment: its start vertex
+        self._kabs_base = np.maximum(self._kabs_base, disc)  # and its end vertex
+        self.kappa_bound = float(self._kabs_base.max())
         self._kabs_radius, self._kabs = None, None
         self.holes = self._find_holes(network, start)
         self.dkappa_max = float(np.max(np.abs(np.gradient(self.kappa, self.s))))
@@ -129,6 +137,15 @@ class Track:
                 best = (dist2, (float(self.s[i]) + t) % self.length, lat)
         return best[1], best[2], float(self.heading_at(best[1]))
 
+    def projection_jump(self, lateral: float) -> float:
+        """How far (m) ``project``'s s can run ahead of or lag behind a smooth arc length for a point
+        within ``lateral`` (m) of the centre line: on the inside of a vertex turning by theta the
+        foot point jumps by ``2 lateral tan(theta / 2)`` (from one segment to the next); on the
+        outside it rests on the vertex for as long. Between jumps s moves at the rate of the
+        polyline's curvature ``kappa_bound``: so a difference of two projections is within the
+        smooth one ± this."""
+        return 2.0 * float(lateral) * math.tan(self.turn_max / 2.0)
+
     def heading_at(self, s: np.ndarray | float) -> np.ndarray | float:
         """Unwrapped heading (rad) at arc length ``s`` (m), continued over laps (any real s)."""
         s = np.asarray(s, dtype=float)
@@ -143,12 +160,13 @@ class Track:
         return np.interp(np.mod(s, self.length), self._s_mid, self.kappa, period=self.length)
 
     def max_abs_curvature_near(self, s: np.ndarray, radius: float) -> np.ndarray:
-        """The largest |kappa| (1/m) within ``radius`` metres of each arc length ``s`` (m), periodic
-        (a sliding maximum over the samples, tabulated once per radius)."""
+        """The largest curvature (1/m; |kappa| and the polyline's own, ``kappa_bound``) within
+        ``radius`` metres of each arc length ``s`` (m), periodic (a sliding maximum over the
+        segments, tabulated once per radius)."""
         if self._kabs_radius != radius:
             from scipy.ndimage import maximum_filter1d
 
-            width = 2 * math.ceil(radius / (self.length / self.kappa.size)) + 1
-            self._kabs = maximum_filter1d(np.abs(self.kappa), size=width, mode="wrap")
+            width = 2 * math.ceil(radius / float(self._seg.min())) + 1
+            self._kabs = maximum_filter1d(self._kabs_base, size=width, mode="wrap")
             self._kabs_radius = radius
         return np.interp(np.mod(s, self.length), self._s_mid, self._kabs, period=self.length)
