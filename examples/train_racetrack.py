@@ -26,23 +26,25 @@ import time
 import warnings
 from pathlib import Path
 
-import gymnasium as gym
-import highway_env  # noqa: F401  (registers racetrack-v0)
 import numpy as np
-from stable_baselines3 import PPO
-from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-from rsca_gym import SafetyWrapper
-from rsca_gym.adapters.highway import HighwayRacetrackAdapter
 from rsca_gym.cli._args import CLIParser, positive_int, seed_int
+
+# torch, stable-baselines3 and highway-env (seconds to import) are imported once the flags are
+# checked: a bad flag is refused at once
 
 CONFIG = {"policy_frequency": 15, "other_vehicles": 1, "duration": 40}
 
 
 def make_env(shielded: bool):
     def _init():
+        import gymnasium as gym
+        import highway_env  # noqa: F401  (registers racetrack-v0)
+        from stable_baselines3.common.monitor import Monitor
+
+        from rsca_gym import SafetyWrapper
+        from rsca_gym.adapters.highway import HighwayRacetrackAdapter
+
         warnings.simplefilter("ignore")
         if multiprocessing.parent_process() is not None:  # a SubprocVecEnv worker: Ctrl-C is the main process's
             signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -54,60 +56,67 @@ def make_env(shielded: bool):
     return _init
 
 
-class RacetrackStats(BaseCallback):
-    """Per rollout: crashes, off-road steps, intervened steps, breaches, episodes and their mean return."""
+def rollout_stats():
+    """The SB3 callback that counts, per rollout, crashes, off-road steps, intervened steps,
+    breaches, episodes and their mean return (``rows``), and prints a line for each."""
+    from stable_baselines3.common.callbacks import BaseCallback
 
-    def __init__(self) -> None:
-        super().__init__()
-        self.rows: list[dict] = []
-        self.totals = {"crashes": 0, "off_road": 0}
-        self._new()
+    class RacetrackStats(BaseCallback):
+        """Per rollout: crashes, off-road steps, intervened steps, breaches, episodes and their mean return."""
 
-    def _new(self) -> None:
-        self._c = {"steps": 0, "crashes": 0, "off_road": 0, "intervened": 0, "breaches": 0, "returns": []}
+        def __init__(self) -> None:
+            super().__init__()
+            self.rows: list[dict] = []
+            self.totals = {"crashes": 0, "off_road": 0}
+            self._new()
 
-    def _on_rollout_start(self) -> None:
-        self._new()
+        def _new(self) -> None:
+            self._c = {"steps": 0, "crashes": 0, "off_road": 0, "intervened": 0, "breaches": 0, "returns": []}
 
-    def _on_step(self) -> bool:
-        for info in self.locals["infos"]:
+        def _on_rollout_start(self) -> None:
+            self._new()
+
+        def _on_step(self) -> bool:
+            for info in self.locals["infos"]:
+                c = self._c
+                c["steps"] += 1
+                c["crashes"] += bool(info.get("crashed", False))
+                c["off_road"] += not bool(info.get("rewards", {}).get("on_road_reward", True))
+                sh = info.get("shield")
+                if sh is not None:
+                    c["intervened"] += sh["intervened"]
+                    c["breaches"] += sh["assumption_breach"]
+                if "episode" in info:
+                    c["returns"].append(float(info["episode"]["r"]))
+            return True
+
+        def _on_rollout_end(self) -> None:
             c = self._c
-            c["steps"] += 1
-            c["crashes"] += bool(info.get("crashed", False))
-            c["off_road"] += not bool(info.get("rewards", {}).get("on_road_reward", True))
-            sh = info.get("shield")
-            if sh is not None:
-                c["intervened"] += sh["intervened"]
-                c["breaches"] += sh["assumption_breach"]
-            if "episode" in info:
-                c["returns"].append(float(info["episode"]["r"]))
-        return True
+            if not c["steps"]:
+                return
+            self.totals["crashes"] += c["crashes"]
+            self.totals["off_road"] += c["off_road"]
+            self.rows.append(
+                {
+                    "timesteps": int(self.num_timesteps),
+                    "crashes": c["crashes"],
+                    "off_road_steps": c["off_road"],
+                    "intervention_rate": c["intervened"] / max(c["steps"], 1),
+                    "breaches": c["breaches"],
+                    "episodes": len(c["returns"]),
+                    "mean_return": float(np.mean(c["returns"])) if c["returns"] else None,
+                }
+            )
+            r = self.rows[-1]
+            ret = "-" if r["mean_return"] is None else f"{r['mean_return']:.1f}"
+            print(
+                f"{r['timesteps']:>8d} steps  crashes {r['crashes']:3d}  off-road {r['off_road_steps']:4d}  "
+                f"intervened {100 * r['intervention_rate']:5.1f} %  breaches {r['breaches']:3d}  "
+                f"episodes {r['episodes']:3d}  mean return {ret}",
+                flush=True,
+            )
 
-    def _on_rollout_end(self) -> None:
-        c = self._c
-        if not c["steps"]:
-            return
-        self.totals["crashes"] += c["crashes"]
-        self.totals["off_road"] += c["off_road"]
-        self.rows.append(
-            {
-                "timesteps": int(self.num_timesteps),
-                "crashes": c["crashes"],
-                "off_road_steps": c["off_road"],
-                "intervention_rate": c["intervened"] / max(c["steps"], 1),
-                "breaches": c["breaches"],
-                "episodes": len(c["returns"]),
-                "mean_return": float(np.mean(c["returns"])) if c["returns"] else None,
-            }
-        )
-        r = self.rows[-1]
-        ret = "-" if r["mean_return"] is None else f"{r['mean_return']:.1f}"
-        print(
-            f"{r['timesteps']:>8d} steps  crashes {r['crashes']:3d}  off-road {r['off_road_steps']:4d}  "
-            f"intervened {100 * r['intervention_rate']:5.1f} %  breaches {r['breaches']:3d}  "
-            f"episodes {r['episodes']:3d}  mean return {ret}",
-            flush=True,
-        )
+    return RacetrackStats()
 
 
 def parse(argv: list[str] | None = None) -> argparse.Namespace:
@@ -152,6 +161,9 @@ def _finite(v):
 
 def main(argv: list[str] | None = None) -> int:
     a = parse(argv)
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
     if a.torch_threads:
         import torch
 
@@ -161,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
     venv = SubprocVecEnv(fns) if a.n_envs > 1 else DummyVecEnv(fns)
     venv.seed(a.seed)
     model = PPO("MlpPolicy", venv, n_steps=512, batch_size=128, seed=a.seed, device="cpu", verbose=0)
-    cb = RacetrackStats()
+    cb = rollout_stats()
     t0 = time.perf_counter()
     interrupted = False
     print(f"learning {a.timesteps} steps (a line per rollout of {512 * a.n_envs} steps) ...", flush=True)

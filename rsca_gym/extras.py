@@ -5,9 +5,10 @@ extra installs it (``pip install 'rsca-gym[train]'``)."""
 from __future__ import annotations
 
 import importlib
+import importlib.util
 from types import ModuleType
 
-__all__ = ["EXTRAS", "MissingExtraError", "require"]
+__all__ = ["EXTRAS", "MissingExtraError", "ensure_installed", "require"]
 
 EXTRAS = {
     "stable_baselines3": "train",
@@ -25,13 +26,27 @@ class MissingExtraError(ImportError, ValueError):
     ``ValueError`` too, so the CLIs report it as bad input: one line, exit code 2."""
 
 
+def _missing(module: str, purpose: str) -> MissingExtraError:
+    top = module.split(".")[0]
+    extra = EXTRAS.get(top, "dev")
+    return MissingExtraError(f"{purpose} needs {top}, which is not installed: pip install 'rsca-gym[{extra}]'")
+
+
+def ensure_installed(modules: tuple[str, ...], purpose: str) -> None:
+    """Raise ``MissingExtraError`` for the first of ``modules`` that is not installed, without
+    importing any (``importlib.util.find_spec``: instant, where importing torch takes seconds)."""
+    for module in modules:
+        try:
+            found = importlib.util.find_spec(module) is not None
+        except (ImportError, ValueError):  # a parent package missing, or a module set to None
+            found = False
+        if not found:
+            raise _missing(module, purpose)
+
+
 def require(module: str, purpose: str) -> ModuleType:
     """Import ``module`` or raise ``MissingExtraError`` naming ``purpose`` and the extra."""
     try:
         return importlib.import_module(module)
     except ImportError as exc:
-        top = module.split(".")[0]
-        extra = EXTRAS.get(top, "dev")
-        raise MissingExtraError(
-            f"{purpose} needs {top}, which is not installed: pip install 'rsca-gym[{extra}]'"
-        ) from exc
+        raise _missing(module, purpose) from exc

@@ -142,10 +142,11 @@ def test_import_rsca_gym_registers_the_envs_and_loads_nothing_heavy():
 
 
 def test_a_missing_extra_is_named_in_one_line(tmp_path, monkeypatch):
-    """Without stable-baselines3 (hidden), rsca-train and ppo: controllers name the extra to install."""
+    """Without stable-baselines3 (hidden: not importable and not found, as if never installed),
+    rsca-train and ppo: controllers name the extra to install."""
     hide = tmp_path / "hide"
     hide.mkdir()
-    (hide / "stable_baselines3.py").write_text("raise ImportError('hidden for the test')\n")
+    (hide / "sitecustomize.py").write_text("import sys\nsys.modules['stable_baselines3'] = None  # hidden\n")
     env = {**os.environ, "PYTHONPATH": f"{hide}{os.pathsep}{ROOT}", "PYTHONWARNINGS": "ignore"}
     for argv in (
         [sys.executable, "train.py", "--timesteps", "64", "--out", str(tmp_path / "run")],

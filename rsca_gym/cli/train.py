@@ -213,11 +213,13 @@ def validate(args, progress: bool = True) -> None:
         raise ValueError(f"--out {args.out} exists and is not empty: pass --overwrite to replace it")
     if args.torch_threads < 0:
         raise ValueError(f"--torch-threads must be >= 0 (0: torch's default), got {args.torch_threads}")
-    from rsca_gym.extras import require
+    from rsca_gym.extras import ensure_installed, require
 
-    for module in ("torch", "stable_baselines3", "tensorboard", "matplotlib"):
-        require(module, "rsca-train")  # a MissingExtraError is a ValueError: one line, exit 2
-    check_designs(args, progress)
+    extras = ("torch", "stable_baselines3", "tensorboard", "matplotlib")
+    ensure_installed(extras, "rsca-train")  # a MissingExtraError is a ValueError: one line, exit 2
+    check_designs(args, progress)  # (before torch is imported: a bad --speed is refused in a second)
+    for module in extras:
+        require(module, "rsca-train")  # installed but broken: the same line
 
 
 def train(args, progress: bool = True, validated: bool = False):
