@@ -1,14 +1,15 @@
 """Shield an agent on highway-env's ``racetrack-v0``: with and without the shield, with and without traffic.
 
-Run: ``python examples/highway_racetrack.py [--episodes 3] [--steps 300]`` (about 4 min on 2 cores)
+Run: ``python examples/highway_racetrack.py [--frequencies 5 15] [--episodes 3] [--steps 300]``
+(about 10 min on 2 cores)
 
-The shield needs ``policy_frequency`` 15 (one simulation step per action): at racetrack-v0's default
-5 Hz the measured model mismatch leaves no tube design, and the adapter says so (README). Then one
-line wraps the env, ``SafetyWrapper(env, adapter=HighwayRacetrackAdapter())``. The table counts,
-per driver and setting, the steps the car spent off the road, the crashes, the steps the shield
-overrode the driver, and the assumption breaches it reported (an IDM car that leaves its declared
-lane or speed range, e.g. braking for the shielded car ahead of it; the guarantee holds only while
-none is reported).
+One line wraps the env, ``SafetyWrapper(gym.make("racetrack-v0"), adapter=HighwayRacetrackAdapter())``:
+at racetrack-v0's default 5 Hz policy (three simulation frames per action) and at 15 Hz the
+adapter uses the model fitted for that configuration (README). The table counts, per frequency,
+driver and setting, the steps and the simulation *frames* the car spent off the road, the crashes
+(highway-env checks them on every frame), the steps the shield overrode the driver, and the
+assumption breaches it reported (an IDM car that leaves its declared lane or speed range, e.g.
+braking for the shielded car ahead of it; the guarantee holds only while none is reported).
 """
 
 from __future__ import annotations
@@ -38,14 +39,29 @@ def driver(kind: str, rng: np.random.Generator):
     return act
 
 
-def run(kind: str, shielded: bool, traffic: int, episodes: int, steps: int, seed: int) -> dict:
-    env = gym.make("racetrack-v0", config={"policy_frequency": 15, "other_vehicles": traffic})
+def _count_frames(env, out: dict) -> None:
+    """Count the ego's frames, and those off the road (its ``step`` runs once per frame)."""
+    veh = env.unwrapped.vehicle
+    step = veh.step
+
+    def each_frame(dt):
+        step(dt)
+        out["frames"] += 1
+        out["off_frames"] += not veh.on_road
+
+    veh.step = each_frame
+
+
+def run(kind: str, shielded: bool, frequency: int, traffic: int, episodes: int, steps: int, seed: int) -> dict:
+    env = gym.make("racetrack-v0", config={"policy_frequency": frequency, "other_vehicles": traffic})
     if shielded:
         env = SafetyWrapper(env, adapter=HighwayRacetrackAdapter())
     act = driver(kind, np.random.default_rng(seed))
-    out = {"steps": 0, "off": 0, "crashes": 0, "ended": 0, "intervened": 0, "breaches": 0}
+    out = {"steps": 0, "off": 0, "frames": 0, "off_frames": 0, "crashes": 0, "ended": 0, "intervened": 0}
+    out["breaches"] = 0
     for ep in range(episodes):
         obs, _ = env.reset(seed=seed + ep)
+        _count_frames(env, out)
         for _ in range(steps):
             obs, _, term, trunc, info = env.step(act(obs))
             veh = env.unwrapped.vehicle
@@ -63,28 +79,36 @@ def run(kind: str, shielded: bool, traffic: int, episodes: int, steps: int, seed
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--frequencies", type=int, nargs="+", default=[5, 15], help="policy frequencies (default 5 15)")
     p.add_argument("--episodes", type=int, default=3, help="episodes per row (default 3)")
-    p.add_argument("--steps", type=int, default=300, help="steps per episode, 15 per second (default 300)")
+    p.add_argument("--steps", type=int, default=300, help="steps per episode (default 300)")
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args()
     if a.episodes < 1:
         p.error(f"--episodes must be >= 1, got {a.episodes}")
     if a.steps < 1:
         p.error(f"--steps must be >= 1, got {a.steps}")
+    if any(f not in (5, 15) for f in a.frequencies):
+        p.error(f"--frequencies: fits are shipped for 5 and 15 Hz, got {a.frequencies}")
     warnings.simplefilter("ignore")  # highway-env's and the monitor's one-time warnings
-    print(f"{a.episodes} episodes of up to {a.steps} steps ({a.steps / 15:.0f} s) per row")
-    head = f"{'driver':<12}{'traffic':>8}{'shield':>8}{'steps':>7}{'off road':>9}{'crashes':>8}{'ended':>6}{'intervened':>11}{'breaches':>9}"
+    print(f"{a.episodes} episodes of up to {a.steps} steps per row")
+    head = (
+        f"{'Hz':>3} {'driver':<12}{'traffic':>8}{'shield':>8}{'steps':>7}{'off road':>9}{'frames':>8}"
+        f"{'off-road frames':>16}{'crashes':>8}{'ended':>6}{'intervened':>11}{'breaches':>9}"
+    )
     print(head)
     print("-" * len(head))
-    for traffic in (0, 3):
-        for kind in ("random", "adversarial"):
-            for shielded in (False, True):
-                r = run(kind, shielded, traffic, a.episodes, a.steps, a.seed)
-                print(
-                    f"{kind:<12}{traffic:>8}{'rsca' if shielded else 'none':>8}{r['steps']:>7}{r['off']:>9}"
-                    f"{r['crashes']:>8}{r['ended']:>6}{r['intervened']:>11}{r['breaches']:>9}",
-                    flush=True,
-                )
+    for frequency in a.frequencies:
+        for traffic in (0, 3):
+            for kind in ("random", "adversarial"):
+                for shielded in (False, True):
+                    r = run(kind, shielded, frequency, traffic, a.episodes, a.steps, a.seed)
+                    print(
+                        f"{frequency:>3} {kind:<12}{traffic:>8}{'rsca' if shielded else 'none':>8}{r['steps']:>7}"
+                        f"{r['off']:>9}{r['frames']:>8}{r['off_frames']:>16}{r['crashes']:>8}{r['ended']:>6}"
+                        f"{r['intervened']:>11}{r['breaches']:>9}",
+                        flush=True,
+                    )
 
 
 if __name__ == "__main__":

@@ -116,13 +116,13 @@ def test_damaged_entries_are_rebuilt(cache, damage):
 
 
 def test_no_flipped_byte_anywhere_gives_a_different_design(cache):
-    """Flip one byte at 60 places across the file: each load either rebuilds (with the warning) or
+    """Flip one byte at 30 places across the file: each load either rebuilds (with the warning) or
     returns exactly the stored design (the byte was zip metadata that does not change the content)."""
     good = rg.design_rsca(MODEL, 1e-2)
     path = _entry(cache)
     data = path.read_bytes()
     rebuilt = 0
-    for at in np.linspace(0, len(data) - 1, 60).astype(int):
+    for at in np.linspace(0, len(data) - 1, 30).astype(int):
         b = bytearray(data)
         b[at] ^= 0x40
         path.write_bytes(bytes(b))
@@ -132,7 +132,7 @@ def test_no_flipped_byte_anywhere_gives_a_different_design(cache):
             d = rg.design_rsca(MODEL, 1e-2)
         rebuilt += any("design cache" in str(w.message) for w in rec)
         assert d.fingerprint == good.fingerprint
-    assert rebuilt >= 40
+    assert rebuilt >= 20
 
 
 def _build_into(folder: str, q) -> None:

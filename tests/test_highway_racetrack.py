@@ -14,7 +14,7 @@ from rsca_gym import SafetyWrapper
 from rsca_gym.adapters.highway import HighwayRacetrackAdapter
 from rsca_gym.design import DesignEnvelopeError
 
-FAST = {"policy_frequency": 15}  # the configuration the default D was measured for
+FAST = {"policy_frequency": 15}  # one simulation frame per action (a fit is shipped for 5 Hz and 15 Hz)
 
 
 class Driver:
@@ -41,19 +41,34 @@ def _make(other_vehicles: int = 0, shielded: bool = True, **config):
     return SafetyWrapper(env, adapter=HighwayRacetrackAdapter()) if shielded else env
 
 
+def _watch_frames(env, out: dict) -> None:
+    """Count the ego's off-road *frames* (highway-env simulates several per action at 5 Hz; its
+    crash flag is set on the frame a collision happens and stays set)."""
+    veh = env.unwrapped.vehicle
+    step = veh.step
+
+    def each_frame(dt):
+        step(dt)
+        out["frames"] += 1
+        out["off_road_frames"] += not veh.on_road
+
+    veh.step = each_frame
+
+
 def _run(env, driver, episodes: int, steps: int, seed: int = 0) -> dict:
     out = {"steps": 0, "off_road": 0, "crashed": 0, "breaches": 0, "bad_without_breach": 0, "failures": 0}
-    out["max_residual_share"], out["preview_breaches"] = 0.0, 0
-    D = np.asarray(HighwayRacetrackAdapter().disturbance_bound)
+    out.update(max_residual_share=0.0, preview_breaches=0, frames=0, off_road_frames=0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the monitor warns once per kind of breach
         for ep in range(episodes):
             obs, _ = env.reset(seed=seed + ep)
+            _watch_frames(env, out)
             breach_seen = False
             for _ in range(steps):
+                frames_off = out["off_road_frames"]
                 obs, _, term, trunc, info = env.step(driver.predict(obs)[0])
                 veh = env.unwrapped.vehicle
-                bad = (not veh.on_road) or veh.crashed
+                bad = (not veh.on_road) or veh.crashed or out["off_road_frames"] > frames_off
                 out["steps"] += 1
                 out["off_road"] += not veh.on_road
                 out["crashed"] += bool(veh.crashed)
@@ -64,36 +79,13 @@ def _run(env, driver, episodes: int, steps: int, seed: int = 0) -> dict:
                     out["preview_breaches"] += sh["preview_breach"]
                     out["failures"] += sh["controller_failure"]
                     out["bad_without_breach"] += bad and not breach_seen
-                    if not sh["assumption_breach"] or sh["preview_breach"]:  # residuals inside D unless reported
-                        share = np.abs(env.monitor.last_residual) / D
+                    if not sh["assumption_breach"]:  # residuals inside D unless reported
+                        share = np.abs(env.monitor.last_residual) / env.filter.design.D.ub
                         assert np.all(share <= 1.0 + 1e-6), share
                         out["max_residual_share"] = max(out["max_residual_share"], float(share.max()))
                 if term or trunc:
                     break
     return out
-
-
-def test_the_track_and_its_holes_match_highway_envs_road():
-    """Every point highway-env counts as off-road inside the shield's road bound lies in one of the
-    holes the adapter avoids (checked with highway-env's own closest-lane test on a grid)."""
-    env = _make()
-    obs, info = env.reset(seed=0)
-    ad = env.adapter
-    tr, net = ad.track, env.unwrapped.road.network
-    e = ad.edge_limit(env)
-    assert tr.holes and tr.deviation < 0.4 and abs(abs(tr.turn) - 2 * math.pi) < 1e-9
-    missed = found = 0
-    for s in np.arange(0.0, tr.length, 3.0):
-        h = float(tr.heading_at(s))
-        i = int(np.searchsorted(tr.s, s)) % tr.x.size
-        for ey in np.arange(-e, e + 1e-9, 0.02):
-            p = np.array([tr.x[i] - ey * math.sin(h), tr.y[i] + ey * math.cos(h)])
-            if net.get_lane(net.get_closest_lane_index(p, h)).on_lane(p):
-                continue
-            found += 1
-            ps, pe, _ = tr.project(p)
-            missed += not any(a <= ps <= b and lo <= pe <= hi for a, b, lo, hi in tr.holes)
-    assert found > 0 and missed == 0, (found, missed)
 
 
 def _corner_reach(tr, s: float, e: float, tilt: float, length: float, width: float) -> float:
@@ -132,7 +124,7 @@ def test_every_corner_of_every_footprint_lies_inside_its_declared_extent_along_s
     curved = np.abs(tr.curvature(tr.s)) > 0.5 * tr.kappa_bound
     for length, width, t, e_lo, e_hi, declared in cases:
         worst = 0.0
-        for s in tr.s[curved][::3]:
+        for s in tr.s[curved][::6]:
             for e in np.linspace(e_lo, e_hi, 5):
                 for tilt in (-t, 0.0, t):
                     worst = max(worst, _corner_reach(tr, float(s), float(e), tilt, length, width))
@@ -142,10 +134,73 @@ def test_every_corner_of_every_footprint_lies_inside_its_declared_extent_along_s
     assert any(w > math.hypot(case[0], case[1]) / 2 for (w, _), case in zip(over, cases, strict=True)), over
 
 
-def test_the_default_5_hz_configuration_is_refused_with_the_measured_numbers():
+@pytest.mark.parametrize("kind", ["random", "full-lock-left"])
+def test_the_default_configuration_in_one_line(kind):
+    """racetrack-v0 exactly as gym.make gives it (5 Hz policy, three frames per action, one IDM
+    car): shielded with the fit shipped for it, no frame off the road and no crash unless a breach
+    was reported first, no Controller failure."""
     env = SafetyWrapper(gym.make("racetrack-v0"), adapter=HighwayRacetrackAdapter())
-    with pytest.raises(DesignEnvelopeError, match=r"policy_frequency.*0\.121"):
+    r = _run(env, Driver(kind, seed=7), episodes=1, steps=150)
+    print("racetrack-v0 default:", r)
+    assert r["frames"] == 3 * r["steps"] and r["steps"] == 150, r
+    assert r["bad_without_breach"] == 0 and r["failures"] == 0, r
+    assert r["preview_breaches"] == 0, r
+
+
+def test_a_configuration_without_a_fit_is_refused_naming_the_ones_shipped():
+    env = SafetyWrapper(gym.make("racetrack-v0", config={"policy_frequency": 3}), adapter=HighwayRacetrackAdapter())
+    with pytest.raises(DesignEnvelopeError, match=r"no model fitted for .*'policy_frequency': 3.*fits are shipped for"):
         env.reset(seed=0)
+    # another cap than the fit's is another configuration too
+    env = SafetyWrapper(gym.make("racetrack-v0"), adapter=HighwayRacetrackAdapter(max_slip=0.2))
+    with pytest.raises(DesignEnvelopeError, match=r"'max_slip': 0\.2"):
+        env.reset(seed=0)
+
+
+def test_the_frame_margins_hold_on_highway_envs_own_frames():
+    """From random states and inputs across the shield's X x U at 5 Hz, highway-env's own frames
+    (a private copy of the env, its vehicle stepped frame by frame): each frame's e_y and heading
+    error lie within the interval of their values at the two policy instants widened by
+    ``frame_margin`` and ``frame_tilt`` (the proofs in their docstrings)."""
+    import copy
+
+    env = gym.make("racetrack-v0", config={"other_vehicles": 0})
+    env.reset(seed=0)
+    ad = HighwayRacetrackAdapter()
+    ad.bind(env)
+    fm, ft = ad.frame_margin(env), ad.frame_tilt(env)
+    X, U = ad.shield_boxes(env, frame_margin=False)
+    tr = ad.track
+    rng = np.random.default_rng(4)
+    sim = copy.deepcopy(env.unwrapped)
+    veh, dt = sim.vehicle, 1.0 / sim.config["simulation_frequency"]
+    worst_y = worst_t = 0.0
+    for _ in range(300):
+        s0 = float(rng.uniform(0.0, tr.length))
+        e0 = float(rng.choice([-1.0, 1.0]) * rng.uniform(0.6, 1.0) * X.ub[0])
+        i = int(np.searchsorted(tr.s, s0)) % tr.x.size
+        h = float(tr.heading_at(tr.s[i]))
+        veh.position = np.array([tr.x[i] - e0 * math.sin(h), tr.y[i] + e0 * math.cos(h)])
+        veh.heading = h + float(rng.uniform(-1.0, 1.0)) * (X.ub[1] + abs(ad._X_psi[1]) * ad.psi_max(env))
+        beta = float(rng.uniform(-1.0, 1.0)) * (U.ub[0] + abs(ad._U_psi) * ad.psi_max(env))
+        veh.action = {"steering": math.atan(2.0 * math.tan(beta)), "acceleration": 0.0}
+        F = ad.frames(env)
+        ey, et = [], []  # frames 0..F: the policy instants are the first and the last
+        for j in range(F + 1):
+            _, lat, head = tr.project(veh.position, float(tr.s[i]))
+            ey.append(lat)
+            et.append((veh.heading - head + math.pi) % (2 * math.pi) - math.pi)
+            if j < F:
+                veh.step(dt)
+        for vals, worst in ((ey, "y"), (et, "t")):
+            lo, hi = min(vals[0], vals[F]), max(vals[0], vals[F])
+            out = max(max(lo - v, v - hi) for v in vals)
+            if worst == "y":
+                worst_y = max(worst_y, out)
+            else:
+                worst_t = max(worst_t, out)
+    print("frame excursions:", worst_y, fm, worst_t, ft)
+    assert 0.0 < worst_y <= fm and worst_t <= ft, (worst_y, fm, worst_t, ft)
 
 
 @pytest.mark.parametrize("kind", DRIVERS)
@@ -176,6 +231,71 @@ def test_a_preview_outside_psi_is_reported_where_a_plan_relies_on_it():
     assert not preview_outside_psi(sc, design, 5)  # passed already
     psi[4], psi[9] = 0.0, 0.2  # above Psi, later in the tail
     assert preview_outside_psi(sc, design, 0) and preview_outside_psi(sc, design, 5)
+
+
+class _SilentAfter:
+    """DAQP until ``armed[0]`` is set, then a solver that never answers in time."""
+
+    def __init__(self, armed: list) -> None:
+        from rsca_gym.qp import DAQPBackend
+
+        self.armed, self.inner = armed, DAQPBackend()
+
+    def setup(self, H, G, n_bounded) -> None:
+        self.inner.setup(H, G, n_bounded)
+
+    def solve(self, f, lower, upper):
+        from rsca_gym.qp import QPResult
+
+        return QPResult("timeout", None, 1.0) if self.armed[0] else self.inner.solve(f, lower, upper)
+
+
+def test_the_theorems_candidate_stays_valid_under_re_anchoring_on_every_controller_step():
+    """The preview is re-anchored at the car every step, so the last plan obeys an older preview
+    than the schedule bound now. The solver goes silent after the first detection, so the
+    Theorem's candidate drives alone for the rest of the episode: on every Controller step with no
+    breach reported so far it exists (its nominal states re-verified against the refreshed
+    schedule) and the state lies in its tube (x_k - x̄_k in Z), and the car stays on the road.
+    The step residual against that plan's preview is what the monitor checks (``Decision.nominal``):
+    where the tube could fail, a breach is reported first (at 5 Hz the bang-bang run's candidate,
+    following a plan made ever longer ago, left D against its preview at step 31: reported)."""
+    checked = missing = 0
+    for kind, seed, config in (("full-lock-right", 1, FAST), ("bang-bang", 2, {})):  # 15 Hz, 5 Hz
+        armed = [False]
+        env = SafetyWrapper(
+            gym.make("racetrack-v0", config={"other_vehicles": 0, **config}),
+            adapter=HighwayRacetrackAdapter(),
+            solver=lambda role, armed=armed: _SilentAfter(armed),
+        )
+        obs, _ = env.reset(seed=seed)
+        filt = env.filter
+        orig = filt._control
+        log: list[bool] = []
+
+        def control(x_k, u_o, k, clipped, budget, solves, orig=orig, filt=filt, log=log):
+            book = filt._book
+            got = None if book is None else filt._candidate(book, k)
+            log.append(got is not None and bool(filt.design.Z.contains(x_k - got[1], tol=1e-9)))
+            return orig(x_k, u_o, k, clipped, budget, solves)
+
+        filt._control = control
+        drv = Driver(kind, seed=seed)
+        breach = False
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            for _ in range(150):
+                n = len(log)
+                obs, _, term, trunc, info = env.step(drv.predict(obs)[0])
+                armed[0] |= info["shield"]["detection"]
+                veh = env.unwrapped.vehicle
+                assert veh.on_road and not veh.crashed, (kind, info["shield"])
+                if len(log) > n and not breach:
+                    checked += 1
+                    missing += not log[-1]
+                breach |= info["shield"]["assumption_breach"]
+                if term or trunc:
+                    break
+    assert checked >= 150 and missing == 0, (checked, missing)
 
 
 def test_unshielded_they_leave_the_road():

@@ -3,7 +3,8 @@
 - ``HighwayLaneKeepingAdapter``: ``lane-keeping-v0`` (a dynamic bicycle on a sine lane);
 - ``HighwayRacetrackAdapter``: ``racetrack-v0`` (a kinematic car on a closed two-lane track, with
   IDM traffic predicted as moving obstacles);
-- ``estimate_disturbance_box``: D measured from one-step residuals of an exploration driver.
+- ``estimate_disturbance_box``: D measured from one-step residuals of an exploration driver;
+- ``fit_racetrack_model``: the racetrack's model fitted minimax, D from held-out episodes.
 
 Shared pieces (the exact steering map, the policy period, the measurement) are in ``common``,
 each env's geometry and model in its own module.
@@ -11,7 +12,8 @@ each env's geometry and model in its own module.
 
 from .common import HighwayAdapter, estimate_disturbance_box
 from .lane_keeping import ExplorationPolicy, HighwayLaneKeepingAdapter, LaneTable, highway_vehicle_params
-from .racetrack import DEFAULT_RACETRACK_D, HighwayRacetrackAdapter, RacetrackExploration
+from .racetrack import DEFAULT_RACETRACK_D, HighwayRacetrackAdapter
+from .racetrack_fit import RacetrackExploration, RacetrackFit, fit_racetrack_model
 from .track import Track
 
 __all__ = [
@@ -22,7 +24,9 @@ __all__ = [
     "HighwayRacetrackAdapter",
     "LaneTable",
     "RacetrackExploration",
+    "RacetrackFit",
     "Track",
     "estimate_disturbance_box",
+    "fit_racetrack_model",
     "highway_vehicle_params",
 ]

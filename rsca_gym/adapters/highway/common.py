@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import math
+from dataclasses import dataclass
 
 import gymnasium as gym
 import numpy as np
@@ -21,7 +22,7 @@ from ...design import RSCADesign
 from ...sets import Box
 from ..base import ShieldAdapter
 
-__all__ = ["HighwayAdapter", "estimate_disturbance_box", "wrap_angle"]
+__all__ = ["HighwayAdapter", "Transitions", "collect_transitions", "estimate_disturbance_box", "wrap_angle"]
 
 _log = logging.getLogger("rsca_gym.adapters.highway")
 
@@ -110,6 +111,59 @@ class HighwayAdapter(ShieldAdapter):
         return self.preview(env, 1)[:1]
 
 
+@dataclass(frozen=True)
+class Transitions:
+    """One-step data of the shield's model: ``x (M, n)``, ``u (M, m)``, ``psi (M, p)`` and the next
+    state ``x_next (M, n)``, in the shield's coordinates. A step measured against two preview
+    entries (``residual_previews``) gives two rows with the same x, u and x_next."""
+
+    x: np.ndarray
+    u: np.ndarray
+    psi: np.ndarray
+    x_next: np.ndarray
+
+    def residuals(self, model) -> np.ndarray:
+        """``x_next - (A x + B u + E psi)`` (M, n) in ``model`` (a ``LinearModel``)."""
+        return self.x_next - (self.x @ model.A.T + self.u @ model.B.T + self.psi @ model.E.T)
+
+
+def collect_transitions(
+    env: gym.Env, adapter: HighwayAdapter, policy=None, episodes: int = 10, seed: int = 0, max_steps: int | None = None
+) -> Transitions:
+    """Roll out ``policy`` (SB3 ``predict`` interface; default ``adapter.exploration_policy``)
+    unshielded for ``episodes`` episodes (seeds ``seed, seed + 1, ...``, at most ``max_steps``
+    steps each, default the episode's), with its inputs clipped to the shield's U, and keep the
+    steps that start inside the shield's state set X (the shield keeps the car there), each with
+    the shield's preview entries of that step (``residual_previews``)."""
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes!r}")
+    xs, us, ps, x1s = [], [], [], []
+    for ep in range(episodes):
+        obs, info = env.reset(seed=seed + ep)
+        obs, info = adapter.on_reset(env, obs, info)
+        pol = adapter.exploration_policy(env, seed + ep) if policy is None else policy
+        X, U = adapter.shield_boxes(env)
+        x = adapter.state(env)
+        for _ in range(adapter.max_steps if max_steps is None else min(max_steps, adapter.max_steps)):
+            a, _ = pol.predict(obs, deterministic=True)
+            u = np.clip(adapter.to_input(a), U.lb, U.ub)
+            previews = adapter.residual_previews(env)  # the shield's preview(s) of this step
+            obs, _, term, trunc, _ = env.step(adapter.to_action(u))
+            x1 = adapter.state(env)
+            if X.contains(x, tol=0.0):
+                for psi_k in np.atleast_1d(previews):
+                    xs.append(x)
+                    us.append(u)
+                    ps.append([float(psi_k)])
+                    x1s.append(x1)
+            x = x1
+            if term or trunc or adapter.off_road(env, x):
+                break
+    if not xs:
+        raise RuntimeError("no transitions collected: the policy left the shield's state set at once")
+    return Transitions(np.array(xs), np.array(us), np.array(ps), np.array(x1s))
+
+
 def estimate_disturbance_box(
     env: gym.Env,
     adapter: HighwayAdapter,
@@ -121,42 +175,19 @@ def estimate_disturbance_box(
 ) -> Box:
     """Measure D from one-step residuals ``d_k = x_{k+1} - (A x_k + B u_k + E psi_k)``.
 
-    Rolls out ``policy`` (SB3 ``predict`` interface; default ``adapter.exploration_policy``)
-    unshielded for ``episodes`` episodes (seeds ``seed, seed + 1, ...``), with its inputs clipped
-    to the shield's U, and keeps the residuals of steps that start inside the shield's state set X
-    (the shield keeps the car there). psi_k is the shield's preview of the step, anchored at the
-    car's position (and, where the adapter re-anchors it every step, also the entry anchored one
-    step earlier, which a backup from the previous plan relies on: ``residual_previews``).
+    The transitions of ``collect_transitions`` (``policy`` unshielded over ``episodes`` episodes
+    from ``seed``, steps that start inside the shield's X; psi_k is the shield's preview of the
+    step, anchored at the car's position and, where the adapter re-anchors it every step, also the
+    entry anchored one step earlier, which a backup from the previous plan relies on:
+    ``residual_previews``), against ``adapter.model(env)``.
     Returns the symmetric box ``margin * max_k |d_k|`` (at least ``floor`` per component) and logs
     the residual count, the raw maximum and D at INFO level (logger ``rsca_gym.adapters.highway``).
     """
     if not (math.isfinite(margin) and margin >= 1.0):
         raise ValueError(f"margin must be >= 1 (a safety factor on the measured residuals), got {margin!r}")
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes!r}")
-    res = []
-    for ep in range(episodes):
-        obs, info = env.reset(seed=seed + ep)
-        obs, info = adapter.on_reset(env, obs, info)
-        pol = adapter.exploration_policy(env, seed + ep) if policy is None else policy
-        model = adapter.model(env)
-        X, U = adapter.shield_boxes(env)
-        x = adapter.state(env)
-        for _ in range(adapter.max_steps):
-            a, _ = pol.predict(obs, deterministic=True)
-            u = np.clip(adapter.to_input(a), U.lb, U.ub)
-            previews = adapter.residual_previews(env)  # the shield's preview(s) of this step
-            obs, _, term, trunc, _ = env.step(adapter.to_action(u))
-            x1 = adapter.state(env)
-            if X.contains(x, tol=0.0):
-                for psi_k in np.atleast_1d(previews):
-                    res.append(x1 - (model.A @ x + model.B @ u + model.E[:, 0] * float(psi_k)))
-            x = x1
-            if term or trunc or adapter.off_road(env, x):
-                break
-    if not res:
-        raise RuntimeError("no residuals collected: the policy left the shield's state set at once")
-    r = np.max(np.abs(np.array(res)), axis=0)
+    data = collect_transitions(env, adapter, policy, episodes, seed)
+    res = data.residuals(adapter.model(env))
+    r = np.max(np.abs(res), axis=0)
     D = Box.symmetric(np.maximum(margin * r, floor))
     _log.info(
         "estimate_disturbance_box: %d residuals from %d episodes, max |d| = %s, D = ±%s (margin %.2f)",

@@ -43,6 +43,7 @@ import numpy as np
 from ... import interval as iv
 from ...bound import ProvenBound, box_vertices, prove_max_abs
 from ...interval import Interval, PiecewiseLinear
+from ...model_fit import minimax_rows
 
 __all__ = [
     "FOOT_WINDOW",
@@ -275,9 +276,8 @@ def fit_minimax_model(phys: LaneKeepingPhysics, lo: np.ndarray, hi: np.ndarray, 
     """``(A, B, E, worst)``: per state component, the row [A_i B_i E_i] minimising the largest
     |residual_i| over sample points of the box ``[lo, hi]`` ((6,): x, u, s0): its 64 vertex
     combinations of (x, u) at every metre of s0, and 20,000 uniform points. One LP per row
-    (HiGHS). The fit is only a choice of model: the bound is then proven for it over the box."""
-    from scipy.optimize import linprog
-
+    (``model_fit.minimax_rows``). The fit is only a choice of model: the bound is then proven for
+    it over the box."""
     corners = box_vertices(lo[:5], hi[:5])
     s_grid = np.arange(math.floor(lo[5]), math.ceil(hi[5]) + 1.0)
     s_grid = np.clip(s_grid, lo[5], hi[5])
@@ -287,21 +287,7 @@ def fit_minimax_model(phys: LaneKeepingPhysics, lo: np.ndarray, hi: np.ndarray, 
     d = np.array(phys.residual(*pts.T)).T
     feats = np.c_[pts[:, :5], phys.preview0(pts[:, 5])]  # x, u, psi
     x1 = d + feats @ np.c_[phys.A, phys.B, phys.E].T  # the next state itself
-    n = feats.shape[1]
-    rows, worst = np.zeros((4, n)), np.zeros(4)
-    one = np.ones((feats.shape[0], 1))
-    A_ub = np.r_[np.c_[feats, -one], np.c_[-feats, -one]]
-    for i in range(4):
-        res = linprog(
-            np.r_[np.zeros(n), 1.0],
-            A_ub=A_ub,
-            b_ub=np.r_[x1[:, i], -x1[:, i]],
-            bounds=[(None, None)] * (n + 1),
-            method="highs",
-        )
-        if res.status != 0:
-            raise RuntimeError(f"the minimax fit of row {i} failed: {res.message}")
-        rows[i], worst[i] = res.x[:n], res.x[n]
+    rows, worst = minimax_rows(feats, x1)
     return rows[:, :4], rows[:, 4:5], rows[:, 5:6], worst
 
 

@@ -62,15 +62,18 @@ from ...obstacles import Obstacle, Occupancy, predict_occupancy, refresh_occupan
 from ...sets import Box, EmptySetError
 from ..base import ShieldEpisode
 from .common import HighwayAdapter, wrap_angle
+from .racetrack_fit import SHIPPED, RacetrackExploration, RacetrackFit, fit_key, shipped_fit
 from .track import Track
 
 __all__ = ["DEFAULT_RACETRACK_D", "HighwayRacetrackAdapter", "RacetrackExploration"]
 
-# measured by ``estimate_disturbance_box(env, HighwayRacetrackAdapter(), episodes=10, margin=1.2)`` on
-# ``racetrack-v0`` with ``policy_frequency`` 15, ``duration`` 40 s, no traffic, seed 0 (README): 1.2 x
-# the largest one-step residual, ±[0.0100 m, 0.0040 rad], rounded up; valid for that configuration only
+# The default: the model and D shipped for the env's configuration (``racetrack_fit.SHIPPED``, a
+# minimax fit with D from held-out episodes); refused where none was made. These values are the D
+# once measured at 15 Hz for the linearised model (1.2 x ±[0.0100 m, 0.0040 rad]); the default
+# stands for the shipped fit, whose D at 15 Hz is smaller (README).
 DEFAULT_RACETRACK_D = (0.0121, 0.0049)
-DEFAULT_D_CONFIG = {"policy_frequency": 15, "simulation_frequency": 15, "speed": 10.0}
+PSI_GRID, PSI_OFFSETS, PSI_MARGIN = 0.05, 9, 1.1  # the preview's bound: anchors every 0.05 m, 9 offsets, +10 %
+_PSI_BOUNDS: dict[tuple, tuple[float, float]] = {}  # (track, v, ts, e, N) -> (grid max, Psi)
 TERMINALS = {"lane0": -0.5, "centre": 0.0, "lane1": 0.5}  # band centres as fractions of the lane width
 
 
@@ -88,8 +91,11 @@ class HighwayRacetrackAdapter(HighwayAdapter):
     """Shield ``racetrack-v0`` (see the module docstring).
 
     Args:
-        disturbance_bound: D as half-widths ``(e_y, e_psi)`` (m, rad) or a ``Box``; default the
-            measured ``DEFAULT_RACETRACK_D``.
+        disturbance_bound: D as half-widths ``(e_y, e_psi)`` (m, rad) or a ``Box``, for the
+            linearised model; default (``DEFAULT_RACETRACK_D``) the model and D fitted for the
+            env's configuration and these caps (``racetrack_fit.SHIPPED``), refused if there is none.
+        fit: a ``RacetrackFit`` (``fit_racetrack_model``) whose model and D to use instead of the
+            shipped one; it must have been made for the env's configuration and these caps.
         horizon, R: MPC horizon N (steps of the policy period) and LQR input weight (Q = I).
         max_heading_error, max_slip: the shield's caps on |e~_psi| and |u~| (rad), the heading
             error and slip relative to steady cornering (see the module docstring).
@@ -111,7 +117,7 @@ class HighwayRacetrackAdapter(HighwayAdapter):
         disturbance_bound=DEFAULT_RACETRACK_D,
         *,
         horizon: int = 40,
-        R: float = 3.0,
+        R: float = 1.0,
         max_heading_error: float = 0.25,
         max_slip: float = 0.25,
         terminal_band: float = 1.0,
@@ -120,9 +126,14 @@ class HighwayRacetrackAdapter(HighwayAdapter):
         progress_tolerance: float = 0.03,
         vehicle_heading_error: float = 0.1,
         curvature_feedforward: bool = True,
+        fit: RacetrackFit | None = None,
     ) -> None:
         super().__init__()
-        self.disturbance_bound = disturbance_bound
+        if fit is not None and disturbance_bound is not DEFAULT_RACETRACK_D:
+            raise ValueError("give a fit (its model and D) or a disturbance_bound (for the linearised model), not both")
+        if fit is not None and not isinstance(fit, RacetrackFit):
+            raise ValueError(f"fit must be a RacetrackFit (fit_racetrack_model), got {type(fit).__name__}")
+        self.disturbance_bound, self.fit = disturbance_bound, fit
         self.horizon, self.R = int(horizon), float(R)
         self.max_heading_error, self.max_slip = float(max_heading_error), float(max_slip)
         self.terminal_band = float(terminal_band)
@@ -172,7 +183,7 @@ class HighwayRacetrackAdapter(HighwayAdapter):
         )
         if key not in self._tracks:
             self._tracks[key] = Track(net)
-        self.track = self._tracks[key]
+        self.track, self._track_key = self._tracks[key], key
         self._env = env
         self._X_psi, self._U_psi = self.steady_state(env)
         self.max_steps = math.ceil(float(u.config["duration"]) * float(u.config["policy_frequency"]))
@@ -222,12 +233,40 @@ class HighwayRacetrackAdapter(HighwayAdapter):
         e_psi, beta = np.linalg.solve(M, -m.E[:, 0])
         return np.array([0.0, e_psi]), float(beta)
 
-    def model(self, env: gym.Env) -> LinearModel:
-        """The shield's model in steady-cornering coordinates: ``x~+ = A x~ + B u~ + X_psi w`` with
-        the preview ``w_k = psi_k - psi_{k+1}`` (rad/s)."""
+    def linear_model(self, env: gym.Env) -> LinearModel:
+        """The linearised model in steady-cornering coordinates: ``x~+ = A x~ + B u~ + X_psi w``
+        with the preview ``w_k = psi_k - psi_{k+1}`` (rad/s)."""
         m = self.road_model(env)
         X_psi, _ = self.steady_state(env)
         return LinearModel(m.A, m.B, X_psi.reshape(2, 1), ts=m.ts, vx=m.vx)
+
+    def fit_in_force(self, env: gym.Env) -> RacetrackFit | None:
+        """The fit whose model and D the shield uses: the one given, else (with the default D) the
+        one shipped for this configuration; ``None`` with a D of one's own (the linearised model).
+        Raises ``DesignEnvelopeError`` for a fit made for another configuration, or none shipped."""
+        if self.disturbance_bound is not DEFAULT_RACETRACK_D:
+            return None
+        key = fit_key(env, self)
+        fit = self.fit if self.fit is not None else shipped_fit(env, self)
+        if fit is None:
+            made = "; ".join(str(dict(f.key)) for f in SHIPPED) or "none"
+            raise DesignEnvelopeError(
+                f"HighwayRacetrackAdapter has no model fitted for {key} (fits are shipped for: {made}). "
+                "Fit one without traffic: fit = fit_racetrack_model(gym.make('racetrack-v0', config={..., "
+                "'other_vehicles': 0}), HighwayRacetrackAdapter(...)), then HighwayRacetrackAdapter(fit=fit); "
+                "or pass disturbance_bound=D for the linearised model (estimate_disturbance_box)"
+            )
+        if not fit.matches(key):
+            raise DesignEnvelopeError(f"the fit was made for {dict(fit.key)}, this env and adapter are {key}")
+        return fit
+
+    def model(self, env: gym.Env) -> LinearModel:
+        """The shield's model: the fit's in force (``fit_in_force``), else the linearised one."""
+        fit = self.fit_in_force(env)
+        if fit is None:
+            return self.linear_model(env)
+        m = self.road_model(env)
+        return fit.model(m.ts, m.vx)
 
     def _psi_now(self, env: gym.Env) -> float:
         """The road's heading rate (rad/s) of the step starting at the car's current foot point."""
@@ -246,10 +285,68 @@ class HighwayRacetrackAdapter(HighwayAdapter):
         veh = env.unwrapped.vehicle
         return self.track.lane_width - float(type(veh).WIDTH) / 2 - self.track.deviation
 
-    def shield_boxes(self, env: gym.Env) -> tuple[Box, Box]:
+    def frames(self, env: gym.Env) -> int:
+        """Simulation frames per action (highway-env checks collisions on each)."""
+        cfg = env.unwrapped.config
+        return int(cfg["simulation_frequency"]) // int(cfg["policy_frequency"])
+
+    def frame_margin(self, env: gym.Env) -> float:
+        """How far (m) the CoG's e_y at a frame between two policy instants can lie outside the
+        interval of its e_y at those instants (0 with one frame per action).
+
+        Proof: one action is held for F Euler frames of length ``l = v dt``, each turning the car
+        by ``theta = v sin(beta) dt / (L/2)`` (|beta| at most the shield's slip bound): the
+        frames' positions lie on a circle of radius ``R = l / (2 sin(theta / 2))`` through both
+        instants' positions, so within its sagitta over the chord c <= F l of the chord. e_y is
+        1-Lipschitz in the position, and along the straight chord its second derivative is at most
+        ``kappa / (1 - kappa e)`` (the distance to a curve of curvature <= kappa, at offsets <= e),
+        so it exceeds the interpolation of its end values by at most ``c^2 kappa / (8 (1 - kappa e))``;
+        the polyline's projection jump is added for its vertices."""
+        F = self.frames(env)
+        if F <= 1:
+            return 0.0
+        cfg = env.unwrapped.config
+        v, dt = self.speed(env), 1.0 / float(cfg["simulation_frequency"])
+        L = float(type(env.unwrapped.vehicle).LENGTH)
+        _, U = self.shield_boxes(env, frame_margin=False)
+        beta = min(float(U.ub[0]) + abs(self._U_psi) * self.psi_max(env), math.pi / 2)
+        ell, c = v * dt, F * v * dt
+        theta = v * math.sin(beta) * dt / (L / 2)
+        sag = 0.0
+        if theta > 0:
+            R = ell / (2.0 * math.sin(theta / 2))
+            sag = (c * c / 4) / (R + math.sqrt(max(R * R - c * c / 4, 0.0)))
+        tr, e = self.track, self.edge_limit(env)
+        bend = c * c * tr.kappa_bound / (8.0 * (1.0 - tr.kappa_bound * e))
+        return sag + bend + tr.projection_jump(e)
+
+    def frame_tilt(self, env: gym.Env) -> float:
+        """How far (rad) the heading error at a frame between two policy instants can lie outside
+        the interval of its values at those instants (0 with one frame per action).
+
+        Proof: the car's heading moves by the same amount each frame (a held input), so only the
+        road's heading at the foot point departs from the interpolation: each frame advances s by
+        between ``a = l cos(course) / (1 + kappa e)`` and ``b = l / (1 - kappa e)``, so after j of F
+        frames s lies within ``j (F - j) / F (b - a) <= F (b - a) / 4`` of its interpolation
+        (kappa times that in heading), and the heading along s departs from its chord by at most
+        ``(F b)^2 max|kappa'| / 8``."""
+        F = self.frames(env)
+        if F <= 1:
+            return 0.0
+        cfg = env.unwrapped.config
+        ell = self.speed(env) / float(cfg["simulation_frequency"])
+        X, U = self.shield_boxes(env, frame_margin=False)
+        course = float(X.ub[1]) + float(U.ub[0]) + (abs(float(self._X_psi[1])) + abs(self._U_psi)) * self.psi_max(env)
+        tr, e = self.track, self.edge_limit(env)
+        k = tr.kappa_bound
+        a, b = ell * math.cos(min(course, math.pi / 2)) / (1.0 + k * e), ell / (1.0 - k * e)
+        return k * F * (b - a) / 4.0 + (F * b) ** 2 * tr.dkappa_max / 8.0
+
+    def shield_boxes(self, env: gym.Env, frame_margin: bool = True) -> tuple[Box, Box]:
         """X over ``[e_y, e~_psi]`` and U over ``u~`` (steady-cornering coordinates). The physical
-        slip stays inside the env's range: ``|u~| + |U_psi| max|psi_dot| <= atan(tan(delta_max) / 2)``."""
-        e = self.edge_limit(env)
+        slip stays inside the env's range: ``|u~| + |U_psi| max|psi_dot| <= atan(tan(delta_max) / 2)``.
+        |e_y| is kept ``frame_margin`` inside the road so that every simulation frame is on it."""
+        e = self.edge_limit(env) - (self.frame_margin(env) if frame_margin else 0.0)
         beta = float(np.arctan(0.5 * np.tan(self._steering_range())))
         b = min(self.max_slip, beta - abs(self._U_psi) * self.psi_max(env))
         if b <= 0:
@@ -269,14 +366,8 @@ class HighwayRacetrackAdapter(HighwayAdapter):
         key = (s, e_y, n_steps)
         if key == self._pv_key:
             return self._pv
-        v, ts, tr = self.speed(env), self.policy_period(env), self.track
-        # the progress of each step at the current offset, with the curvature where the step starts:
-        # two vectorised passes (nominal positions, then the positions they give)
-        pos = s + v * ts * np.arange(n_steps + 1)
-        for _ in range(2):
-            step = v * ts / (1.0 - tr.curvature(pos[:-1]) * e_y)
-            pos = s + np.concatenate([[0.0], np.cumsum(step)])
-        self._pv_key, self._pv = key, np.diff(tr.heading_at(pos)) / ts
+        pv = self.track.heading_rates(np.array([s]), np.array([e_y]), self.speed(env), self.policy_period(env), n_steps)
+        self._pv_key, self._pv = key, pv[0]
         return self._pv
 
     def preview(self, env: gym.Env, n_steps: int) -> np.ndarray:
@@ -296,45 +387,29 @@ class HighwayRacetrackAdapter(HighwayAdapter):
         return self.speed(env) * k / (1.0 - k * e)
 
     def psi_bound(self, env: gym.Env) -> float:
-        """The bound (rad/s) on the preview ``w``: the largest change of psi_dot_des from one step to
-        the next along the track at any offset the shield allows, rounded up to 0.01."""
+        """The bound Psi (rad/s) on the preview ``w``: the largest |w_j| the preview's own formula
+        (``Track.heading_rates``) gives for the entries the schedule sets (j = 0..N+1) from anchors
+        every ``PSI_GRID`` m along the track at ``PSI_OFFSETS`` offsets across X, times
+        ``PSI_MARGIN`` for the anchors between grid points, rounded up to 0.01. Checked at run time
+        too: a preview entry a plan's tail relies on outside Psi is a reported breach."""
         tr, v, ts = self.track, self.speed(env), self.policy_period(env)
         e = self.edge_limit(env)
-        worst = 0.0
-        for off in (-e, 0.0, e):
-            s = np.arange(0.0, tr.length, 0.5)
-            step = v * ts / (1.0 - tr.curvature(s) * off)
-            psi = (tr.heading_at(s + step) - tr.heading_at(s)) / ts
-            nxt = np.interp(np.mod(s + step, tr.length), s, psi, period=tr.length)
-            worst = max(worst, float(np.max(np.abs(psi - nxt))))
-        return math.ceil(100.0 * worst + 1e-9) / 100.0
+        key = (self._track_key, v, ts, e, self.horizon)
+        if key not in _PSI_BOUNDS:
+            s = np.arange(0.0, tr.length, PSI_GRID)
+            worst = 0.0
+            for off in np.linspace(-e, e, PSI_OFFSETS):
+                psi = tr.heading_rates(s, np.full(s.shape, off), v, ts, self.horizon + 3)
+                worst = max(worst, float(np.max(np.abs(psi[:, :-1] - psi[:, 1:]))))
+            _PSI_BOUNDS[key] = (worst, math.ceil(100.0 * PSI_MARGIN * worst + 1e-9) / 100.0)
+        return _PSI_BOUNDS[key][1]
 
     # ------------------------------------------------------------ the design
-    def check_configuration(self, env: gym.Env) -> None:
-        """The shipped ``DEFAULT_RACETRACK_D`` holds only for the configuration it was measured in:
-        refuse another one (``DesignEnvelopeError`` naming what to do) rather than certify with it."""
-        if self.disturbance_bound is not DEFAULT_RACETRACK_D:
-            return
-        cfg = env.unwrapped.config
-        have = {
-            "policy_frequency": int(cfg["policy_frequency"]),
-            "simulation_frequency": int(cfg["simulation_frequency"]),
-            "speed": round(self.speed(env), 6),
-        }
-        if have != DEFAULT_D_CONFIG:
-            raise DesignEnvelopeError(
-                f"HighwayRacetrackAdapter's default D = ±{DEFAULT_RACETRACK_D} was measured for {DEFAULT_D_CONFIG}; "
-                f"this env has {have}. At racetrack-v0's default 5 Hz policy the measured D is ±[0.121 m, 0.028 rad] "
-                "(1.5 x the largest residual, caps 0.3 rad) and no tube design exists (the largest box with one is "
-                "about ±[0.06 m, 0.014 rad]): use gym.make('racetrack-v0', config={'policy_frequency': 15}), or "
-                "measure D for this configuration with estimate_disturbance_box(env, adapter) and pass it"
-            )
-
     def design(self, env: gym.Env) -> RSCADesign:
-        self.check_configuration(env)
+        fit = self.fit_in_force(env)
         model = self.model(env)
         X, U = self.shield_boxes(env)
-        D = self.disturbance_bound
+        D = self.disturbance_bound if fit is None else fit.D
         D_box = D if isinstance(D, Box) else Box.symmetric(np.broadcast_to(np.asarray(D, float), (model.n,)))
         bound = self.psi_bound(env)
         w = self.track.lane_width
@@ -408,9 +483,9 @@ class HighwayRacetrackAdapter(HighwayAdapter):
 
     def _ego_extent(self, env: gym.Env) -> tuple[float, float]:
         """The ego's length along the centre line (``along_extent``) and its width across it (m),
-        at its worst tilt and anywhere in the shield's X."""
+        at its worst tilt (a frame's included, ``frame_tilt``) and anywhere in the shield's X."""
         veh = type(env.unwrapped.vehicle)
-        t = self.max_heading_error + abs(float(self._X_psi[1])) * self.psi_max(env)  # the physical |e_psi|
+        t = self.max_heading_error + abs(float(self._X_psi[1])) * self.psi_max(env) + self.frame_tilt(env)
         width = veh.WIDTH + veh.LENGTH * math.sin(t)
         return self.along_extent(veh.LENGTH, veh.WIDTH, self.edge_limit(env) + width / 2), width
 
@@ -440,9 +515,10 @@ class HighwayRacetrackAdapter(HighwayAdapter):
         laps = math.ceil(self.speed(env) * self.policy_period(env) * (self.max_steps + 1) / tr.length) + 1
         out = []
         first = math.floor(s0 / tr.length)
+        fm = self.frame_margin(env)  # the CoG between instants
         for lap in range(first, first + laps + 1):
             for a, b, lo, hi in tr.holes:
-                out.append(Obstacle(lap * tr.length + a, b - a, lo, hi, clearance=0.0))
+                out.append(Obstacle(lap * tr.length + a, b - a, lo - fm, hi + fm, clearance=0.0))
         return out
 
     def _rears(self, env: gym.Env) -> np.ndarray:
@@ -523,6 +599,9 @@ class HighwayRacetrackAdapter(HighwayAdapter):
             max_steering=float(design.U.ub[0]),
             epsilon=min(self.terminal_band, float(X.ub[0])),
         )
+        car_s, occupancy = self._car_interval(env, k, n), self._occupancy
+        if self.frames(env) > 1:
+            car_s, occupancy = _over_frames(car_s, occupancy)
         alts = lane_corridors(
             c,
             self.policy_period(env),
@@ -531,8 +610,8 @@ class HighwayRacetrackAdapter(HighwayAdapter):
             self._obstacles,
             psi=psi,
             car_length=car_len,
-            car_s=self._car_interval(env, k, n),
-            occupancy=self._occupancy,
+            car_s=car_s,
+            occupancy=occupancy,
             labels=labels,
             min_width=float(design.Z_box.ub[0] - design.Z_box.lb[0]),
             state_box=X,
@@ -544,8 +623,9 @@ class HighwayRacetrackAdapter(HighwayAdapter):
         self._episode_design = design
         self._envelopes = self._vehicle_envelopes(env)
         self._holes = self._hole_obstacles(env)
+        fm = self.frame_margin(env)  # the ego's e_y between instants (the obstacles widened by it)
         obstacles = self._holes + [
-            Obstacle(float(r), ev.length, ev.y_min, ev.y_max, float(np.mean(ev.speed_range)), ev.speed_range)
+            Obstacle(float(r), ev.length, ev.y_min - fm, ev.y_max + fm, float(np.mean(ev.speed_range)), ev.speed_range)
             for r, ev in zip(self._rears(env), self._envelopes, strict=True)
         ]
         self._obstacles = obstacles
@@ -600,37 +680,18 @@ class HighwayRacetrackAdapter(HighwayAdapter):
         return RacetrackExploration(self, env, seed)
 
 
-class RacetrackExploration:
-    """A driver that excites the shield's X x U on the racetrack, for ``estimate_disturbance_box``.
-
-    It tracks a lateral target that changes every 10-40 steps (half the time near a road edge),
-    with the curvature feedforward, random slip added near the target and bang-bang slip held 2-6
-    steps a third of the time; a centring law takes over near the edge of X. Reads the true state
-    through the adapter; SB3 ``predict`` interface.
-    """
-
-    def __init__(self, adapter: HighwayRacetrackAdapter, env: gym.Env, seed: int = 0) -> None:
-        self.adapter, self.env = adapter, env
-        self.rng = np.random.default_rng(seed)
-        self._target, self._stay, self._bang, self._u, self._hold = 0.0, 0, False, 0.0, 0
-
-    def predict(self, obs, deterministic: bool = True):
-        ad, rng, env = self.adapter, self.rng, self.env
-        x = ad.state(env)
-        X, U = ad.shield_boxes(env)
-        um, e = float(U.ub[0]), float(X.ub[0])
-        if self._stay <= 0:
-            side = float(rng.choice([-1.0, 1.0]))
-            self._target = side * (0.9 * e if rng.random() < 0.5 else float(rng.uniform(0.0, 0.9 * e)))
-            self._stay, self._bang = int(rng.integers(10, 41)), bool(rng.random() < 0.33)
-        self._stay -= 1
-        if self._hold <= 0:
-            self._u = float(rng.choice([-um, um]) if self._bang else rng.uniform(-um, um))
-            self._hold = int(rng.integers(2, 7))
-        self._hold -= 1
-        track = -0.08 * (x[0] - self._target) - 0.6 * x[1]  # u~ = 0 is steady cornering
-        centre = -0.08 * x[0] - 0.6 * x[1]
-        near_edge = float(np.clip(5.0 * (max(abs(x[0]) / e, abs(x[1]) / float(X.ub[1])) - 0.75), 0.0, 1.0))
-        u = self._u if self._bang else 0.5 * track + 0.5 * self._u * (1.0 - min(abs(x[0] - self._target) / 1.5, 1.0))
-        u = (1.0 - near_edge) * u + near_edge * centre
-        return ad.to_action(np.array([float(np.clip(u, -um, um))])), None
+def _over_frames(car_s: tuple[np.ndarray, np.ndarray], occ: Occupancy | None):
+    """The ego's CoG interval and the obstacles' occupancy at step t widened to the steps t - 1 and
+    t + 1 (T,), so that wherever the car and an obstacle may meet at a frame between two instants,
+    both instants' rows constrain e_y (progress only grows: the hull of three intervals is the
+    outer ends). With ``frame_margin`` on e_y this covers every simulation frame."""
+    lo, hi = car_s
+    lo_h, hi_h = lo.copy(), hi.copy()
+    lo_h[1:] = np.minimum(lo[1:], lo[:-1])
+    hi_h[:-1] = np.maximum(hi[:-1], hi[1:])
+    if occ is None:
+        return (lo_h, hi_h), None
+    rear, front = occ.rear.copy(), occ.front.copy()
+    rear[:, 1:] = np.minimum(occ.rear[:, 1:], occ.rear[:, :-1])
+    front[:, :-1] = np.maximum(occ.front[:, :-1], occ.front[:, 1:])
+    return (lo_h, hi_h), Occupancy(rear, front, occ.rear_max, occ.t0)

@@ -146,6 +146,21 @@ class Track:
         smooth one ± this."""
         return 2.0 * float(lateral) * math.tan(self.turn_max / 2.0)
 
+    def heading_rates(self, s: np.ndarray, e: np.ndarray, v: float, ts: float, n_steps: int) -> np.ndarray:
+        """The road's heading rate psi_dot_des (rad/s) over the next ``n_steps`` steps of ``ts`` s
+        from each anchor ``(s_i, e_i)`` (arc length and offset, m; (K,) each) at speed ``v`` (m/s):
+        the heading change over each step's progress ``v ts / (1 - kappa e)`` at the anchor's
+        offset, the curvature where the step starts (two passes: nominal positions, then the
+        positions they give). ``(K, n_steps)``."""
+        s = np.asarray(s, dtype=float).reshape(-1, 1)
+        e = np.asarray(e, dtype=float).reshape(-1, 1)
+        pos = s + v * ts * np.arange(n_steps + 1)
+        zero = np.zeros((s.shape[0], 1))
+        for _ in range(2):
+            step = v * ts / (1.0 - self.curvature(pos[:, :-1]) * e)
+            pos = s + np.concatenate([zero, np.cumsum(step, axis=1)], axis=1)
+        return np.diff(self.heading_at(pos), axis=1) / ts
+
     def heading_at(self, s: np.ndarray | float) -> np.ndarray | float:
         """Unwrapped heading (rad) at arc length ``s`` (m), continued over laps (any real s)."""
         s = np.asarray(s, dtype=float)
