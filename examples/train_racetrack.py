@@ -6,8 +6,9 @@ and without the shield, and count what happens while it learns.
 
 Each run writes ``model.zip``, ``log.csv`` (per rollout: crashes, off-road steps, intervention
 rate, breaches, mean return) and ``summary.json`` (strict JSON: a missing value is null) into
-``--out``, and prints one line per rollout while it learns. The env runs at ``policy_frequency``
-15 (what the shield needs, see the README) with one IDM car and 40 s episodes. Ctrl-C stops the
+``--out``, and prints one line per rollout while it learns. The env is racetrack-v0 as it comes
+(``--policy-frequency`` 5, one IDM car) with 40 s episodes; 15 Hz works too (a fit is shipped
+for both, see the README). Ctrl-C stops the
 run and keeps the model and the log so far. One torch thread per process by default: with
 SubprocVecEnv workers, torch's own threads fight them for the cores (6x slower measured on 2).
 """
@@ -33,10 +34,10 @@ from rsca_gym.cli._args import CLIParser, positive_int, seed_int
 # torch, stable-baselines3 and highway-env (seconds to import) are imported once the flags are
 # checked: a bad flag is refused at once
 
-CONFIG = {"policy_frequency": 15, "other_vehicles": 1, "duration": 40}
+CONFIG = {"other_vehicles": 1, "duration": 40}  # and the policy frequency of --policy-frequency
 
 
-def make_env(shielded: bool):
+def make_env(shielded: bool, policy_frequency: int = 5):
     def _init():
         import gymnasium as gym
         import highway_env  # noqa: F401  (registers racetrack-v0)
@@ -48,7 +49,7 @@ def make_env(shielded: bool):
         warnings.simplefilter("ignore")
         if multiprocessing.parent_process() is not None:  # a SubprocVecEnv worker: Ctrl-C is the main process's
             signal.signal(signal.SIGINT, signal.SIG_IGN)
-        env = gym.make("racetrack-v0", config=CONFIG)
+        env = gym.make("racetrack-v0", config={**CONFIG, "policy_frequency": policy_frequency})
         if shielded:
             env = SafetyWrapper(env, adapter=HighwayRacetrackAdapter())
         return Monitor(env)
@@ -132,6 +133,13 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     )
     p.add_argument("--seed", type=seed_int, default=0, help="seed of the envs and of PPO (default 0)")
     p.add_argument(
+        "--policy-frequency",
+        type=int,
+        choices=[5, 15],
+        default=5,
+        help="actions per second: 5 (racetrack-v0's own) or 15 (default 5)",
+    )
+    p.add_argument(
         "--out", type=Path, default=Path("runs/racetrack_rsca"), help="output folder (default runs/racetrack_rsca)"
     )
     p.add_argument("--overwrite", action="store_true", help="replace the files of an existing --out folder")
@@ -168,8 +176,9 @@ def main(argv: list[str] | None = None) -> int:
         import torch
 
         torch.set_num_threads(a.torch_threads)
-    fns = [make_env(a.filter == "rsca") for _ in range(a.n_envs)]
-    print(f"racetrack-v0 at 15 Hz, {a.n_envs} env(s), filter {a.filter}: building the envs ...", flush=True)
+    fns = [make_env(a.filter == "rsca", a.policy_frequency) for _ in range(a.n_envs)]
+    hz = a.policy_frequency
+    print(f"racetrack-v0 at {hz} Hz, {a.n_envs} env(s), filter {a.filter}: building the envs ...", flush=True)
     venv = SubprocVecEnv(fns) if a.n_envs > 1 else DummyVecEnv(fns)
     venv.seed(a.seed)
     model = PPO("MlpPolicy", venv, n_steps=512, batch_size=128, seed=a.seed, device="cpu", verbose=0)
@@ -200,6 +209,7 @@ def main(argv: list[str] | None = None) -> int:
         "wall_time_s": wall,
         "steps_per_s": model.num_timesteps / max(wall, 1e-9),
         "torch_threads": a.torch_threads,
+        "policy_frequency": a.policy_frequency,
         "crashes_while_learning": cb.totals["crashes"],
         "off_road_steps_while_learning": cb.totals["off_road"],
         "first_intervention_rate": cb.rows[0]["intervention_rate"] if cb.rows else None,

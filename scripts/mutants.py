@@ -293,6 +293,42 @@ MUTANTS = (
         "_POLISH = 0  # Newton steps",
         (T + "test_proven_box.py::test_the_residual_function_is_highway_envs_step",),
     ),
+    # session 8: the followed plan's residual, footprints on curves, frames between instants
+    Mutant(
+        "the monitor ignores the residual against the followed plan's preview",
+        "rsca_gym/monitor.py",
+        "plan_off = rp is not None and self._outside(rp)",
+        "plan_off = False",
+        (T + "test_monitor.py",),
+    ),
+    Mutant(
+        "a backup's nominal step lands on its own start",
+        "rsca_gym/safety_filter.py",
+        "nominal = (plan.x_bar[j], plan.u_bar[j], plan.x_bar[j + 1])",
+        "nominal = (plan.x_bar[j], plan.u_bar[j], plan.x_bar[j])",
+        (T + "test_monitor.py",),
+    ),
+    Mutant(
+        "footprint lengths along s not scaled for curvature",
+        "rsca_gym/adapters/highway/racetrack.py",
+        "return 2.0 * (0.5 * math.hypot(length, width) / (1.0 - k * lateral) + tr.projection_jump(lateral))",
+        "return 2.0 * (0.5 * math.hypot(length, width) + tr.projection_jump(lateral))",
+        (T + "test_highway_racetrack.py",),
+    ),
+    Mutant(
+        "the frame margin drops the frames' own bulge (the sagitta)",
+        "rsca_gym/adapters/highway/racetrack.py",
+        "return sag + bend + tr.projection_jump(e)",
+        "return bend + tr.projection_jump(e)",
+        (T + "test_highway_racetrack.py",),
+    ),
+    Mutant(
+        "the ego's progress ignores the projection's jumps",
+        "rsca_gym/adapters/highway/racetrack.py",
+        "j = tr.projection_jump(e)  # the measured s against a smooth one, at the start and here",
+        "j = 0.0",
+        (T + "test_highway_racetrack.py",),
+    ),
 )
 
 

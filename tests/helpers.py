@@ -107,3 +107,21 @@ def supervisor_mpc(des, solver) -> CondensedMPC:
         terminal_set=des.terminal_sets["upper"],
         solver=solver,
     )
+
+
+class SilentAfter:
+    """A QP backend: DAQP until ``armed[0]`` is set, then a solver that never answers in time (the
+    Controller then follows the Theorem's candidate, with no QP)."""
+
+    def __init__(self, armed: list) -> None:
+        from rsca_gym.qp import DAQPBackend
+
+        self.armed, self.inner = armed, DAQPBackend()
+
+    def setup(self, H, G, n_bounded) -> None:
+        self.inner.setup(H, G, n_bounded)
+
+    def solve(self, f, lower, upper):
+        from rsca_gym.qp import QPResult
+
+        return QPResult("timeout", None, 1.0) if self.armed[0] else self.inner.solve(f, lower, upper)

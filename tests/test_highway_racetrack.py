@@ -14,6 +14,8 @@ from rsca_gym import SafetyWrapper
 from rsca_gym.adapters.highway import HighwayRacetrackAdapter
 from rsca_gym.design import DesignEnvelopeError
 
+from .helpers import SilentAfter
+
 FAST = {"policy_frequency": 15}  # one simulation frame per action (a fit is shipped for 5 Hz and 15 Hz)
 
 
@@ -134,12 +136,12 @@ def test_every_corner_of_every_footprint_lies_inside_its_declared_extent_along_s
     assert any(w > math.hypot(case[0], case[1]) / 2 for (w, _), case in zip(over, cases, strict=True)), over
 
 
-@pytest.mark.parametrize("kind", ["random", "full-lock-left"])
-def test_the_default_configuration_in_one_line(kind):
-    """racetrack-v0 exactly as gym.make gives it (5 Hz policy, three frames per action, one IDM
-    car): shielded with the fit shipped for it, no frame off the road and no crash unless a breach
-    was reported first, no Controller failure."""
-    env = SafetyWrapper(gym.make("racetrack-v0"), adapter=HighwayRacetrackAdapter())
+@pytest.mark.parametrize("env_id, kind", [("racetrack-v0", "random"), ("racetrack-v1", "full-lock-left")])
+def test_the_default_configuration_in_one_line(env_id, kind):
+    """racetrack-v0 and -v1 (the same lanes) exactly as gym.make gives them (5 Hz policy, three
+    frames per action, one IDM car): shielded with the fit shipped for them, no frame off the road
+    and no crash unless a breach was reported first, no Controller failure."""
+    env = SafetyWrapper(gym.make(env_id), adapter=HighwayRacetrackAdapter())
     r = _run(env, Driver(kind, seed=7), episodes=1, steps=150)
     print("racetrack-v0 default:", r)
     assert r["frames"] == 3 * r["steps"] and r["steps"] == 150, r
@@ -181,8 +183,14 @@ def test_the_frame_margins_hold_on_highway_envs_own_frames():
         i = int(np.searchsorted(tr.s, s0)) % tr.x.size
         h = float(tr.heading_at(tr.s[i]))
         veh.position = np.array([tr.x[i] - e0 * math.sin(h), tr.y[i] + e0 * math.cos(h)])
-        veh.heading = h + float(rng.uniform(-1.0, 1.0)) * (X.ub[1] + abs(ad._X_psi[1]) * ad.psi_max(env))
-        beta = float(rng.uniform(-1.0, 1.0)) * (U.ub[0] + abs(ad._U_psi) * ad.psi_max(env))
+        b_max = U.ub[0] + abs(ad._U_psi) * ad.psi_max(env)
+        if rng.random() < 0.5:  # anywhere in X x U
+            veh.heading = h + float(rng.uniform(-1.0, 1.0)) * (X.ub[1] + abs(ad._X_psi[1]) * ad.psi_max(env))
+            beta = float(rng.uniform(-1.0, 1.0)) * b_max
+        else:  # the worst: full slip, the path tangent to the road half way (its bulge beyond both ends)
+            beta = float(rng.choice([-1.0, 1.0])) * b_max
+            turn = veh.speed * math.sin(beta) / (veh.LENGTH / 2) / sim.config["simulation_frequency"]
+            veh.heading = h - beta - turn * (ad.frames(env) - 1) / 2 + float(rng.normal(0.0, 0.01))  # course psi + beta
         veh.action = {"steering": math.atan(2.0 * math.tan(beta)), "acceleration": 0.0}
         F = ad.frames(env)
         ey, et = [], []  # frames 0..F: the policy instants are the first and the last
@@ -205,12 +213,11 @@ def test_the_frame_margins_hold_on_highway_envs_own_frames():
 
 @pytest.mark.parametrize("kind", DRIVERS)
 def test_drivers_stay_on_the_road_under_the_shield(kind):
-    """No off-road step, crash or Controller failure; the only breaches reported are the preview
-    leaving Psi (at 15 Hz the design's Psi is 0.13 rad/s and the preview reaches 0.141 near some
-    curvature changes: a few steps per lap, reported, not hidden; no design exists at 0.141)."""
+    """At 15 Hz without traffic: no off-road step, crash or Controller failure, and no breach at
+    all (the fitted model's D holds and Psi, 0.16 rad/s, covers the preview's largest 0.141)."""
     r = _run(_make(), Driver(kind, seed=3), episodes=1, steps=240)
     assert r["off_road"] == 0 and r["crashed"] == 0 and r["failures"] == 0, r
-    assert r["breaches"] == r["preview_breaches"] <= 0.03 * r["steps"], r
+    assert r["breaches"] == 0 and r["off_road_frames"] == 0, r
 
 
 def test_a_preview_outside_psi_is_reported_where_a_plan_relies_on_it():
@@ -233,23 +240,6 @@ def test_a_preview_outside_psi_is_reported_where_a_plan_relies_on_it():
     assert preview_outside_psi(sc, design, 0) and preview_outside_psi(sc, design, 5)
 
 
-class _SilentAfter:
-    """DAQP until ``armed[0]`` is set, then a solver that never answers in time."""
-
-    def __init__(self, armed: list) -> None:
-        from rsca_gym.qp import DAQPBackend
-
-        self.armed, self.inner = armed, DAQPBackend()
-
-    def setup(self, H, G, n_bounded) -> None:
-        self.inner.setup(H, G, n_bounded)
-
-    def solve(self, f, lower, upper):
-        from rsca_gym.qp import QPResult
-
-        return QPResult("timeout", None, 1.0) if self.armed[0] else self.inner.solve(f, lower, upper)
-
-
 def test_the_theorems_candidate_stays_valid_under_re_anchoring_on_every_controller_step():
     """The preview is re-anchored at the car every step, so the last plan obeys an older preview
     than the schedule bound now. The solver goes silent after the first detection, so the
@@ -265,7 +255,7 @@ def test_the_theorems_candidate_stays_valid_under_re_anchoring_on_every_controll
         env = SafetyWrapper(
             gym.make("racetrack-v0", config={"other_vehicles": 0, **config}),
             adapter=HighwayRacetrackAdapter(),
-            solver=lambda role, armed=armed: _SilentAfter(armed),
+            solver=lambda role, armed=armed: SilentAfter(armed),
         )
         obs, _ = env.reset(seed=seed)
         filt = env.filter
@@ -312,11 +302,12 @@ def test_traffic_every_crash_or_off_road_step_comes_after_a_reported_breach():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", DRIVERS)
-def test_drivers_stay_on_the_road_long(kind):
-    r = _run(_make(), Driver(kind, seed=11), episodes=20, steps=200)
-    print(kind, r)
-    assert r["off_road"] == 0 and r["crashed"] == 0 and r["failures"] == 0, r
-    assert r["breaches"] == r["preview_breaches"] <= 0.03 * r["steps"], r
+@pytest.mark.parametrize("config", [FAST, {"policy_frequency": 5}], ids=["15Hz", "5Hz"])
+def test_drivers_stay_on_the_road_long(kind, config):
+    r = _run(_make(**config), Driver(kind, seed=11), episodes=20, steps=200)
+    print(kind, config, r)
+    assert r["off_road"] == 0 and r["off_road_frames"] == 0 and r["crashed"] == 0 and r["failures"] == 0, r
+    assert r["bad_without_breach"] == 0 and r["preview_breaches"] == 0, r
 
 
 @pytest.mark.slow

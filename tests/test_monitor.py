@@ -15,6 +15,8 @@ from rsca_gym.monitor import AssumptionBreachError, AssumptionMonitor
 from rsca_gym.obstacles import Obstacle
 from rsca_gym.scenarios import PaperScenarioSampler, Scenario, showcase_scenario
 
+from .helpers import SilentAfter
+
 
 def test_the_built_in_env_never_breaches():
     """Its D is exact (vertex disturbances included, up to rounding) and its obstacles keep their
@@ -105,24 +107,6 @@ def test_an_obstacle_outside_its_prediction_is_reported():
     assert flags[7] and not any(flags[:7])  # the step whose outcome put it outside (k = 7 -> 8)
 
 
-class _Silent:
-    """A QP backend that answers until ``armed[0]`` is set, then never in time: the Controller
-    follows the Theorem's candidate (the last plan shifted, then its terminal law) with no QP."""
-
-    def __init__(self, armed: list) -> None:
-        from rsca_gym.qp import DAQPBackend
-
-        self.armed, self.inner = armed, DAQPBackend()
-
-    def setup(self, H, G, n_bounded) -> None:
-        self.inner.setup(H, G, n_bounded)
-
-    def solve(self, f, lower, upper):
-        from rsca_gym.qp import QPResult
-
-        return QPResult("timeout", None, 1.0) if self.armed[0] else self.inner.solve(f, lower, upper)
-
-
 def test_the_residual_against_the_followed_plan_is_checked_on_backup_and_candidate_steps():
     """On the built-in env the preview never changes, so on every backup and candidate step the
     residual against the followed plan's preview equals the step's own (a wrong nominal step,
@@ -130,7 +114,7 @@ def test_the_residual_against_the_followed_plan_is_checked_on_backup_and_candida
     ``None`` on a step with a plan of its own."""
     armed = [False]
     env = SafetyWrapper(
-        LaneKeepingEnv(showcase_scenario(1e-2), disturbance_mode="vertex"), solver=lambda role: _Silent(armed)
+        LaneKeepingEnv(showcase_scenario(1e-2), disturbance_mode="vertex"), solver=lambda role: SilentAfter(armed)
     )
     seen = {"backup": 0, "candidate": 0, "own": 0}
     for seed, drv in enumerate([AdversarialDriver(+1), AdversarialDriver(-1)]):

@@ -47,6 +47,7 @@ outside its envelope is an *assumption breach* (``assumption_breach``), reported
 
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass
 
@@ -153,6 +154,7 @@ class HighwayRacetrackAdapter(HighwayAdapter):
                 raise ValueError(f"{name} must be a finite number >= 0, got {getattr(self, name)!r}")
         self._tracks: dict[str, Track] = {}
         self.track: Track | None = None
+        self.track_digest: str | None = None
         self._env: gym.Env | None = None
         self._X_psi, self._U_psi = np.zeros(2), 0.0
         self._pv_key, self._pv = None, None
@@ -177,13 +179,12 @@ class HighwayRacetrackAdapter(HighwayAdapter):
             )
         net = u.road.network
         key = repr(
-            sorted(
-                (f, t, repr(lane.to_config())) for f, ts in net.graph.items() for t, ls in ts.items() for lane in ls[:1]
-            )
+            sorted((f, t, repr(lane.to_config())) for f, ts in net.graph.items() for t, ls in ts.items() for lane in ls)
         )
         if key not in self._tracks:
             self._tracks[key] = Track(net)
         self.track, self._track_key = self._tracks[key], key
+        self.track_digest = hashlib.sha256(key.encode()).hexdigest()[:16]  # the lanes the track is made of
         self._env = env
         self._X_psi, self._U_psi = self.steady_state(env)
         self.max_steps = math.ceil(float(u.config["duration"]) * float(u.config["policy_frequency"]))

@@ -32,10 +32,12 @@ FIT_MARGIN = 1.2  # D = this x the largest held-out residual
 
 
 def fit_key(env: gym.Env, adapter) -> dict:
-    """What a fit depends on: the env's policy and simulation frequencies and the car's speed,
-    and the adapter's caps (which set the shield's X x U the data is taken in)."""
+    """What a fit depends on: the track (a digest of its lanes, ``adapter.track_digest``; the
+    adapter must be bound), the env's policy and simulation frequencies and the car's speed, and
+    the adapter's caps (which set the shield's X x U the data is taken in)."""
     cfg = env.unwrapped.config
     return {
+        "track": adapter.track_digest,
         "policy_frequency": int(cfg["policy_frequency"]),
         "simulation_frequency": int(cfg["simulation_frequency"]),
         "speed": round(float(env.unwrapped.vehicle.speed), 6),
@@ -112,6 +114,7 @@ def fit_racetrack_model(
 # made by ``python scripts/fit_racetrack_model.py`` (this machine, highway-env 1.10), the adapter's
 # default caps: at 5 Hz held-out max |d| ±[0.0216 m, 0.0134 rad] (the linearised model's ±[0.0558,
 # 0.0134]), at 15 Hz ±[0.0029, 0.0038] (±[0.0101, 0.0037]); D = 1.2 x those, rounded up
+RACETRACK_V0 = "5c50a45d7cf1878d"  # racetrack-v0's (and racetrack-v1's: the same lanes) track digest
 SHIPPED: tuple[RacetrackFit, ...] = (
     RacetrackFit(
         key=(
@@ -120,6 +123,7 @@ SHIPPED: tuple[RacetrackFit, ...] = (
             ("policy_frequency", 5),
             ("simulation_frequency", 15),
             ("speed", 10.0),
+            ("track", RACETRACK_V0),
         ),
         A=((0.9995335171402996, 1.9179530592151093), (0.00024651656768435884, 1.0106643500946006)),
         B=((2.4344145030494433,), (0.7954017018267615,)),
@@ -135,6 +139,7 @@ SHIPPED: tuple[RacetrackFit, ...] = (
             ("policy_frequency", 15),
             ("simulation_frequency", 15),
             ("speed", 10.0),
+            ("track", RACETRACK_V0),
         ),
         A=((0.9999395430605729, 0.6506347212270315), (0.0003853434243176031, 1.0029027322184358)),
         B=((0.6500987979759213,), (0.26335908271500663,)),
