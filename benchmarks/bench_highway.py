@@ -2,7 +2,7 @@
 
 A random agent drives episodes through ``SafetyWrapper`` with ``filter="none"`` and ``"rsca"``
 (same seeds). ``lane-keeping-v0``: 200-step episodes, D measured once before timing.
-``racetrack-v0``: the shield's configuration (``policy_frequency`` 15, the adapter's default D),
+``racetrack-v0``: at ``policy_frequency`` 15 (the adapter's default: the model fitted for it),
 without traffic and with one IDM car, episodes cut at ``--steps``. The per-step table splits the
 shielded step into its parts: the adapter's state read, the schedule (re-anchored preview; on the
 racetrack also the refreshed traffic prediction), the filter's certify and highway-env's own step.
