@@ -48,3 +48,37 @@ def test_bad_flags(tmp_path):
         assert exc.value.code == 2
     with pytest.raises(FileNotFoundError, match="no trained policy"):
         load_policy(tmp_path / "missing")
+
+
+AGENTS = __import__("pathlib").Path(__file__).resolve().parents[1] / "agents"
+
+
+@pytest.mark.parametrize("name, scenarios", [("lane_keeping_paper", "paper"), ("lane_keeping_traffic", "traffic")])
+def test_the_committed_agents_load_and_drive_shielded(name, scenarios):
+    """``agents/NAME`` loads as ``rsca-evaluate --controllers ppo:agents/NAME`` loads it, and drives
+    two episodes of its family under the shield with no violation."""
+    import rsca_gym
+    from rsca_gym.envs import LaneKeepingEnv
+    from rsca_gym.scenarios import PaperScenarioSampler, traffic_scenarios
+
+    pol = load_policy(AGENTS / name)
+    scen = [PaperScenarioSampler()(np.random.default_rng(s)) for s in (1, 2)]
+    if scenarios == "traffic":
+        scen = list(traffic_scenarios(2, 3))
+    env = rsca_gym.SafetyWrapper(LaneKeepingEnv(disturbance_mode="vertex"))
+    for i, sc in enumerate(scen):
+        obs, _ = env.reset(seed=i, options={"scenario": sc})
+        done = False
+        while not done:
+            obs, _, term, trunc, info = env.step(pol.predict(obs)[0])
+            assert not info["constraint_violation"]
+            done = term or trunc
+
+
+def test_the_committed_racetrack_agent_loads():
+    from stable_baselines3 import PPO
+
+    model = PPO.load(AGENTS / "racetrack" / "model.zip", device="cpu")
+    assert model.policy.action_space.shape == (1,)
+    summary = json.loads((AGENTS / "racetrack" / "summary.json").read_text())
+    assert summary["crashes_while_learning"] == 0 and summary["off_road_steps_while_learning"] == 0
