@@ -136,6 +136,35 @@ def test_every_corner_of_every_footprint_lies_inside_its_declared_extent_along_s
     assert any(w > math.hypot(case[0], case[1]) / 2 for (w, _), case in zip(over, cases, strict=True)), over
 
 
+def test_the_slivers_at_junctions_where_highway_env_says_off_road_are_holes():
+    """Next to a junction of two sections highway-env's closest lane can be the other lane and the
+    point off it (a 5 Hz random run met one at a frame, 8 mm inside lane 0). On a grid offset from
+    the adapter's (every 0.07 m along ±1.4 m of each junction, 0.013 m across ±0.19 m, four tilts),
+    every point highway-env counts as off-road lies in a hole."""
+    env = _make()
+    env.reset(seed=0)
+    ad = env.adapter
+    tr, net = ad.track, env.unwrapped.road.network
+    found = missed = 0
+    frm, to = "a", "b"
+    for _ in range(len(net.graph)):
+        lane0 = net.graph[frm][to][0]
+        s0 = tr.project(lane0.position(0.0, tr.lane_width / 2))[0]
+        for s in s0 + np.arange(-1.4, 1.4, 0.07):
+            i = int(np.searchsorted(tr.s, s % tr.length)) % tr.x.size
+            h = float(tr.heading[i])
+            for ey in np.arange(-0.19, 0.19, 0.013):
+                p = np.array([tr.x[i] - ey * math.sin(h), tr.y[i] + ey * math.cos(h)])
+                for dh in (-0.45, -0.2, 0.2, 0.45):
+                    if net.get_lane(net.get_closest_lane_index(p, h + dh)).on_lane(p):
+                        continue
+                    found += 1
+                    ps, pe, _ = tr.project(p)
+                    missed += not any(a <= ps <= b and lo <= pe <= hi for a, b, lo, hi in tr.holes)
+        frm, to = to, next(iter(net.graph[to]))
+    assert found > 0 and missed == 0, (found, missed)
+
+
 @pytest.mark.parametrize("env_id, kind", [("racetrack-v0", "random"), ("racetrack-v1", "full-lock-left")])
 def test_the_default_configuration_in_one_line(env_id, kind):
     """racetrack-v0 and -v1 (the same lanes) exactly as gym.make gives them (5 Hz policy, three

@@ -75,6 +75,7 @@ __all__ = ["DEFAULT_RACETRACK_D", "HighwayRacetrackAdapter", "RacetrackExplorati
 DEFAULT_RACETRACK_D = (0.0121, 0.0049)
 PSI_GRID, PSI_OFFSETS, PSI_MARGIN = 0.05, 9, 1.1  # the preview's bound: anchors every 0.05 m, 9 offsets, +10 %
 _PSI_BOUNDS: dict[tuple, tuple[float, float]] = {}  # (track, v, ts, e, N) -> (grid max, Psi)
+_TRACKS: dict[str, Track] = {}  # keyed by every lane's configuration
 TERMINALS = {"lane0": -0.5, "centre": 0.0, "lane1": 0.5}  # band centres as fractions of the lane width
 
 
@@ -152,7 +153,6 @@ class HighwayRacetrackAdapter(HighwayAdapter):
         ):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {getattr(self, name)!r}")
-        self._tracks: dict[str, Track] = {}
         self.track: Track | None = None
         self.track_digest: str | None = None
         self._env: gym.Env | None = None
@@ -181,9 +181,9 @@ class HighwayRacetrackAdapter(HighwayAdapter):
         key = repr(
             sorted((f, t, repr(lane.to_config())) for f, ts in net.graph.items() for t, ls in ts.items() for lane in ls)
         )
-        if key not in self._tracks:
-            self._tracks[key] = Track(net)
-        self.track, self._track_key = self._tracks[key], key
+        if key not in _TRACKS:  # (per process: a track is built once, its holes scanned with highway-env)
+            _TRACKS[key] = Track(net)
+        self.track, self._track_key = _TRACKS[key], key
         self.track_digest = hashlib.sha256(key.encode()).hexdigest()[:16]  # the lanes the track is made of
         self._env = env
         self._X_psi, self._U_psi = self.steady_state(env)

@@ -75,7 +75,8 @@ class Track:
         self._kabs_base = np.maximum(self._kabs_base, disc)  # and its end vertex
         self.kappa_bound = float(self._kabs_base.max())
         self._kabs_radius, self._kabs = None, None
-        self.holes = self._find_holes(network, start)
+        gaps = self._find_holes(network, start)
+        self.holes = gaps + self._find_junction_holes(network, start, gaps)
         self.dkappa_max = float(np.max(np.abs(np.gradient(self.kappa, self.s))))
 
     def _find_holes(self, network, start: tuple[str, str], ds: float = 0.5) -> list[tuple[float, float, float, float]]:
@@ -108,6 +109,55 @@ class Track:
             else:
                 holes.append([s_row, s_row, lo, hi])
         return [(h[0] - ds, h[1] + ds, h[2] - 0.01, h[3] + 0.01) for h in holes]
+
+    def _find_junction_holes(
+        self,
+        network,
+        start: tuple[str, str],
+        gaps: list[tuple[float, float, float, float]],
+        reach: float = 1.5,
+        ds: float = 0.1,
+        de: float = 0.02,
+        tilt: float = 0.5,
+    ) -> list[tuple[float, float, float, float]]:
+        """Slivers at the lanes' common edge next to a junction of two sections that highway-env
+        counts as off-road: its closest lane adds the distance past a lane's end to the lateral one,
+        so just before a section starts a point 0.01 m inside lane 0 can be nearest to lane 1 and
+        off it. Found on a grid (``reach`` m along either side of each junction every ``ds``,
+        ±0.2 m across every ``de``, the road's heading and ±``tilt`` rad) with highway-env's own
+        lane test; each junction's points outside the ``gaps`` (``_find_holes``) as one box padded
+        by a grid step."""
+        out = []
+        frm, to = start
+        for _ in range(len(network.graph) + 1):
+            lane0 = network.graph[frm][to][0]
+            s0 = self.project(lane0.position(0.0, self.lane_width / 2))[0]
+            found = []
+            for si in s0 + np.arange(-reach, reach + 1e-9, ds):
+                i = int(np.searchsorted(self.s, si % self.length)) % self.x.size
+                h = float(self.heading[i])
+                for e in np.arange(-0.2, 0.2 + 1e-9, de):
+                    p = np.array([self.x[i] - e * math.sin(h), self.y[i] + e * math.cos(h)])
+                    if any(a <= float(self.s[i]) <= b and lo <= e <= hi for a, b, lo, hi in gaps):
+                        continue
+                    for dh in (-tilt, 0.0, tilt):
+                        if not network.get_lane(network.get_closest_lane_index(p, h + dh)).on_lane(p):
+                            found.append((float(self.s[i]), float(e)))
+                            break
+            if found:
+                ss, es = np.array(found).T
+                off = (ss - s0 + self.length / 2) % self.length - self.length / 2  # along, across the seam
+                if np.max(np.abs(es)) > 0.2 - de / 2 or np.max(np.abs(off)) > reach - ds / 2:
+                    raise RuntimeError(f"a junction sliver near s = {s0:.1f} m reaches the edge of its scan")
+                s_lo, s_hi = float(ss.min()), float(ss.max())
+                if s_hi - s_lo > self.length / 2:  # the junction at the seam: unwrap
+                    ss = np.where(ss > self.length / 2, ss - self.length, ss)
+                    s_lo, s_hi = float(ss.min()), float(ss.max())
+                out.append((s_lo - ds, s_hi + ds, float(es.min()) - de, float(es.max()) + de))
+            frm, to = to, next(iter(network.graph[to]))
+            if (frm, to) == start:
+                break
+        return out
 
     def _distance(self, p: np.ndarray) -> float:
         return abs(self.project(p)[1])
