@@ -263,7 +263,9 @@ class HighwayRacetrackAdapter(HighwayAdapter):
 
     def model(self, env: gym.Env) -> LinearModel:
         """The shield's model: the fit's in force (``fit_in_force``), else the linearised one."""
-        fit = self.fit_in_force(env)
+        return self._model_of(env, self.fit_in_force(env))
+
+    def _model_of(self, env: gym.Env, fit: RacetrackFit | None) -> LinearModel:
         if fit is None:
             return self.linear_model(env)
         m = self.road_model(env)
@@ -285,6 +287,20 @@ class HighwayRacetrackAdapter(HighwayAdapter):
         """Largest |e_y| (m): both lanes minus half the car's width and the centre line's deviation."""
         veh = env.unwrapped.vehicle
         return self.track.lane_width - float(type(veh).WIDTH) / 2 - self.track.deviation
+
+    def _slip_bound(self, env: gym.Env) -> float:
+        """The cap on |u~| (rad): ``max_slip``, within the env's steering range beyond steady
+        cornering (``|u~| + |U_psi| max|psi_dot| <= atan(tan(delta_max) / 2)``)."""
+        beta = float(np.arctan(0.5 * np.tan(self._steering_range())))
+        b = min(self.max_slip, beta - abs(self._U_psi) * self.psi_max(env))
+        if b <= 0:
+            raise ValueError(f"the steering range leaves no slip beyond steady cornering (|beta| <= {beta:.3f} rad)")
+        return b
+
+    def _course_bound(self, env: gym.Env) -> float:
+        """The largest physical course angle |e_psi + beta| (rad) in X x U, steady cornering included."""
+        steady = (abs(float(self._X_psi[1])) + abs(self._U_psi)) * self.psi_max(env)
+        return self.max_heading_error + self._slip_bound(env) + steady
 
     def frames(self, env: gym.Env) -> int:
         """Simulation frames per action (highway-env checks collisions on each)."""
@@ -309,8 +325,7 @@ class HighwayRacetrackAdapter(HighwayAdapter):
         cfg = env.unwrapped.config
         v, dt = self.speed(env), 1.0 / float(cfg["simulation_frequency"])
         L = float(type(env.unwrapped.vehicle).LENGTH)
-        _, U = self.shield_boxes(env, frame_margin=False)
-        beta = min(float(U.ub[0]) + abs(self._U_psi) * self.psi_max(env), math.pi / 2)
+        beta = min(self._slip_bound(env) + abs(self._U_psi) * self.psi_max(env), math.pi / 2)
         ell, c = v * dt, F * v * dt
         theta = v * math.sin(beta) * dt / (L / 2)
         sag = 0.0
@@ -336,8 +351,7 @@ class HighwayRacetrackAdapter(HighwayAdapter):
             return 0.0
         cfg = env.unwrapped.config
         ell = self.speed(env) / float(cfg["simulation_frequency"])
-        X, U = self.shield_boxes(env, frame_margin=False)
-        course = float(X.ub[1]) + float(U.ub[0]) + (abs(float(self._X_psi[1])) + abs(self._U_psi)) * self.psi_max(env)
+        course = self._course_bound(env)
         tr, e = self.track, self.edge_limit(env)
         k = tr.kappa_bound
         a, b = ell * math.cos(min(course, math.pi / 2)) / (1.0 + k * e), ell / (1.0 - k * e)
@@ -348,10 +362,7 @@ class HighwayRacetrackAdapter(HighwayAdapter):
         slip stays inside the env's range: ``|u~| + |U_psi| max|psi_dot| <= atan(tan(delta_max) / 2)``.
         |e_y| is kept ``frame_margin`` inside the road so that every simulation frame is on it."""
         e = self.edge_limit(env) - (self.frame_margin(env) if frame_margin else 0.0)
-        beta = float(np.arctan(0.5 * np.tan(self._steering_range())))
-        b = min(self.max_slip, beta - abs(self._U_psi) * self.psi_max(env))
-        if b <= 0:
-            raise ValueError(f"the steering range leaves no slip beyond steady cornering (|beta| <= {beta:.3f} rad)")
+        b = self._slip_bound(env)
         return Box([-e, -self.max_heading_error], [e, self.max_heading_error]), Box([-b], [b])
 
     def state(self, env: gym.Env) -> np.ndarray:
@@ -408,7 +419,7 @@ class HighwayRacetrackAdapter(HighwayAdapter):
     # ------------------------------------------------------------ the design
     def design(self, env: gym.Env) -> RSCADesign:
         fit = self.fit_in_force(env)
-        model = self.model(env)
+        model = self._model_of(env, fit)
         X, U = self.shield_boxes(env)
         D = self.disturbance_bound if fit is None else fit.D
         D_box = D if isinstance(D, Box) else Box.symmetric(np.broadcast_to(np.asarray(D, float), (model.n,)))
@@ -541,9 +552,8 @@ class HighwayRacetrackAdapter(HighwayAdapter):
         step before (the progress lies in both)."""
         s, _, _ = self._foot_point(env)
         v, ts, tr = self.speed(env), self.policy_period(env), self.track
-        X, U = self.shield_boxes(env)
-        course = float(X.ub[1]) + float(U.ub[0]) + (abs(float(self._X_psi[1])) + abs(self._U_psi)) * self.psi_max(env)
-        e, c = float(X.ub[0]), math.cos(min(course, math.pi / 2))
+        X, _ = self.shield_boxes(env)
+        e, c = float(X.ub[0]), math.cos(min(self._course_bound(env), math.pi / 2))
         m = n_steps - k
         nom = v * ts * np.arange(m)  # the nominal progress (m) from s
 
