@@ -105,7 +105,6 @@ class AssumptionMonitor:
     ) -> np.ndarray:
         """``x_{k+1} - x̄_{k+1} - A (x_k - x̄_k) - B (u_k - ū_k)`` with ``nominal = (x̄_k, ū_k, x̄_{k+1})``:
         the residual against the preview of the plan the step follows (module docstring)."""
-        self._bind(design)
         xb, ub, xb1 = nominal
         m = design.model
         return (
