@@ -1,11 +1,12 @@
-"""Shield an agent on highway-env's ``racetrack-v0``: with and without the shield, with and without traffic.
+"""Shield an agent on highway-env's ``racetrack-v1``: with and without the shield, with and without traffic.
 
 Run: ``python examples/highway_racetrack.py [--frequencies 5 15] [--episodes 3] [--steps 300]``
 (about 10 min on 2 cores)
 
-One line wraps the env, ``SafetyWrapper(gym.make("racetrack-v0"), adapter=HighwayRacetrackAdapter())``:
-at racetrack-v0's default 5 Hz policy (three simulation frames per action) and at 15 Hz the
-adapter uses the model fitted for that configuration (README). The table counts, per frequency,
+One line wraps the env, ``SafetyWrapper(gym.make("racetrack-v1"), adapter=HighwayRacetrackAdapter())``:
+at racetrack-v1's default 5 Hz policy (three simulation frames per action) and at 15 Hz the
+adapter uses the model fitted for that configuration (README). racetrack-v1 is racetrack-v0's
+road (one track digest, the same fits) with highway-env's neighbour search across connected lanes. The table counts, per frequency,
 driver and setting, the steps and the simulation *frames* the car spent off the road, the crashes
 (highway-env checks them on every frame), the steps the shield overrode the driver, and the
 assumption breaches it reported (an IDM car that leaves its declared lane or speed range, e.g.
@@ -18,7 +19,7 @@ import argparse
 import warnings
 
 import gymnasium as gym
-import highway_env  # noqa: F401  (registers racetrack-v0)
+import highway_env  # noqa: F401  (registers racetrack-v1)
 import numpy as np
 
 from rsca_gym import SafetyWrapper
@@ -53,7 +54,7 @@ def _count_frames(env, out: dict) -> None:
 
 
 def run(kind: str, shielded: bool, frequency: int, traffic: int, episodes: int, steps: int, seed: int) -> dict:
-    env = gym.make("racetrack-v0", config={"policy_frequency": frequency, "other_vehicles": traffic})
+    env = gym.make("racetrack-v1", config={"policy_frequency": frequency, "other_vehicles": traffic})
     if shielded:
         env = SafetyWrapper(env, adapter=HighwayRacetrackAdapter())
     act = driver(kind, np.random.default_rng(seed))
@@ -90,7 +91,7 @@ def main() -> None:
         p.error(f"--steps must be >= 1, got {a.steps}")
     if any(f not in (5, 15) for f in a.frequencies):
         p.error(f"--frequencies: fits are shipped for 5 and 15 Hz, got {a.frequencies}")
-    warnings.simplefilter("ignore")  # highway-env's and the monitor's one-time warnings
+    warnings.simplefilter("ignore")  # the monitor's one-time warnings (the breaches are counted)
     print(f"{a.episodes} episodes of up to {a.steps} steps per row")
     head = (
         f"{'Hz':>3} {'driver':<12}{'traffic':>8}{'shield':>8}{'steps':>7}{'off road':>9}{'frames':>8}"

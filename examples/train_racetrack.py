@@ -1,4 +1,4 @@
-"""Train PPO (stable-baselines3, the env's own occupancy-grid observation) on ``racetrack-v0`` with
+"""Train PPO (stable-baselines3, the env's own occupancy-grid observation) on ``racetrack-v1`` with
 and without the shield, and count what happens while it learns.
 
     python examples/train_racetrack.py --filter rsca --timesteps 20000 --out runs/racetrack_rsca
@@ -6,7 +6,7 @@ and without the shield, and count what happens while it learns.
 
 Each run writes ``model.zip``, ``log.csv`` (per rollout: crashes, off-road steps, intervention
 rate, breaches, mean return) and ``summary.json`` (strict JSON: a missing value is null) into
-``--out``, and prints one line per rollout while it learns. The env is racetrack-v0 as it comes
+``--out``, and prints one line per rollout while it learns. The env is racetrack-v1 as it comes
 (``--policy-frequency`` 5, one IDM car) with 40 s episodes; 15 Hz works too (a fit is shipped
 for both, see the README). Ctrl-C stops the
 run and keeps the model and the log so far. One torch thread per process by default: with
@@ -40,7 +40,7 @@ CONFIG = {"other_vehicles": 1, "duration": 40}  # and the policy frequency of --
 def make_env(shielded: bool, policy_frequency: int = 5):
     def _init():
         import gymnasium as gym
-        import highway_env  # noqa: F401  (registers racetrack-v0)
+        import highway_env  # noqa: F401  (registers racetrack-v1)
         from stable_baselines3.common.monitor import Monitor
 
         from rsca_gym import SafetyWrapper
@@ -49,7 +49,7 @@ def make_env(shielded: bool, policy_frequency: int = 5):
         warnings.simplefilter("ignore")
         if multiprocessing.parent_process() is not None:  # a SubprocVecEnv worker: Ctrl-C is the main process's
             signal.signal(signal.SIGINT, signal.SIG_IGN)
-        env = gym.make("racetrack-v0", config={**CONFIG, "policy_frequency": policy_frequency})
+        env = gym.make("racetrack-v1", config={**CONFIG, "policy_frequency": policy_frequency})
         if shielded:
             env = SafetyWrapper(env, adapter=HighwayRacetrackAdapter())
         return Monitor(env)
@@ -137,7 +137,7 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
         type=int,
         choices=[5, 15],
         default=5,
-        help="actions per second: 5 (racetrack-v0's own) or 15 (default 5)",
+        help="actions per second: 5 (racetrack-v1's own) or 15 (default 5)",
     )
     p.add_argument(
         "--out", type=Path, default=Path("runs/racetrack_rsca"), help="output folder (default runs/racetrack_rsca)"
@@ -178,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_num_threads(a.torch_threads)
     fns = [make_env(a.filter == "rsca", a.policy_frequency) for _ in range(a.n_envs)]
     hz = a.policy_frequency
-    print(f"racetrack-v0 at {hz} Hz, {a.n_envs} env(s), filter {a.filter}: building the envs ...", flush=True)
+    print(f"racetrack-v1 at {hz} Hz, {a.n_envs} env(s), filter {a.filter}: building the envs ...", flush=True)
     venv = SubprocVecEnv(fns) if a.n_envs > 1 else DummyVecEnv(fns)
     venv.seed(a.seed)
     model = PPO("MlpPolicy", venv, n_steps=512, batch_size=128, seed=a.seed, device="cpu", verbose=0)
