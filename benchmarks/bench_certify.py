@@ -20,12 +20,13 @@ family and the alternatives cost extra solves only there). Run: ``python benchma
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import time
 
 import numpy as np
 
-from rsca_gym import SafetyWrapper
+from rsca_gym import SafetyWrapper, fast
 from rsca_gym.agents import PurePursuit
 from rsca_gym.envs import LaneKeepingEnv
 from rsca_gym.qp import DAQPBackend, PIQPBackend
@@ -89,8 +90,9 @@ class _Recorder(DAQPBackend):
         return super().solve(f, lower, upper)
 
 
-def replay(log: list[tuple], solver, timed: bool) -> tuple[list[float], list]:
-    """Run the logged calls through fresh filters (one per design, as the wrapper keeps them)."""
+def replay(log: list[tuple], solver, timed: bool, numpy_path: bool = False) -> tuple[list[float], list]:
+    """Run the logged calls through fresh filters (one per design, as the wrapper keeps them);
+    ``numpy_path``: filters built on the numpy reference instead of the compiled checks."""
     filters: dict[str, SafetyFilter] = {}
     times, decisions = [], []
     f = None
@@ -99,7 +101,8 @@ def replay(log: list[tuple], solver, timed: bool) -> tuple[list[float], list]:
             _, design, x0, schedule = entry
             f = filters.get(design.fingerprint)
             if f is None:
-                f = filters[design.fingerprint] = RSCA(design, solver=solver)
+                with fast.reference() if numpy_path else contextlib.nullcontext():
+                    f = filters[design.fingerprint] = RSCA(design, solver=solver)
             try:
                 f.reset(x0, schedule)
             except InfeasibleStartError:
@@ -143,9 +146,13 @@ def measure(family: str, episodes: int) -> dict:
         SafetyFilter.certify = orig
     # timed replay with plain DAQP backends: the same calls, the same decisions
     times, decisions = replay(log, "daqp", timed=True)
+    times_np, decisions_np = replay(log, "daqp", timed=True, numpy_path=True)  # the numpy reference path
     same = all(
-        a.mode == b.mode and np.array_equal(a.u_applied, b.u_applied)
-        for a, b in zip(rec_decisions, decisions, strict=True)
+        a.mode == b.mode
+        and np.array_equal(a.u_applied, b.u_applied)
+        and a.mode == c.mode
+        and a.u_applied.tobytes() == c.u_applied.tobytes()
+        for a, b, c in zip(rec_decisions, decisions, decisions_np, strict=True)
     )
     # raw replay: each backend's solves in their original order (the same warm starts)
     raw = {}
@@ -157,7 +164,7 @@ def measure(family: str, episodes: int) -> dict:
             b.solve(fv, lo, up)
             raw[(r.index, j)] = time.perf_counter() - t
     raw_call = np.array([sum(raw[q] for q in qs) for qs in per_call])
-    cert = np.array(times)
+    cert, cert_np = np.array(times), np.array(times_np)
     qps = np.array([len(qs) for qs in per_call])
     res = {
         "family": family,
@@ -169,6 +176,9 @@ def measure(family: str, episodes: int) -> dict:
         "raw_daqp_median_us": 1e6 * float(np.median(raw_call)),
         "raw_daqp_p99_us": 1e6 * float(np.percentile(raw_call, 99)),
         "ratio_of_medians": float(np.median(cert) / np.median(raw_call)),
+        "compiled": fast.enabled(),
+        "certify_numpy_median_us": 1e6 * float(np.median(cert_np)),
+        "numpy_ratio_of_medians": float(np.median(cert_np) / np.median(raw_call)),
         "overhead_median_us": 1e6 * float(np.median(cert - raw_call)),
         "mean_qps_per_call": float(qps.mean()),
         "share_more_than_one_qp": float(np.mean(qps > 1)),
@@ -247,11 +257,13 @@ def main() -> None:
         return
     print(f"certify vs the raw DAQP update + solve of the same QPs ({a.episodes} Pure Pursuit episodes per family)")
     head = f"{'family':8s} {'calls':>6s} {'certify med/p99 us':>19s} {'raw med/p99 us':>15s} {'ratio':>6s}"
+    head += f" {'numpy path us':>13s} {'ratio':>6s}"
     print(head + f" {'1-QP ratio':>10s} {'QPs/call':>8s} {'>1 QP':>6s} {'0 QP':>6s}  same")
     for fam, r in res.items():
         print(
             f"{fam:8s} {r['calls']:6d} {r['certify_median_us']:9.1f}/{r['certify_p99_us']:<9.1f}"
             f" {r['raw_daqp_median_us']:7.1f}/{r['raw_daqp_p99_us']:<7.1f} {r['ratio_of_medians']:5.2f}x"
+            f" {r['certify_numpy_median_us']:13.1f} {r['numpy_ratio_of_medians']:5.2f}x"
             f" {r.get('one_qp_ratio_of_medians', float('nan')):9.2f}x {r['mean_qps_per_call']:8.2f}"
             f" {100 * r['share_more_than_one_qp']:5.1f}% {100 * r['share_no_qp']:5.1f}%  {r['decisions_identical']}"
         )
@@ -267,7 +279,11 @@ def main() -> None:
         for key, name in names.items():
             if key in p:
                 print(f"  {name:18s} {p[key]:9.1f}  ({p[key] / p['daqp_per_qp_median_us']:.1f}x DAQP)")
-    print("ratio: median certify / median raw; 1-QP: the same over calls that solved exactly one QP")
+    print("ratio: median certify / median raw; 1-QP: the same over calls that solved exactly one QP;")
+    print(
+        f"numpy path: the same calls through filters on the numpy reference (compiled checks in use: {fast.enabled()});"
+    )
+    print("same: identical decisions (mode, u_applied to the bit) across the recording, compiled and numpy replays")
 
 
 if __name__ == "__main__":

@@ -3,18 +3,19 @@
 Same scenarios (the paper's distribution at 5 fixed speeds, all three levels), same seed, the
 env's default continuous-time semantics (two rows with the paper's sampled one beside), the
 Pure Pursuit driver (which heads into every obstacle, so every episode has a detection), one
-core, resets included. Run: ``python benchmarks/bench_wrapper.py`` or ``--json``.
+core, resets included; the RSCA rows with the compiled checks and on the numpy reference. Run: ``python benchmarks/bench_wrapper.py`` or ``--json``.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import time
 
 import numpy as np
 
-from rsca_gym import SafetyWrapper
+from rsca_gym import SafetyWrapper, fast
 from rsca_gym.agents import PurePursuit
 from rsca_gym.envs import LaneKeepingEnv
 from rsca_gym.scenarios import PaperScenarioSampler
@@ -22,9 +23,14 @@ from rsca_gym.scenarios import PaperScenarioSampler
 SPEEDS = (5.0, 8.0, 12.0, 16.0, 20.0)
 
 
-def make(filter_name: str | None, semantics: str = "continuous"):
+def make(filter_name: str | None, semantics: str = "continuous", numpy_path: bool = False):
+    """The env, wrapped unless ``filter_name`` is None; ``numpy_path``: the shield's checks on the
+    numpy reference instead of the compiled kernels (``rsca_gym.fast``)."""
     env = LaneKeepingEnv(scenario_sampler=PaperScenarioSampler(speeds=SPEEDS), constraint_semantics=semantics)
-    return env if filter_name is None else SafetyWrapper(env, filter=filter_name)
+    if filter_name is None:
+        return env
+    with fast.reference() if numpy_path else contextlib.nullcontext():
+        return SafetyWrapper(env, filter=filter_name)
 
 
 def run(env, n_steps: int, seed: int = 0) -> tuple[float, float]:
@@ -51,10 +57,15 @@ def main() -> None:
         for sem in ("continuous", "sampled"):
             run(make(f, sem), 2000)
     res = {}
-    rows = (("raw env", None, "continuous"), ("none", "none", "continuous"), ("sca", "sca", "continuous"))
-    rows += (("rsca", "rsca", "continuous"), ("raw sampled", None, "sampled"), ("rsca sampled", "rsca", "sampled"))
-    for name, f, sem in rows:
-        r = [run(make(f, sem), a.steps) for _ in range(a.repeats)]
+    rows = [("raw env", None, "continuous", False), ("none", "none", "continuous", False)]
+    rows += [("sca", "sca", "continuous", False), ("rsca", "rsca", "continuous", False)]
+    rows += [("rsca numpy", "rsca", "continuous", True), ("raw sampled", None, "sampled", False)]
+    rows += [("rsca sampled", "rsca", "sampled", False), ("rsca sampled numpy", "rsca", "sampled", True)]
+    runs: dict[str, list] = {name: [] for name, *_ in rows}
+    for _ in range(a.repeats):  # the rows interleaved, so a slow spell of the machine hits all of them
+        for name, f, sem, numpy_path in rows:
+            runs[name].append(run(make(f, sem, numpy_path), a.steps))
+    for name, r in runs.items():
         res[name] = {"steps_per_s": float(np.median([x[0] for x in r])), "intervened_share": r[0][1]}
     if a.json:
         print(json.dumps(res))
@@ -66,8 +77,9 @@ def main() -> None:
             f"{name:12s} {v['steps_per_s']:10.0f} {v['steps_per_s'] / raw:9.2f}x {100 * v['intervened_share']:10.1f}%"
         )
     print(
-        "target (issue 29): rsca >= 0.5x the raw env; 'sampled' rows: the paper's semantics (no checks between samples)"
+        "target (issue 29): rsca >= 0.5x the raw env; 'sampled' rows: the paper's semantics (no checks between samples);"
     )
+    print(f"'numpy' rows: the shield's checks on the numpy reference (compiled checks in use: {fast.enabled()})")
 
 
 if __name__ == "__main__":

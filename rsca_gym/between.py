@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import fast
 from .intersample import InterSample
 from .mpc import ARITHMETIC_MARGIN
 
@@ -33,8 +34,10 @@ BETWEEN_ROOM = 0.03  # m: extra room for the bulge of a plan between its samples
 class BetweenSamples:
     """Continuous-time verification of component ``component`` for one design (see the module docstring)."""
 
-    def __init__(self, design, component: int) -> None:
+    def __init__(self, design, component: int, compiled: bool = True) -> None:
         self.c: int = int(component)
+        # the compiled checks (``_kernels``), or None for the numpy reference below
+        self._kernels = fast.kernels() if compiled else None
         self.motion = InterSample(design.model, design.X, design.U, design.psi_bound, component)
         D = design.D
 
@@ -58,6 +61,9 @@ class BetweenSamples:
 
     def step_ok(self, x: np.ndarray, u: np.ndarray, psi: np.ndarray, lo: float, hi: float) -> bool:
         """The step from the known state ``x`` under ``u`` stays in ``[lo, hi]`` for every d in D."""
+        kern = self._kernels
+        if kern is not None:
+            return kern.step_ok(self.motion.C, x, u, psi, self.up_x, self.down_x, lo, hi)
         y = self.motion.C @ np.concatenate([x, u, psi])
         # max / min: one reduction each (NaN propagates and fails both comparisons)
         return bool((y + self.up_x).max() <= hi and (y - self.down_x).min() >= lo)
@@ -73,6 +79,10 @@ class BetweenSamples:
     ) -> bool:
         """Stages ``x (L, n)``, ``u (L, m)``, ``psi (L, p)`` of a tube plan inside ``lo``, ``hi`` (L,)
         between their samples; ``from_backup``: stage 0's error lies in Z ⊕ D (a Supervisor plan)."""
+        kern = self._kernels
+        if kern is not None:
+            up0, down0 = (self.up_zd, self.down_zd) if from_backup else (self.up_z, self.down_z)
+            return kern.plan_ok(self.motion.C, x, u, psi, lo, hi, self.up_z, self.down_z, up0, down0)
         y = self.motion.values(x, u, psi)  # (L, n_sub + 1)
         top, bottom = y + self.up_z, y - self.down_z
         if from_backup:
@@ -81,16 +91,17 @@ class BetweenSamples:
         return bool(np.all(top.max(axis=1) <= hi) and np.all(bottom.min(axis=1) >= lo))
 
 
-_CHECKS: dict[tuple[str, int], BetweenSamples] = {}  # per design content and component, this process
+_CHECKS: dict[tuple[str, int, bool], BetweenSamples] = {}  # per design content and component, this process
 
 
-def between_checks(design, component: int) -> BetweenSamples:
+def between_checks(design, component: int, compiled: bool = True) -> BetweenSamples:
     """The ``BetweenSamples`` of ``design`` (memoised by its fingerprint, which covers the model,
-    X, U, Psi, K, Z and D the checks are made of)."""
-    key = (design.fingerprint, int(component))
+    X, U, Psi, K, Z and D the checks are made of); ``compiled=False``: on the numpy reference."""
+    on = compiled and fast.enabled()
+    key = (design.fingerprint, int(component), on)  # each path its own (the lockstep tests run both)
     chk = _CHECKS.get(key)
     if chk is None:
-        chk = _CHECKS[key] = BetweenSamples(design, component)
+        chk = _CHECKS[key] = BetweenSamples(design, component, on)
     return chk
 
 

@@ -18,6 +18,7 @@ import numpy as np
 
 from .alternatives import BoundAlternative, TerminalSteps
 from .between import BetweenSamples, between_checks
+from .fast import Kernels
 from .mpc import ARITHMETIC_MARGIN, SOLVER_MARGIN
 from .qp import INF
 from .reference_path import PATH, ReferencePath
@@ -46,6 +47,7 @@ class ScheduleBinding:
     _psi: np.ndarray
     _paths: dict[str, ReferencePath]  # reference paths by alternative label (reference_path.py)
     _between: BetweenSamples | None
+    _kernels: Kernels | None  # the filter's compiled checks (``fast.kernels()``), or None
     _with_terminal: bool
     _holds_between: bool = False
     schedule: ConstraintSchedule | None
@@ -195,7 +197,8 @@ class ScheduleBinding:
         if len(between) != 1:
             raise ValueError(f"between-sample bounds are supported on one state component, got {between}")
         c = between[0]
-        self._between = between_checks(self.design, c)  # memoised per design content
+        # memoised per design content; on the path the filter was built for (compiled or numpy)
+        self._between = between_checks(self.design, c, compiled=self._kernels is not None)
         ilb, iub = raw_lb[..., c].copy(), raw_ub[..., c].copy()
         np.maximum(ilb[..., :-1], ilb[..., 1:], out=raw_lb[..., 1:, c])
         np.minimum(iub[..., :-1], iub[..., 1:], out=raw_ub[..., 1:, c])

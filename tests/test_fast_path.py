@@ -1,7 +1,8 @@
-"""The fast path changes no decision (issue 16): the filters' hot path (stacked schedules, plain-float
-pre-check, cached pair orders, lazily computed terminal admissibility, preallocated QP vectors,
-argmin verification, read-only preview views) against a plain path written the obvious way, step by
-step on the same trajectories: every Decision must be identical to the bit.
+"""The fast path changes no decision (issues 16 and 29): the filters' hot path (stacked schedules,
+plain-float pre-check, cached pair orders, lazily computed terminal admissibility, preallocated QP
+vectors, argmin verification, read-only preview views, and the checks compiled by numba:
+``rsca_gym/_kernels.py``) against a plain path written the obvious way in numpy, step by step on
+the same trajectories: every Decision must be identical to the bit.
 
 The plain path is the textbook version of each piece: one alternative at a time with padded
 schedules and per-step ``np.all`` tests, x̂ as ``A x + B u + E psi``, pair orders rebuilt at every
@@ -18,6 +19,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from rsca_gym import fast
 from rsca_gym.adapters.lane_keeping import LaneKeepingAdapter
 from rsca_gym.agents import PurePursuit
 from rsca_gym.alternatives import ADMISSIBLE_TOL, BoundAlternative
@@ -179,18 +181,18 @@ FIELDS = (
 )
 
 
-def _compare(fast, plain, where: str) -> None:
+def _compare(quick, plain, where: str) -> None:
     for name in FIELDS:
-        assert getattr(fast, name) == getattr(plain, name), (
-            f"{where}: {name} {getattr(fast, name)!r} != {getattr(plain, name)!r}"
+        assert getattr(quick, name) == getattr(plain, name), (
+            f"{where}: {name} {getattr(quick, name)!r} != {getattr(plain, name)!r}"
         )
-    assert _same(fast.u_operating, plain.u_operating), where
-    assert _same(fast.u_applied, plain.u_applied), f"{where}: u_applied {fast.u_applied!r} != {plain.u_applied!r}"
-    za = None if fast.solution is None else fast.solution.z
+    assert _same(quick.u_operating, plain.u_operating), where
+    assert _same(quick.u_applied, plain.u_applied), f"{where}: u_applied {quick.u_applied!r} != {plain.u_applied!r}"
+    za = None if quick.solution is None else quick.solution.z
     zb = None if plain.solution is None else plain.solution.z
     assert _same(za, zb), f"{where}: plans differ"
     if za is not None:
-        assert _same(fast.plan, plain.plan), f"{where}: plan states differ"
+        assert _same(quick.plan, plain.plan), f"{where}: plan states differ"
 
 
 class BangBang:
@@ -245,14 +247,16 @@ def _run(
             continue
         key = shield.design.fingerprint
         if key not in filters:  # one pair per design, reused across episodes as the wrapper does
-            filters[key] = (
-                cls(shield.design, **opts),
-                type(f"Plain{cls.__name__}", (PlainPath, cls), {})(shield.design, **opts),
-            )
-        fast, plain = filters[key]
+            quick = cls(shield.design, **opts)
+            with fast.reference():  # the plain path's between-samples checks in numpy too
+                plain = type(f"Plain{cls.__name__}", (PlainPath, cls), {})(shield.design, **opts)
+            # the compiled checks really are on one side only (where numba is installed)
+            assert plain._kernels is None and (quick._kernels is not None) == fast.enabled()
+            filters[key] = (quick, plain)
+        quick, plain = filters[key]
         x0 = adapter.state(env)
         errors = []
-        for f in (fast, plain):
+        for f in (quick, plain):
             try:
                 f.reset(x0, shield.schedule)
                 errors.append(None)
@@ -261,13 +265,15 @@ def _run(
         assert errors[0] == errors[1], f"episode {ep}: reset differs: {errors}"
         if errors[0] is not None:
             continue
+        if quick._between is not None:  # continuous time: the between-samples checks on their paths too
+            assert plain._between._kernels is None and (quick._between._kernels is not None) == fast.enabled()
         drive = pp.predict if driver == "pure-pursuit" else (lambda o, b=BangBang(seed + ep): (b(o), None))
         done, k = False, 0
         while not done:
             u_o = adapter.to_input(np.asarray(drive(obs)[0], dtype=float))
             x_k = adapter.state(env)
             cons = adapter.schedule(env, k)
-            a = fast.certify(x_k, u_o, k, cons)
+            a = quick.certify(x_k, u_o, k, cons)
             b = plain.certify(x_k, u_o, k, cons)
             _compare(a, b, f"{family}/{kind}/{driver} episode {ep} step {k}")
             compared += 1
@@ -317,3 +323,116 @@ def test_a_plain_path_difference_is_caught(monkeypatch):
     monkeypatch.setattr(SafetyFilter, "_precheck", off_by_one_ulp)
     with pytest.raises(AssertionError, match=r"plans differ|u_applied"):
         _run("paper", "rsca", "pure-pursuit", episodes=1, seed=11)
+
+
+# ---------------------------------------------------------------- the compiled checks (issue 29)
+def _kernels():
+    pytest.importorskip("numba")
+    k = fast.kernels()
+    assert k is not None, "numba is installed but the compiled path is off (RSCA_GYM_FAST=0?)"
+    return k
+
+
+def _ref_step(C, x, u, psi, up, down, lo, hi):
+    y = C @ np.concatenate([x, u, psi])
+    return bool((y + up).max() <= hi and (y - down).min() >= lo)
+
+
+def _ref_plan(C, x, u, psi, lo, hi, up, down, up0, down0):
+    y = np.hstack([x, u, psi]) @ C.T
+    top, bottom = y + up, y - down
+    top[0], bottom[0] = y[0] + up0, y[0] - down0
+    return bool(np.all(top.max(axis=1) <= hi) and np.all(bottom.min(axis=1) >= lo))
+
+
+def _ref_rows(z, G, lo, up, slack_min):
+    g = G @ z
+    return bool(min((g - lo).min(), (up - g).min()) >= slack_min)
+
+
+def test_compiled_checks_agree_with_numpy_on_boundary_riding_and_nan_inputs():
+    """Each kernel against its numpy reference: small integers (every sum exact, so a value can sit
+    exactly on its bound and both paths must agree there), one unit past the bound, and NaN."""
+    k = _kernels()
+    rng = np.random.default_rng(0)
+    seen = {True: 0, False: 0}
+    for trial in range(400):
+        L, J, n = int(rng.integers(1, 6)), int(rng.integers(1, 5)), 4
+        C = rng.integers(-3, 4, (J, n + 2)).astype(float)
+        x = rng.integers(-3, 4, (L, n)).astype(float)
+        u = rng.integers(-3, 4, (L, 1)).astype(float)
+        psi = rng.integers(-3, 4, (L, 1)).astype(float)
+        up, down, up0, down0 = (rng.integers(0, 3, J).astype(float) for _ in range(4))
+        y = np.hstack([x, u, psi]) @ C.T
+        hi = (y + np.where(np.arange(L)[:, None] == 0, up0, up)).max(axis=1)  # riding the bound
+        lo = (y - np.where(np.arange(L)[:, None] == 0, down0, down)).min(axis=1)
+        if trial % 3 == 1:  # one unit past it somewhere
+            s = int(rng.integers(L))
+            (hi if trial % 2 else lo)[s] += -1.0 if trial % 2 else 1.0
+        if trial % 7 == 0:
+            x[int(rng.integers(L)), int(rng.integers(n))] = np.nan
+        want = _ref_plan(C, x, u, psi, lo, hi, up, down, up0, down0)
+        assert k.plan_ok(C, x, u, psi, lo, hi, up, down, up0, down0) == want, trial
+        seen[want] += 1
+        want = _ref_step(C, x[0], u[0], psi[0], up0, down0, float(lo[0]), float(hi[0]))
+        assert k.step_ok(C, x[0], u[0], psi[0], up0, down0, float(lo[0]), float(hi[0])) == want, trial
+        G = rng.integers(-3, 4, (7, 5)).astype(float)
+        z = rng.integers(-3, 4, 5).astype(float)
+        g, slack = G @ z, float(rng.integers(0, 2))
+        lo_r, up_r = g - slack, g + slack + rng.integers(0, 2, 7)
+        if trial % 3 == 1:
+            lo_r[int(rng.integers(7))] += 1.0
+        if trial % 7 == 0:
+            z[int(rng.integers(5))] = np.nan
+        assert k.rows_inside(z, G, lo_r, up_r, slack) == _ref_rows(z, G, lo_r, up_r, slack), trial
+        pre = np.stack([np.stack([x[0] - 1, x[0] + 1]), np.stack([x[0], x[0]]), np.stack([x[0] + 1, x[0] + 2])])
+        got = np.empty(3, dtype=bool)
+        k.box_inside(x[0], pre, got)
+        assert got.tolist() == [bool(np.all(p[0] <= x[0]) and np.all(x[0] <= p[1])) for p in pre], trial
+    assert seen[True] > 50 and seen[False] > 50  # both answers were exercised
+
+
+def test_a_wrong_compiled_check_is_caught():
+    """The comparison above is sharp: a plan check that forgets stage 0's wider tube (Z ⊕ D)
+    disagrees with the reference on some input."""
+    k = _kernels()
+    rng = np.random.default_rng(1)
+    disagree = 0
+    for _ in range(200):
+        C = rng.normal(size=(3, 6))
+        x, u, psi = rng.normal(size=(4, 4)), rng.normal(size=(4, 1)), rng.normal(size=(4, 1))
+        up, down = np.full(3, 0.1), np.full(3, 0.1)
+        up0, down0 = np.full(3, 0.3), np.full(3, 0.3)
+        y = np.hstack([x, u, psi]) @ C.T
+        hi, lo = y.max(axis=1) + 0.2, y.min(axis=1) - 0.2
+        disagree += k.plan_ok(C, x, u, psi, lo, hi, up, down, up, down) != _ref_plan(
+            C, x, u, psi, lo, hi, up, down, up0, down0
+        )
+    assert disagree > 0
+
+
+def test_filters_with_compiled_checks_copy_and_pickle():
+    """A copy or a pickle looks the kernels up again where it is loaded: the same path in this
+    process, the numpy path where it is switched off; decisions of the copies are identical."""
+    import copy
+    import pickle
+
+    _kernels()
+    sampler = PaperScenarioSampler(family="paper", level=1e-2, speeds=(12.0,))
+    env = LaneKeepingEnv(scenario_sampler=sampler)
+    adapter = LaneKeepingAdapter()
+    obs, _ = env.reset(seed=3)
+    adapter.on_reset(env, obs, {})
+    shield = adapter.episode(env)
+    f = RSCAFilter(shield.design)
+    x0 = adapter.state(env)
+    f.reset(x0, shield.schedule)
+    g = copy.deepcopy(f)
+    h = pickle.loads(pickle.dumps(f))
+    with fast.reference():
+        r = pickle.loads(pickle.dumps(f))
+    assert g._kernels is not None and h._kernels is not None and r._kernels is None
+    u = np.array([0.2])
+    decs = [flt.certify(x0, u, 0) for flt in (f, g, h, r)]
+    for d in decs[1:]:
+        _compare(decs[0], d, "copy")

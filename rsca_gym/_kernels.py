@@ -1,0 +1,103 @@
+"""The shield's per-step checks compiled with numba (imported only through ``rsca_gym.fast``).
+
+Each kernel is the compiled twin of a numpy reference named in its docstring; it returns the same
+boolean for the same arrays unless a value lies within a few ulps of its bound (the sums run in
+index order, BLAS may sum in another; ``tests/test_fast_path.py`` runs both in lockstep). The
+kernels only *check*: every value that reaches a QP, a plan or a Decision is still computed by
+numpy, so the plans themselves are bit-identical on both paths. NaN fails every comparison, as in
+the references. Compiled once per machine and cached on disk (``cache=True``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["box_inside", "plan_ok", "rows_inside", "step_ok"]
+
+
+@njit(cache=True, nogil=True)
+def box_inside(x: np.ndarray, pre: np.ndarray, out: np.ndarray) -> None:
+    """``out[i]``: ``pre[i, 0] <= x <= pre[i, 1]`` componentwise (``pre`` (n_alt, 2, n), ``x`` (n,));
+    reference: the list comprehension of ``SafetyFilter._precheck``."""
+    n = x.shape[0]
+    for i in range(pre.shape[0]):
+        ok = True
+        for j in range(n):
+            if not (pre[i, 0, j] <= x[j] and x[j] <= pre[i, 1, j]):
+                ok = False
+                break
+        out[i] = ok
+
+
+@njit(cache=True, nogil=True)
+def step_ok(
+    C: np.ndarray,
+    x: np.ndarray,
+    u: np.ndarray,
+    psi: np.ndarray,
+    up: np.ndarray,
+    down: np.ndarray,
+    lo: float,
+    hi: float,
+) -> bool:
+    """The component ``y_j = C_j [x; u; psi]`` at every instant j of one step, moved out by
+    ``up_j``/``down_j``, inside ``[lo, hi]``; reference: ``BetweenSamples.step_ok``."""
+    n, m = x.shape[0], u.shape[0]
+    for j in range(C.shape[0]):
+        y = 0.0
+        for i in range(n):
+            y += C[j, i] * x[i]
+        for i in range(m):
+            y += C[j, n + i] * u[i]
+        for i in range(psi.shape[0]):
+            y += C[j, n + m + i] * psi[i]
+        if not (y + up[j] <= hi and y - down[j] >= lo):
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True)
+def plan_ok(
+    C: np.ndarray,
+    x: np.ndarray,
+    u: np.ndarray,
+    psi: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    up: np.ndarray,
+    down: np.ndarray,
+    up0: np.ndarray,
+    down0: np.ndarray,
+) -> bool:
+    """Every stage l of a plan (``x (L, n)``, ``u (L, m)``, ``psi (L, p)``) between its samples:
+    ``C_j [x_l; u_l; psi_l]`` moved out by ``up``/``down`` (stage 0 by ``up0``/``down0``) inside
+    ``[lo_l, hi_l]``; reference: ``BetweenSamples.plan_ok``."""
+    n, m, p = x.shape[1], u.shape[1], psi.shape[1]
+    for s in range(x.shape[0]):
+        a = up0 if s == 0 else up
+        b = down0 if s == 0 else down
+        for j in range(C.shape[0]):
+            y = 0.0
+            for i in range(n):
+                y += C[j, i] * x[s, i]
+            for i in range(m):
+                y += C[j, n + i] * u[s, i]
+            for i in range(p):
+                y += C[j, n + m + i] * psi[s, i]
+            if not (y + a[j] <= hi[s] and y - b[j] >= lo[s]):
+                return False
+    return True
+
+
+@njit(cache=True, nogil=True)
+def rows_inside(z: np.ndarray, G: np.ndarray, lo: np.ndarray, up: np.ndarray, slack_min: float) -> bool:
+    """``(G z)_r - lo_r >= slack_min`` and ``up_r - (G z)_r >= slack_min`` for every row r of
+    ``G`` (rows, nz); reference: the verification in ``CondensedMPC._finish``."""
+    for r in range(G.shape[0]):
+        g = 0.0
+        for i in range(z.shape[0]):
+            g += G[r, i] * z[i]
+        if not (g - lo[r] >= slack_min and up[r] - g >= slack_min):
+            return False
+    return True
