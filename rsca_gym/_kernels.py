@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["box_inside", "plan_ok", "rows_inside", "step_ok"]
+__all__ = ["bind_bounds", "box_inside", "plan_ok", "rows_inside", "step_ok"]
 
 
 @njit(cache=True, nogil=True)
@@ -101,3 +101,57 @@ def rows_inside(z: np.ndarray, G: np.ndarray, lo: np.ndarray, up: np.ndarray, sl
         if not (g - lo[r] >= slack_min and up[r] - g >= slack_min):
             return False
     return True
+
+
+@njit(cache=True, nogil=True)
+def bind_bounds(
+    rl: np.ndarray,
+    ru: np.ndarray,
+    z_lb: np.ndarray,
+    z_ub: np.ndarray,
+    d_lb: np.ndarray,
+    d_ub: np.ndarray,
+    arith: float,
+    solver_margin: float,
+    inf: float,
+    c: int,
+    room_down: float,
+    room_up: float,
+    start: int,
+    n: int,
+):
+    """A robust filter's bound schedule from the raw bounds ``rl``, ``ru`` (n_alt, T_pad n) and the
+    tiled Z and D bounds (T_pad n,): ``(tl, tu, pre, stage_lb, stage_ub, first_blocked)`` with the
+    same operations per entry, in the same order, as ``ScheduleBinding._bind`` with
+    ``RSCA._tighten`` (elementwise, so bit-identical): X_t ⊖ Z moved in by the room between
+    samples on component ``c`` (-1: none), the pre-check boxes X_t ⊖ D inside by ``arith``
+    ((T_pad, n_alt, 2, n)), the stage bounds with the solver margin clipped at ±``inf``, and per
+    alternative the first step from ``start`` whose stage box is empty (-1: none)."""
+    n_alt, flat = rl.shape
+    T_pad = flat // n
+    tl = np.empty((n_alt, T_pad, n))
+    tu = np.empty((n_alt, T_pad, n))
+    stage_lb = np.empty((n_alt, T_pad, n))
+    stage_ub = np.empty((n_alt, T_pad, n))
+    pre = np.empty((T_pad, n_alt, 2, n))
+    first = np.full(n_alt, -1, dtype=np.int64)
+    for i in range(n_alt):
+        for t in range(T_pad):
+            for j in range(n):
+                e = t * n + j
+                lo = rl[i, e] - z_lb[e]
+                hi = ru[i, e] - z_ub[e]
+                if j == c:
+                    lo += room_down
+                    hi -= room_up
+                tl[i, t, j] = lo
+                tu[i, t, j] = hi
+                pre[t, i, 0, j] = (rl[i, e] - d_lb[e]) + arith
+                pre[t, i, 1, j] = (ru[i, e] - d_ub[e]) - arith
+                s_lo = lo + solver_margin
+                s_hi = hi - solver_margin
+                stage_lb[i, t, j] = inf if s_lo > inf else s_lo
+                stage_ub[i, t, j] = -inf if s_hi < -inf else s_hi
+                if first[i] < 0 and t >= start and lo > hi:
+                    first[i] = t
+    return tl, tu, pre, stage_lb, stage_ub, first

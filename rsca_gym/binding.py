@@ -50,6 +50,7 @@ class ScheduleBinding:
     _kernels: Kernels | None  # the filter's compiled checks (``fast.kernels()``), or None
     _with_terminal: bool
     _holds_between: bool = False
+    _compiled_bind: bool = False  # True where ``_kernels.bind_bounds`` is this class's ``_tighten`` + margins
     schedule: ConstraintSchedule | None
     alternatives: tuple[ConstraintSchedule, ...]
 
@@ -116,21 +117,30 @@ class ScheduleBinding:
         # per entry as broadcasting an (n,) vector, several times faster for a short last axis
         tile = self._tiles(T_pad)
         rl, ru = raw_lb.reshape(n_alt, -1), raw_ub.reshape(n_alt, -1)
-        tl, tu, pl, pu = self._tighten(raw_lb, raw_ub, rl, ru, tile)
-        pu -= ARITHMETIC_MARGIN
-        pl += ARITHMETIC_MARGIN
-        if between is not None:  # room for the plans' motion between samples (between.py)
-            self._make_room(tl, tu)
-        # the pre-check boxes [lb; ub] per step, (T_pad, n_alt, 2, n): one step's block is contiguous
-        pre = np.empty((T_pad, n_alt, 2, n))
-        pre[:, :, 0] = pl.reshape(n_alt, T_pad, n).transpose(1, 0, 2)
-        pre[:, :, 1] = pu.reshape(n_alt, T_pad, n).transpose(1, 0, 2)
-        # the first step (from ``start``) whose stage box is empty, per alternative
-        crossed = (tl[:, start:] > tu[:, start:]).reshape(n_alt, -1)  # (n_alt, (T_pad - start) n)
-        has_blocked = crossed.any(axis=1)
-        first_blocked = crossed.argmax(axis=1) // n + start
-        stage_lb = np.minimum(tl + SOLVER_MARGIN, INF)
-        stage_ub = np.maximum(tu - SOLVER_MARGIN, -INF)
+        chk = self._between
+        if self._kernels is not None and self._compiled_bind:  # the same operations in one compiled pass
+            c, room_down, room_up = (-1, 0.0, 0.0) if chk is None else (chk.c, chk.room_down, chk.room_up)
+            tl, tu, pre, stage_lb, stage_ub, first = self._kernels.bind_bounds(
+                rl, ru, *(tile[k] for k in ("Z_lb", "Z_ub", "D_lb", "D_ub")), ARITHMETIC_MARGIN, SOLVER_MARGIN, INF,
+                c, room_down, room_up, start, n,
+            )  # fmt: skip
+            has_blocked, first_blocked = first >= 0, first
+        else:
+            tl, tu, pl, pu = self._tighten(raw_lb, raw_ub, rl, ru, tile)
+            pu -= ARITHMETIC_MARGIN
+            pl += ARITHMETIC_MARGIN
+            if between is not None:  # room for the plans' motion between samples (between.py)
+                self._make_room(tl, tu)
+            # the pre-check boxes [lb; ub] per step, (T_pad, n_alt, 2, n): one step's block is contiguous
+            pre = np.empty((T_pad, n_alt, 2, n))
+            pre[:, :, 0] = pl.reshape(n_alt, T_pad, n).transpose(1, 0, 2)
+            pre[:, :, 1] = pu.reshape(n_alt, T_pad, n).transpose(1, 0, 2)
+            # the first step (from ``start``) whose stage box is empty, per alternative
+            crossed = (tl[:, start:] > tu[:, start:]).reshape(n_alt, -1)  # (n_alt, (T_pad - start) n)
+            has_blocked = crossed.any(axis=1)
+            first_blocked = crossed.argmax(axis=1) // n + start
+            stage_lb = np.minimum(tl + SOLVER_MARGIN, INF)
+            stage_ub = np.maximum(tu - SOLVER_MARGIN, -INF)
         prepared = [
             BoundAlternative(
                 label=a.label,

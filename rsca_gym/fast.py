@@ -27,6 +27,7 @@ class Kernels:
     holding one looks them up again where it is loaded (``kernels()``: ``None`` there if numba is
     missing or the path is switched off), so shields still copy and cross processes."""
 
+    bind_bounds: Callable[..., tuple]
     box_inside: Callable[..., None]
     step_ok: Callable[..., bool]
     plan_ok: Callable[..., bool]

@@ -209,6 +209,8 @@ class RSCAFilter(SafetyFilter):
             self._attach_paths()
         return planned
 
+    _compiled_bind = True  # ``_kernels.bind_bounds`` replicates ``_tighten`` below, entry by entry
+
     def _tile_boxes(self) -> dict:
         return {"Z": self.design.Z_box, "D": self.design.D}
 
