@@ -1,8 +1,8 @@
-"""Cost of shielding highway-env's ``lane-keeping-v0`` and ``racetrack-v0``: per-step times and steps per second.
+"""Cost of shielding highway-env's ``lane-keeping-v0`` and ``racetrack-v1``: per-step times and steps per second.
 
 A random agent drives episodes through ``SafetyWrapper`` with ``filter="none"`` and ``"rsca"``
 (same seeds). ``lane-keeping-v0``: 200-step episodes, D measured once before timing.
-``racetrack-v0``: at ``policy_frequency`` 15 (the adapter's default: the model fitted for it),
+``racetrack-v1``: at ``policy_frequency`` 15 (one of the two shipped fits; 5 Hz is the default),
 without traffic and with one IDM car, episodes cut at ``--steps``. The per-step table splits the
 shielded step into its parts: the adapter's state read, the schedule (re-anchored preview; on the
 racetrack also the refreshed traffic prediction), the filter's certify and highway-env's own step.
@@ -29,7 +29,7 @@ def make(setting: str, filt: str, D=None) -> SafetyWrapper:
     if setting == "lane-keeping":
         return SafetyWrapper(gym.make("lane-keeping-v0"), filter=filt, adapter=HighwayLaneKeepingAdapter(D))
     cars = 1 if setting.endswith("+1") else 0
-    env = gym.make("racetrack-v0", config={**RACETRACK, "other_vehicles": cars})
+    env = gym.make("racetrack-v1", config={**RACETRACK, "other_vehicles": cars})
     return SafetyWrapper(env, filter=filt, adapter=HighwayRacetrackAdapter())
 
 

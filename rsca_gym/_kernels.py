@@ -1,11 +1,14 @@
-"""The shield's per-step checks compiled with numba (imported only through ``rsca_gym.fast``).
+"""The shield's per-step work compiled with numba (imported only through ``rsca_gym.fast``).
 
-Each kernel is the compiled twin of a numpy reference named in its docstring; it returns the same
-boolean for the same arrays unless a value lies within a few ulps of its bound (the sums run in
-index order, BLAS may sum in another; ``tests/test_fast_path.py`` runs both in lockstep). The
-kernels only *check*: every value that reaches a QP, a plan or a Decision is still computed by
-numpy, so the plans themselves are bit-identical on both paths. NaN fails every comparison, as in
-the references. Compiled once per machine and cached on disk (``cache=True``).
+Each kernel is the compiled twin of a numpy reference named in its docstring, and only where it
+pays (measured by ``benchmarks/``; the pre-check's boxes and the QP answers' verification gained
+1-2 µs and stay numpy). The checks ``step_ok`` and ``plan_ok`` return the reference's boolean
+unless a value lies within a few ulps of its bound (their sums run in index order, BLAS may sum in
+another; every bound they test already holds ``ARITHMETIC_MARGIN``); ``bind_bounds`` does the
+reference's elementwise operations in the same order, so its arrays are bit-identical. No value
+that reaches a QP, a plan or a Decision is computed differently: ``tests/test_fast_path.py`` runs
+both paths in lockstep and finds every Decision identical to the bit. NaN fails every comparison,
+as in the references. Compiled once per machine and cached on disk (``cache=True``).
 """
 
 from __future__ import annotations
@@ -13,21 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["bind_bounds", "box_inside", "plan_ok", "rows_inside", "step_ok"]
-
-
-@njit(cache=True, nogil=True)
-def box_inside(x: np.ndarray, pre: np.ndarray, out: np.ndarray) -> None:
-    """``out[i]``: ``pre[i, 0] <= x <= pre[i, 1]`` componentwise (``pre`` (n_alt, 2, n), ``x`` (n,));
-    reference: the list comprehension of ``SafetyFilter._precheck``."""
-    n = x.shape[0]
-    for i in range(pre.shape[0]):
-        ok = True
-        for j in range(n):
-            if not (pre[i, 0, j] <= x[j] and x[j] <= pre[i, 1, j]):
-                ok = False
-                break
-        out[i] = ok
+__all__ = ["bind_bounds", "plan_ok", "step_ok"]
 
 
 @njit(cache=True, nogil=True)
@@ -87,19 +76,6 @@ def plan_ok(
                 y += C[j, n + m + i] * psi[s, i]
             if not (y + a[j] <= hi[s] and y - b[j] >= lo[s]):
                 return False
-    return True
-
-
-@njit(cache=True, nogil=True)
-def rows_inside(z: np.ndarray, G: np.ndarray, lo: np.ndarray, up: np.ndarray, slack_min: float) -> bool:
-    """``(G z)_r - lo_r >= slack_min`` and ``up_r - (G z)_r >= slack_min`` for every row r of
-    ``G`` (rows, nz); reference: the verification in ``CondensedMPC._finish``."""
-    for r in range(G.shape[0]):
-        g = 0.0
-        for i in range(z.shape[0]):
-            g += G[r, i] * z[i]
-        if not (g - lo[r] >= slack_min and up[r] - g >= slack_min):
-            return False
     return True
 
 

@@ -28,10 +28,8 @@ class Kernels:
     missing or the path is switched off), so shields still copy and cross processes."""
 
     bind_bounds: Callable[..., tuple]
-    box_inside: Callable[..., None]
     step_ok: Callable[..., bool]
     plan_ok: Callable[..., bool]
-    rows_inside: Callable[..., bool]
 
     def __init__(self, module: ModuleType) -> None:
         for name in module.__all__:

@@ -53,7 +53,6 @@ from typing import Any
 
 import numpy as np
 
-from . import fast
 from .model import LinearModel
 from .qp import INF, QPBackend, make_backend
 from .sets import Box, HPolytope
@@ -274,8 +273,6 @@ class CondensedMPC:
         self._h_term = self._ub_raw[self._term_slice].copy()  # h shrunk by the margin
         # for verification of the simple bounds and the rows (transposed: z @ G_ext^T is faster)
         self._G_extT = np.ascontiguousarray(np.vstack([np.eye(nu, nz), G]).T)
-        self._kernels = fast.kernels()  # the compiled verification, or None for numpy's below
-        self._G_ext = np.ascontiguousarray(self._G_extT.T) if self._kernels is not None else None
         self._lo = np.empty(nu + nrow)
         self._up = np.empty(nu + nrow)
         self._slack = np.empty(2 * (nu + nrow))  # [G z - lo, up - G z]
@@ -340,19 +337,14 @@ class CondensedMPC:
             return MPCSolution(f"error:solver returned z of shape {z.shape}, expected ({self.nz},)", res.solve_time_s)
         # verification: every row inside its raw bound by ARITHMETIC_MARGIN; lo/up are the bounds
         # posed (shrunk by the solver margin), so G z - lo >= verify_margin - margin and alike
-        kern = self._kernels
-        if kern is not None:  # compiled: one pass over the rows, no temporaries
-            ok = kern.rows_inside(z, self._G_ext, lo, up, self._slack_min)
-        else:
-            Gz = z @ self._G_extT
-            nb = self._nb_rows
-            sl = self._slack
-            np.subtract(Gz, lo, out=sl[:nb])
-            np.subtract(up, Gz, out=sl[nb:])
-            # the smallest slack (argmin: several times faster than min here, and it points at the first
-            # NaN if there is one); NaN/inf in z fail the comparison (comparisons with NaN are False)
-            ok = sl[sl.argmin()] >= self._slack_min
-        if not ok:
+        Gz = z @ self._G_extT
+        nb = self._nb_rows
+        sl = self._slack
+        np.subtract(Gz, lo, out=sl[:nb])
+        np.subtract(up, Gz, out=sl[nb:])
+        # the smallest slack (argmin: several times faster than min here, and it points at the first
+        # NaN if there is one); NaN/inf in z fail the comparison (comparisons with NaN are False)
+        if not sl[sl.argmin()] >= self._slack_min:
             return MPCSolution("unverified", res.solve_time_s)
         z.setflags(write=False)  # plans are shared with Decisions: read-only, so nobody can edit a stored plan
         return MPCSolution("optimal", res.solve_time_s, z, self, x_init, psi_flat)

@@ -87,7 +87,7 @@ class SafetyFilter(ScheduleBinding, PlanningRoles):
         self.N = N
         self.U: Box = design.U
         self._U_lb, self._U_ub = design.U.lb, design.U.ub
-        self._kernels = fast.kernels()  # the compiled pre-check, or None for the numpy reference
+        self._kernels = fast.kernels()  # compiled checks (between samples, bind), or None: numpy
         self._u1 = (float(design.U.lb[0]), float(design.U.ub[0])) if self.m == 1 else None
         self.terminal_names: tuple[str | None, ...] = tuple(design.terminal_sets) if self._with_terminal else (None,)
         if self._with_terminal and not self.terminal_names:
@@ -217,15 +217,9 @@ class SafetyFilter(ScheduleBinding, PlanningRoles):
         cheaper than numpy calls on arrays this small; NaN fails every comparison (outside)."""
         x_hat = self.A @ x_k + self.B @ u_o
         x_hat += self._Epsi[k]  # the same rounding as A x + B u + E psi, left to right
-        pre = self._pre_all[k + 1]  # (n_alt, 2, n): lower and upper bounds of X_{k+1} ⊖ D
-        if self._kernels is not None:
-            flags = np.empty(pre.shape[0], dtype=bool)
-            self._kernels.box_inside(x_hat, pre, flags)
-            inside = flags.tolist()
-        else:
-            xs = x_hat.tolist()
-            le = operator.le  # map over C comparisons: cheaper than a generator per component
-            inside = [all(map(le, lb, xs)) and all(map(le, xs, ub)) for lb, ub in pre.tolist()]
+        xs = x_hat.tolist()
+        le = operator.le  # map over C comparisons: cheaper than a generator per component
+        inside = [all(map(le, lb, xs)) and all(map(le, xs, ub)) for lb, ub in self._pre_all[k + 1].tolist()]
         chk = self._between
         if chk is not None:  # the agent's own step [k, k + 1], between its samples
             psi = self._psi[k]

@@ -48,12 +48,14 @@ the next ``step()`` raises "call reset() first" naming it.
 
 from __future__ import annotations
 
+import contextlib
 import math
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
 
+from . import fast
 from .adapters.base import ShieldAdapter
 from .adapters.lane_keeping import LaneKeepingAdapter
 from .decision import Decision
@@ -154,20 +156,22 @@ class SafetyWrapper(gym.Wrapper):
         self._running = False
         self._broken: str | None = None  # why the episode ended for the wrapper (an exception mid-step)
         self._certified = False  # this step's action has been certified (exceptions after it end the episode)
+        self._compiled = fast.enabled()  # its filters' checks: compiled or numpy, fixed when the wrapper is built
 
     def _make_filter(self, design) -> SafetyFilter:
         cls = {"rsca": RSCA, "sca": SCA, "sca-x0": SCAx0}[self.filter_name]
         options = dict(self.filter_options)
         if self.filter_name == "rsca" and self.adapter.reanchors_preview:
             options.setdefault("reference_paths", "never")  # a path holds for one preview only
-        return cls(
-            design,
-            solver=self.solver,
-            handback=self.handback,
-            time_budget_s=self.time_budget_s,
-            input_policy=self.input_policy,
-            **options,
-        )
+        with contextlib.nullcontext() if self._compiled else fast.reference():
+            return cls(
+                design,
+                solver=self.solver,
+                handback=self.handback,
+                time_budget_s=self.time_budget_s,
+                input_policy=self.input_policy,
+                **options,
+            )
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         self._running = False  # until this reset succeeds, step() refuses to run

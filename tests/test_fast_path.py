@@ -345,11 +345,6 @@ def _ref_plan(C, x, u, psi, lo, hi, up, down, up0, down0):
     return bool(np.all(top.max(axis=1) <= hi) and np.all(bottom.min(axis=1) >= lo))
 
 
-def _ref_rows(z, G, lo, up, slack_min):
-    g = G @ z
-    return bool(min((g - lo).min(), (up - g).min()) >= slack_min)
-
-
 def test_compiled_checks_agree_with_numpy_on_boundary_riding_and_nan_inputs():
     """Each kernel against its numpy reference: small integers (every sum exact, so a value can sit
     exactly on its bound and both paths must agree there), one unit past the bound, and NaN."""
@@ -376,19 +371,6 @@ def test_compiled_checks_agree_with_numpy_on_boundary_riding_and_nan_inputs():
         seen[want] += 1
         want = _ref_step(C, x[0], u[0], psi[0], up0, down0, float(lo[0]), float(hi[0]))
         assert k.step_ok(C, x[0], u[0], psi[0], up0, down0, float(lo[0]), float(hi[0])) == want, trial
-        G = rng.integers(-3, 4, (7, 5)).astype(float)
-        z = rng.integers(-3, 4, 5).astype(float)
-        g, slack = G @ z, float(rng.integers(0, 2))
-        lo_r, up_r = g - slack, g + slack + rng.integers(0, 2, 7)
-        if trial % 3 == 1:
-            lo_r[int(rng.integers(7))] += 1.0
-        if trial % 7 == 0:
-            z[int(rng.integers(5))] = np.nan
-        assert k.rows_inside(z, G, lo_r, up_r, slack) == _ref_rows(z, G, lo_r, up_r, slack), trial
-        pre = np.stack([np.stack([x[0] - 1, x[0] + 1]), np.stack([x[0], x[0]]), np.stack([x[0] + 1, x[0] + 2])])
-        got = np.empty(3, dtype=bool)
-        k.box_inside(x[0], pre, got)
-        assert got.tolist() == [bool(np.all(p[0] <= x[0]) and np.all(x[0] <= p[1])) for p in pre], trial
     assert seen[True] > 50 and seen[False] > 50  # both answers were exercised
 
 
@@ -436,3 +418,71 @@ def test_filters_with_compiled_checks_copy_and_pickle():
     decs = [flt.certify(x0, u, 0) for flt in (f, g, h, r)]
     for d in decs[1:]:
         _compare(decs[0], d, "copy")
+
+
+def test_compiled_bind_is_bit_identical_to_numpy():
+    """``bind_bounds`` against the numpy operations of ``_bind`` with ``RSCA._tighten``: random
+    bounds with ±INF (no bound), NaN, boxes that cross from some step on, with and without the
+    room between samples: every array equal to the bit, the first blocked step equal."""
+    k = _kernels()
+    rng = np.random.default_rng(2)
+    for trial in range(200):
+        n_alt, T_pad, n = int(rng.integers(1, 4)), int(rng.integers(3, 40)), 4
+        rl = rng.normal(-1.0, 1.0, (n_alt, T_pad, n))
+        ru = rl + rng.uniform(-0.2, 2.0, (n_alt, T_pad, n))  # some boxes already crossed
+        rl[rng.random(rl.shape) < 0.1], ru[rng.random(ru.shape) < 0.1] = -INF, INF
+        if trial % 5 == 0:
+            rl[0, int(rng.integers(T_pad)), int(rng.integers(n))] = np.nan
+        z_lb, z_ub, d_lb, d_ub = (np.tile(rng.normal(0.0, 0.1, n), T_pad) for _ in range(4))
+        c, room_down, room_up = (-1, 0.0, 0.0) if trial % 2 else (0, 0.03, 0.04)
+        start = int(rng.integers(T_pad))
+        flat_l, flat_u = rl.reshape(n_alt, -1), ru.reshape(n_alt, -1)
+        got = k.bind_bounds(flat_l, flat_u, z_lb, z_ub, d_lb, d_ub, ARITHMETIC_MARGIN, SOLVER_MARGIN, INF,
+                            c, room_down, room_up, start, n)  # fmt: skip
+        tl = (flat_l - z_lb).reshape(n_alt, T_pad, n)
+        tu = (flat_u - z_ub).reshape(n_alt, T_pad, n)
+        pu, pl = flat_u - d_ub, flat_l - d_lb
+        pu -= ARITHMETIC_MARGIN
+        pl += ARITHMETIC_MARGIN
+        if c >= 0:
+            tl[..., c] += room_down
+            tu[..., c] -= room_up
+        pre = np.empty((T_pad, n_alt, 2, n))
+        pre[:, :, 0] = pl.reshape(n_alt, T_pad, n).transpose(1, 0, 2)
+        pre[:, :, 1] = pu.reshape(n_alt, T_pad, n).transpose(1, 0, 2)
+        crossed = (tl[:, start:] > tu[:, start:]).reshape(n_alt, -1)
+        first = np.where(crossed.any(axis=1), crossed.argmax(axis=1) // n + start, -1)
+        want = (tl, tu, pre, np.minimum(tl + SOLVER_MARGIN, INF), np.maximum(tu - SOLVER_MARGIN, -INF))
+        for name, a, b in zip(("tl", "tu", "pre", "stage_lb", "stage_ub"), got[:5], want, strict=True):
+            assert a.shape == b.shape and a.tobytes() == b.tobytes(), f"trial {trial}: {name} differs"
+        assert got[5].tolist() == first.tolist(), trial
+
+
+def test_wrappers_keep_the_path_they_were_built_on():
+    """A SafetyWrapper built inside ``fast.reference()`` builds every filter on the numpy path (also
+    later, at resets outside it), one built outside on the compiled path; stepped in lockstep with
+    the same actions, both apply the same inputs to the bit."""
+    from rsca_gym import SafetyWrapper
+
+    _kernels()
+    sampler = PaperScenarioSampler(family="multi", level=1e-2, speeds=(12.0,))
+    quick = SafetyWrapper(LaneKeepingEnv(scenario_sampler=sampler))
+    with fast.reference():
+        plain = SafetyWrapper(LaneKeepingEnv(scenario_sampler=sampler))
+    steps = 0
+    for ep in range(3):
+        obs_q, _ = quick.reset(seed=ep)
+        obs_p, _ = plain.reset(seed=ep)
+        assert quick.filter._kernels is not None and quick.filter._between._kernels is not None
+        assert plain.filter._kernels is None and plain.filter._between._kernels is None
+        drive = BangBang(ep)
+        done = False
+        while not done:
+            a = drive(obs_q)
+            obs_q, _, term, trunc, iq = quick.step(a)
+            obs_p, _, _, _, ip = plain.step(a)
+            assert iq["shield"]["mode"] == ip["shield"]["mode"], (ep, steps)
+            assert np.asarray(iq["shield"]["u_applied"]).tobytes() == np.asarray(ip["shield"]["u_applied"]).tobytes()
+            assert obs_q.tobytes() == obs_p.tobytes()
+            done, steps = term or trunc, steps + 1
+    assert steps > 200
