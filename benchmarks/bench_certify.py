@@ -90,33 +90,38 @@ class _Recorder(DAQPBackend):
         return super().solve(f, lower, upper)
 
 
-def replay(log: list[tuple], solver, timed: bool, numpy_path: bool = False) -> tuple[list[float], list]:
-    """Run the logged calls through fresh filters (one per design, as the wrapper keeps them);
-    ``numpy_path``: filters built on the numpy reference instead of the compiled checks."""
-    filters: dict[str, SafetyFilter] = {}
-    times, decisions = [], []
-    f = None
+def replay(log: list[tuple], solver, timed: bool, paths: tuple[bool, ...] = (False,)) -> list[tuple[list, list]]:
+    """Run the logged calls through fresh filters (one per design, as the wrapper keeps them),
+    one set per entry of ``paths`` (True: built on the numpy reference instead of the compiled
+    checks), interleaved call by call so that a slow spell of the machine hits every path alike.
+    Returns ``(times, decisions)`` per path."""
+    filters: list[dict[str, SafetyFilter]] = [{} for _ in paths]
+    out: list[tuple[list, list]] = [([], []) for _ in paths]
+    live: list = [None for _ in paths]
     for entry in log:
         if entry[0] == "reset":
             _, design, x0, schedule = entry
-            f = filters.get(design.fingerprint)
-            if f is None:
-                with fast.reference() if numpy_path else contextlib.nullcontext():
-                    f = filters[design.fingerprint] = RSCA(design, solver=solver)
-            try:
-                f.reset(x0, schedule)
-            except InfeasibleStartError:
-                f = None
-            continue
-        if f is None:
+            for i, numpy_path in enumerate(paths):
+                f = filters[i].get(design.fingerprint)
+                if f is None:
+                    with fast.reference() if numpy_path else contextlib.nullcontext():
+                        f = filters[i][design.fingerprint] = RSCA(design, solver=solver)
+                try:
+                    f.reset(x0, schedule)
+                    live[i] = f
+                except InfeasibleStartError:
+                    live[i] = None
             continue
         _, x, u, k, constraints = entry
-        t = time.perf_counter()
-        dec = f.certify(x, u, k, constraints)
-        if timed:
-            times.append(time.perf_counter() - t)
-        decisions.append(dec)
-    return times, decisions
+        for i, f in enumerate(live):
+            if f is None:
+                continue
+            t = time.perf_counter()
+            dec = f.certify(x, u, k, constraints)
+            if timed:
+                out[i][0].append(time.perf_counter() - t)
+            out[i][1].append(dec)
+    return out
 
 
 def measure(family: str, episodes: int) -> dict:
@@ -141,12 +146,12 @@ def measure(family: str, episodes: int) -> dict:
 
     SafetyFilter.certify = tracking
     try:
-        _, rec_decisions = replay(log, factory, timed=False)
+        ((_, rec_decisions),) = replay(log, factory, timed=False)
     finally:
         SafetyFilter.certify = orig
     # timed replay with plain DAQP backends: the same calls, the same decisions
-    times, decisions = replay(log, "daqp", timed=True)
-    times_np, decisions_np = replay(log, "daqp", timed=True, numpy_path=True)  # the numpy reference path
+    # timed replay, the compiled and the numpy reference path side by side, call by call
+    (times, decisions), (times_np, decisions_np) = replay(log, "daqp", timed=True, paths=(False, True))
     same = all(
         a.mode == b.mode
         and np.array_equal(a.u_applied, b.u_applied)

@@ -1,11 +1,12 @@
-"""The switch between the compiled per-step checks (``_kernels``, numba) and the numpy reference.
+"""The switch between the compiled per-step work (``_kernels``, numba) and the numpy reference.
 
-``kernels()`` returns the compiled module, or ``None`` for the numpy path: numba not installed,
-``RSCA_GYM_FAST=0`` in the environment, or inside ``with reference():``. Objects read it when they
-are built (a filter, its MPC problems, its between-samples checks), so one process can run both
-paths side by side (``tests/test_fast_path.py``). numba is imported on the first call, not with
-``rsca_gym``: the first shielded object pays for it (and, on a fresh install, for compiling the
-kernels once; they are cached on disk after that).
+``kernels()`` returns the compiled kernels (a ``Kernels`` handle), or ``None`` for the numpy
+path: numba not installed, ``RSCA_GYM_FAST=0`` in the environment, or inside ``with
+reference():``. Objects fix their path when they are built (a filter, its between-samples checks,
+a ``SafetyWrapper`` and the filters it builds at resets), so one process can run both paths side
+by side (``tests/test_fast_path.py``, ``benchmarks/``). numba is imported on the first call, not
+with ``rsca_gym``: the first shield pays for it (about 0.8 s per process here), and once per
+machine for compiling the kernels (about 4 s; cached on disk after that).
 """
 
 from __future__ import annotations
