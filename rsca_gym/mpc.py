@@ -119,10 +119,32 @@ class MPCSolution:
         return self._x_init
 
 
+_PREDICTIONS: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # per (A, B, E, L), this process
+_PREDICTIONS_MAX = 256
+
+
 def _prediction_matrices(model: LinearModel, L: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``Su ((L+1)n, Lm)``, ``Sx ((L+1)n, n)``, ``T ((L+1)n, Lp)`` with x_i = A^i x0 + ..."""
-    A, B, E = model.A, model.B, model.E
-    n, m, p = model.n, model.m, model.p
+    """``Su ((L+1)n, Lm)``, ``Sx ((L+1)n, n)``, ``T ((L+1)n, Lp)`` with x_i = A^i x0 + ...
+
+    Memoised by the exact bytes and shapes of A, B, E and by L (every filter of a design builds
+    the same ones; an evaluation builds thousands of filters over a few dozen designs), read-only."""
+    A, B, E = (np.ascontiguousarray(a, dtype=float) for a in (model.A, model.B, model.E))
+    key = (*((a.shape, a.tobytes()) for a in (A, B, E)), int(L))
+    got = _PREDICTIONS.get(key)
+    if got is None:
+        got = _compute_predictions(A, B, E, int(L))
+        for a in got:
+            a.setflags(write=False)
+        if len(_PREDICTIONS) >= _PREDICTIONS_MAX:
+            _PREDICTIONS.pop(next(iter(_PREDICTIONS)))  # the oldest entry
+        _PREDICTIONS[key] = got
+    return got
+
+
+def _compute_predictions(
+    A: np.ndarray, B: np.ndarray, E: np.ndarray, L: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    n, m, p = A.shape[0], B.shape[1], E.shape[1]
     Su = np.zeros(((L + 1) * n, L * m))
     Sx = np.zeros(((L + 1) * n, n))
     T = np.zeros(((L + 1) * n, L * p))
