@@ -1,4 +1,4 @@
-"""highway-env's racetrack-v0 under the shield (issue 14): geometry, refusals, drivers, traffic."""
+"""highway-env's racetrack-v1 (and -v0: the same road) under the shield (issue 14): geometry, refusals, drivers, traffic."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import math
 import warnings
 
 import gymnasium as gym
-import highway_env  # noqa: F401  (registers racetrack-v0)
+import highway_env  # noqa: F401  (registers racetrack-v1 and -v0)
 import numpy as np
 import pytest
 
@@ -39,7 +39,7 @@ DRIVERS = ("random", "full-lock-left", "full-lock-right", "bang-bang")
 
 
 def _make(other_vehicles: int = 0, shielded: bool = True, **config):
-    env = gym.make("racetrack-v0", config={"other_vehicles": other_vehicles, **FAST, **config})
+    env = gym.make("racetrack-v1", config={"other_vehicles": other_vehicles, **FAST, **config})
     return SafetyWrapper(env, adapter=HighwayRacetrackAdapter()) if shielded else env
 
 

@@ -149,7 +149,7 @@ def test_a_car_on_the_inner_lane_of_the_tightest_curve_stays_inside_its_speed_en
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         env = rg.SafetyWrapper(
-            gym.make("racetrack-v0", config={"policy_frequency": 15, "other_vehicles": 1}),
+            gym.make("racetrack-v1", config={"policy_frequency": 15, "other_vehicles": 1}),
             adapter=HighwayRacetrackAdapter(),
         )
         env.reset(seed=0)
