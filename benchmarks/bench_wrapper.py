@@ -47,6 +47,33 @@ def run(env, n_steps: int, seed: int = 0) -> tuple[float, float]:
     return n_steps / (time.perf_counter() - t), intervened / n_steps
 
 
+def reset_times(episodes: int = 200, seed: int = 0) -> tuple[float, float]:
+    """Median per-episode reset (ms) with one design (12 m/s, d = 1e-2, the paper's family): the
+    filter's ``reset`` alone (a new schedule) and the wrapper's (env reset included)."""
+    env = SafetyWrapper(LaneKeepingEnv(scenario_sampler=PaperScenarioSampler(speeds=(12.0,), level=1e-2)))
+    env.reset(seed=seed)  # the design and its problems, once
+    timed: list[float] = []
+    orig = type(env.filter).reset
+
+    def timing(self, *args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return orig(self, *args, **kwargs)
+        finally:
+            timed.append(time.perf_counter() - t0)
+
+    whole = []
+    type(env.filter).reset = timing
+    try:
+        for ep in range(episodes):
+            t0 = time.perf_counter()
+            env.reset(seed=seed + 1 + ep)
+            whole.append(time.perf_counter() - t0)
+    finally:
+        type(env.filter).reset = orig
+    return 1e3 * float(np.median(timed)), 1e3 * float(np.median(whole))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--steps", type=int, default=20_000)
@@ -67,12 +94,15 @@ def main() -> None:
             runs[name].append(run(make(f, sem, numpy_path), a.steps))
     for name, r in runs.items():
         res[name] = {"steps_per_s": float(np.median([x[0] for x in r])), "intervened_share": r[0][1]}
+    res["reset_ms"] = dict(zip(("filter", "wrapper"), reset_times(), strict=True))
     if a.json:
         print(json.dumps(res))
         return
     raw = res["raw env"]["steps_per_s"]
     print(f"{'what':12s} {'steps/s':>10s} {'/ raw env':>10s} {'intervened':>11s}")
     for name, v in res.items():
+        if name == "reset_ms":
+            continue
         print(
             f"{name:12s} {v['steps_per_s']:10.0f} {v['steps_per_s'] / raw:9.2f}x {100 * v['intervened_share']:10.1f}%"
         )
@@ -80,6 +110,10 @@ def main() -> None:
         "target (issue 29): rsca >= 0.5x the raw env; 'sampled' rows: the paper's semantics (no checks between samples);"
     )
     print(f"'numpy' rows: the shield's checks on the numpy reference (compiled checks in use: {fast.enabled()})")
+    r = res["reset_ms"]
+    print(
+        f"per-episode reset, one design: the filter's {r['filter']:.2f} ms median, the wrapper's {r['wrapper']:.2f} ms"
+    )
 
 
 if __name__ == "__main__":
