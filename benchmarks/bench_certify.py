@@ -124,6 +124,11 @@ def replay(log: list[tuple], solver, timed: bool, paths: tuple[bool, ...] = (Fal
     return out
 
 
+def _same(a, b) -> bool:
+    """The same mode and the same applied input, to the bit."""
+    return a.mode == b.mode and a.u_applied.tobytes() == b.u_applied.tobytes()
+
+
 def measure(family: str, episodes: int) -> dict:
     log = record_calls(family, episodes)
     registry: list[_Recorder] = []
@@ -152,13 +157,7 @@ def measure(family: str, episodes: int) -> dict:
     # timed replay with plain DAQP backends: the same calls, the same decisions
     # timed replay, the compiled and the numpy reference path side by side, call by call
     (times, decisions), (times_np, decisions_np) = replay(log, "daqp", timed=True, paths=(False, True))
-    same = all(
-        a.mode == b.mode
-        and np.array_equal(a.u_applied, b.u_applied)
-        and a.mode == c.mode
-        and a.u_applied.tobytes() == c.u_applied.tobytes()
-        for a, b, c in zip(rec_decisions, decisions, decisions_np, strict=True)
-    )
+    same = all(_same(a, b) and _same(a, c) for a, b, c in zip(rec_decisions, decisions, decisions_np, strict=True))
     # raw replay: each backend's solves in their original order (the same warm starts)
     raw = {}
     for r in registry:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import fast
+from .fast import Kernels
 from .intersample import InterSample
 from .mpc import ARITHMETIC_MARGIN
 
@@ -34,10 +34,9 @@ BETWEEN_ROOM = 0.03  # m: extra room for the bulge of a plan between its samples
 class BetweenSamples:
     """Continuous-time verification of component ``component`` for one design (see the module docstring)."""
 
-    def __init__(self, design, component: int, compiled: bool = True) -> None:
+    def __init__(self, design, component: int, kernels: Kernels | None = None) -> None:
         self.c: int = int(component)
-        # the compiled checks (``_kernels``), or None for the numpy reference below
-        self._kernels = fast.kernels() if compiled else None
+        self._kernels = kernels  # the compiled checks (``fast.kernels()``), or None: the numpy reference below
         self.motion = InterSample(design.model, design.X, design.U, design.psi_bound, component)
         D = design.D
 
@@ -94,20 +93,21 @@ class BetweenSamples:
 _CHECKS: dict[tuple[str, int, bool], BetweenSamples] = {}  # per design content and component, this process
 
 
-def between_checks(design, component: int, compiled: bool = True) -> BetweenSamples:
-    """The ``BetweenSamples`` of ``design`` (memoised by its fingerprint, which covers the model,
-    X, U, Psi, K, Z and D the checks are made of); ``compiled=False``: on the numpy reference."""
-    on = compiled and fast.enabled()
-    key = (design.fingerprint, int(component), on)  # each path its own (the lockstep tests run both)
+def between_checks(design, component: int, kernels: Kernels | None = None) -> BetweenSamples:
+    """The ``BetweenSamples`` of ``design`` on the path of ``kernels`` (a filter's: compiled, or
+    None for the numpy reference), memoised by the design's fingerprint, which covers the model,
+    X, U, Psi, K, Z and D the checks are made of, and by the path (the lockstep tests run both)."""
+    key = (design.fingerprint, int(component), kernels is not None)
     chk = _CHECKS.get(key)
     if chk is None:
-        chk = _CHECKS[key] = BetweenSamples(design, component, on)
+        chk = _CHECKS[key] = BetweenSamples(design, component, kernels)
     return chk
 
 
 def between_room(design, component: int) -> tuple[float, float]:
     """``(up, down)`` (state units): how far the filter moves the stage bounds of ``component`` in
     for plans to hold between samples; it depends on the model, X, U, Psi, K, Z and D only (not on
-    the terminal sets), so ``design_tube_mpc`` can place terminal bands inside it."""
+    the terminal sets), so ``design_tube_mpc`` can place terminal bands inside it (no check runs:
+    the numpy path, so designing never loads numba)."""
     chk = BetweenSamples(design, component)
     return chk.room_up, chk.room_down

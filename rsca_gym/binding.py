@@ -208,7 +208,7 @@ class ScheduleBinding:
             raise ValueError(f"between-sample bounds are supported on one state component, got {between}")
         c = between[0]
         # memoised per design content; on the path the filter was built for (compiled or numpy)
-        self._between = between_checks(self.design, c, compiled=self._kernels is not None)
+        self._between = between_checks(self.design, c, self._kernels)
         ilb, iub = raw_lb[..., c].copy(), raw_ub[..., c].copy()
         np.maximum(ilb[..., :-1], ilb[..., 1:], out=raw_lb[..., 1:, c])
         np.minimum(iub[..., :-1], iub[..., 1:], out=raw_ub[..., 1:, c])

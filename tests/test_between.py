@@ -210,6 +210,12 @@ def test_a_plan_that_bulges_between_two_instants_is_refused():
     hi = float(np.max(y + reach)) + 1e-6  # every instant clears it by the tube's reach
     assert ey.max() > hi + 1e-4  # ... and the true path crosses it between two instants
     assert not chk.plan_ok(x[None], u[None], np.zeros((1, 1)), np.array([-1e9]), np.array([hi]), True)
+    from rsca_gym import fast
+
+    compiled = fast.kernels()  # the compiled check too, where numba is installed
+    if compiled is not None:
+        quick = BetweenSamples(des, 0, compiled)
+        assert not quick.plan_ok(x[None], u[None], np.zeros((1, 1)), np.array([-1e9]), np.array([hi]), True)
 
 
 def test_the_qps_plan_inside_both_intervals_of_each_sample(monkeypatch):
