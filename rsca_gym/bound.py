@@ -55,6 +55,7 @@ def prove_max_abs(
     seed_points: np.ndarray | None = None,
     known_lower: np.ndarray | None = None,
     progress: Callable[[int, np.ndarray, np.ndarray], None] | None = None,
+    form: str = "mean_value",
 ) -> ProvenBound:
     """Proven ``max |f_j|`` over the box ``[lo, hi]`` ((p,) each); see the module docstring.
 
@@ -69,6 +70,17 @@ def prove_max_abs(
     """
     import time
 
+    from . import affine, taylor
+
+    forms = {
+        "mean_value": enclose,
+        "affine": affine.enclose,
+        "monotone": affine.enclose_monotone,
+        "taylor2": taylor.enclose,
+    }
+    if form not in forms:
+        raise ValueError(f"prove_max_abs: form must be one of {sorted(forms)}, got {form!r}")
+    enclosure = forms[form]
     t0 = time.perf_counter()
     lo, hi = np.asarray(lo, float).ravel(), np.asarray(hi, float).ravel()
     if lo.shape != hi.shape or np.any(~(lo <= hi)):
@@ -98,9 +110,11 @@ def prove_max_abs(
             stack_lo.append(b_lo[:-batch])
             stack_hi.append(b_hi[:-batch])
             b_lo, b_hi = b_lo[-batch:], b_hi[-batch:]
-        e_lo, e_hi, at_c, gmag = enclose(f, b_lo, b_hi)
+        e_lo, e_hi, at_c, gmag, *where = enclosure(f, b_lo, b_hi)
         boxes += b_lo.shape[0]
         mid = 0.5 * (b_lo + b_hi)
+        # the points where the values at_c were attained: the box centres, or per output (m, q, p)
+        pts = where[0] if where else np.broadcast_to(mid[:, None, :], (mid.shape[0], at_c.shape[1], p))
         at = np.abs(at_c)  # values attained at the centres (up to rounding)
         box_up = np.nan_to_num(np.maximum(np.abs(e_lo), np.abs(e_hi)), nan=np.inf)
         at = np.nan_to_num(at, nan=0.0)
@@ -114,7 +128,7 @@ def prove_max_abs(
         best = np.argmax(at, axis=0)
         for j in range(lower.size):
             if at[best[j], j] > lower[j]:
-                lower[j], argmax[j] = at[best[j], j], mid[best[j]]
+                lower[j], argmax[j] = at[best[j], j], pts[best[j], j]
         best_known = lower if known_lower is None else np.maximum(lower, known_lower)
         target = np.maximum((1.0 + rel_tol) * best_known, best_known + tol_abs)
         open_ = np.any(box_up > target, axis=1)

@@ -193,6 +193,11 @@ def variables(lo: np.ndarray, hi: np.ndarray, grad: bool = True) -> list[Interva
 
 
 # ---------------------------------------------------------------- elementary functions
+def _brings_own(x) -> bool:
+    """A number type with its own elementary functions (``affine.Affine``), not a float or array."""
+    return not isinstance(x, (np.ndarray, np.generic, float, int)) and hasattr(x, "piecewise")
+
+
 def _sin_bounds(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Enclosure of sin over [lo, hi]: endpoint values widened, extrema +-1 where (within
     ``_SLACK``) a crest pi/2 + 2 pi k or a trough -pi/2 + 2 pi k lies in the interval."""
@@ -221,7 +226,7 @@ def _cos_bounds(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 def sin(x):
     """sin of a float array or an Interval."""
     if not isinstance(x, Interval):
-        return np.sin(x)
+        return x.sin() if _brings_own(x) else np.sin(x)
     lo, hi = _sin_bounds(x.lo, x.hi)
     return Interval(lo, hi, *x._chain(*_cos_bounds(x.lo, x.hi)))
 
@@ -229,7 +234,7 @@ def sin(x):
 def cos(x):
     """cos of a float array or an Interval."""
     if not isinstance(x, Interval):
-        return np.cos(x)
+        return x.cos() if _brings_own(x) else np.cos(x)
     lo, hi = _cos_bounds(x.lo, x.hi)
     slo, shi = _sin_bounds(x.lo, x.hi)
     return Interval(lo, hi, *x._chain(-shi, -slo))
@@ -238,7 +243,7 @@ def cos(x):
 def arctan(x):
     """arctan of a float array or an Interval (increasing; derivative 1 / (1 + x^2))."""
     if not isinstance(x, Interval):
-        return np.arctan(x)
+        return x.arctan() if _brings_own(x) else np.arctan(x)
     lo, hi = _widen(np.arctan(x.lo), np.arctan(x.hi), LIBM_ULPS)
     sq = Interval(x.lo, x.hi).square()
     d_lo, d_hi = _down(1.0 / _up(1.0 + sq.hi)), _up(1.0 / _down(1.0 + sq.lo))
@@ -249,7 +254,7 @@ def sqrt(x):
     """sqrt of a float array or an Interval (increasing); where the interval reaches x <= 0 the
     result is unknown (the whole line)."""
     if not isinstance(x, Interval):
-        return np.sqrt(x)
+        return x.sqrt() if _brings_own(x) else np.sqrt(x)
     bad = x.lo <= 0.0
     with np.errstate(divide="ignore", invalid="ignore"):
         lo, hi = _down(np.sqrt(np.maximum(x.lo, 0.0))), _up(np.sqrt(x.hi))
@@ -314,7 +319,7 @@ class PiecewiseLinear:
 
     def __call__(self, x):
         if not isinstance(x, Interval):
-            return np.interp(x, self.xs, self.ys)
+            return x.piecewise(self) if _brings_own(x) else np.interp(x, self.xs, self.ys)
         xs, n = self.xs, self.xs.size
         a, b = np.interp(x.lo, xs, self.ys), np.interp(x.hi, xs, self.ys)
         i_lo = np.clip(np.searchsorted(xs, x.lo, side="right") - 1, 0, n - 2)

@@ -18,8 +18,12 @@ once for floats and for intervals (``rsca_gym.interval``):
 4. the new state as ``state()`` reads it, and the preview entry as ``LaneTable.preview`` computes
    it (the table interpolants as piecewise-linear functions, ``interval.PiecewiseLinear``).
 
-``prove_lane_keeping_box`` bounds every component of d over X x U x (one period of the lane) by
-branch and bound (``rsca_gym.bound``). What the theorem assumes, stated:
+``compute_proven_box`` bounds every component of d over X x U x (every foot point an episode
+reaches) by branch and bound (``rsca_gym.bound``) on second-order Taylor models with a proven
+remainder (``rsca_gym.taylor``; ``FORM``): the residual is a difference of nearly equal terms whose
+second-order parts cancel too, which interval gradients (10-100x loose through the four RK4
+stages) and affine forms (each product's second-order part bounded on its own) cannot keep. What
+the theorem assumes, stated:
 
 - libm's sin, cos and arctan within ``interval.LIBM_ULPS`` ulps (glibc documents 1-2);
 - the adapter's foot point is the zero in the window (it polishes Newton on the lane's own
@@ -41,12 +45,15 @@ from pathlib import Path
 import numpy as np
 
 from ... import interval as iv
+from ...affine import Affine
 from ...bound import ProvenBound, box_vertices, prove_max_abs
 from ...interval import Interval, PiecewiseLinear
 from ...model_fit import minimax_rows
+from ...taylor import Taylor2
 
 __all__ = [
     "FOOT_WINDOW",
+    "FORM",
     "IMPLEMENTATION_ALLOWANCE",
     "REL_TOL",
     "LaneKeepingPhysics",
@@ -63,7 +70,9 @@ __all__ = [
 
 FOOT_WINDOW = 1.5  # m: the foot point lies within this of the base coordinate (|e_y| sin(max heading) < 1.3 m)
 IMPLEMENTATION_ALLOWANCE = 1e-9  # added to every component of the proven bound (float rounding)
-REL_TOL = 0.2  # the branch and bound stops when the bound is within 20 % of the largest value found
+REL_TOL = 0.1  # the branch and bound stops when the bound is within 10 % of the largest value found
+FORM = "taylor2"  # the enclosures the branch and bound runs on (``bound.prove_max_abs``'s ``form``)
+BATCH = 4096  # boxes per evaluation (a Taylor2 over 4,096 boxes holds 36 x 4,096 floats per value)
 
 
 @dataclass(frozen=True)
@@ -183,7 +192,9 @@ class LaneKeepingPhysics:
         """The foot point s1 = s0 + sig of the car at p1 = c(s0) + (qx, qy): sig for floats by Newton,
         for Intervals by interval Newton on the window qx ± ``FOOT_WINDOW`` (unknown, i.e. the whole
         line, where g' < 0 is not proven there: then the zero in the window is not unique), with
-        its gradient by the implicit-function theorem."""
+        its gradient by the implicit-function theorem; for Affines by ``_foot_affine``."""
+        if isinstance(qx, (Affine, Taylor2)):
+            return self._foot_model(qx, qy, s0)
         if not isinstance(qx, Interval):
             sig = np.array(qx, dtype=float, copy=True)
             for _ in range(30):
@@ -225,6 +236,55 @@ class LaneKeepingPhysics:
             g_lo, g_hi = iv._down(g_lo + a_lo), iv._up(g_hi + a_hi)
         g_lo, g_hi = np.where(ok[:, None], g_lo, -inf), np.where(ok[:, None], g_hi, inf)
         return Interval(lo, hi, g_lo, g_hi)
+
+    def _foot_window(self, Qx: Interval, Qy: Interval, S0: Interval) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(ok, lo, hi)``: where g' < 0 is proven on the window Qx ± ``FOOT_WINDOW`` (so the
+        zero there is unique) and an interval-Newton enclosure [lo, hi] of that zero."""
+        W = Interval(Qx.lo - FOOT_WINDOW, Qx.hi + FOOT_WINDOW)
+        ok = self._g_sig(W, Qy, S0).hi < 0.0
+        S_lo, S_hi = W.lo.copy(), W.hi.copy()
+        for _ in range(40):
+            m = 0.5 * (S_lo + S_hi)
+            M = Interval(m, m)
+            N = M - self._g(M, Qx, Qy, S0) / self._g_sig(Interval(S_lo, S_hi), Qy, S0)
+            new_lo, new_hi = np.maximum(S_lo, N.lo), np.minimum(S_hi, N.hi)
+            ok &= new_lo <= new_hi  # an empty intersection: no zero in the window
+            new_lo, new_hi = np.where(ok, new_lo, S_lo), np.where(ok, new_hi, S_hi)
+            shrunk = np.all(new_hi - new_lo >= 0.999 * (S_hi - S_lo))
+            S_lo, S_hi = new_lo, new_hi
+            if shrunk:
+                break
+        return ok, S_lo, S_hi
+
+    def _foot_model(self, qx, qy, s0):
+        """The foot point's offset sig as an Affine or a Taylor2 (of qx's kind): a polynomial
+        sig_p from chord-Newton steps on g (slope g' at the centre) from the float zero at the
+        centre, taken exactly (its remainder dropped: it is a function defined by its
+        coefficients), once for an Affine and twice for a Taylor2 (each step gains an order);
+        then the error |sig - sig_p| <= max|g(sig_p)| / min|g'| (the mean-value theorem between the
+        true zero and sig_p, g' enclosed by intervals over the hull of both, g(sig_p) bounded in
+        the model's own arithmetic, so it is of the model's remainder order)."""
+        kind = type(qx)
+        Qx, Qy, S0 = qx.interval(), qy.interval(), s0.interval()
+        ok, S_lo, S_hi = self._foot_window(Qx, Qy, S0)
+        sig0 = self.foot(qx.c, qy.c, s0.c)  # the float zero at the centre (a guess: rigour below)
+        slope = self._g_sig(sig0, qy.c, s0.c)
+        poly = kind.constant(sig0, qx)
+        for _ in range(1 if kind is Affine else 2):
+            step = poly - self._g(poly, qx, qy, s0) / slope
+            poly = Affine(step.c, step.a, np.zeros_like(step.c)) if kind is Affine else step.exact()
+        g_lo, g_hi = self._g(poly, qx, qy, s0).bounds()
+        g_max = np.maximum(np.abs(g_lo), np.abs(g_hi))
+        p_lo, p_hi = poly.bounds()
+        hull = Interval(np.minimum(S_lo, p_lo), np.maximum(S_hi, p_hi))
+        gs = self._g_sig(hull, Qy, S0)
+        ok &= gs.hi < 0.0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            err = iv._up(g_max / iv._down(-gs.hi))
+        err = np.where(ok, err, np.inf)
+        if kind is Affine:
+            return Affine(poly.c, poly.a, err)
+        return Taylor2(poly.c, poly.L, poly.Q, err)
 
     # ------------------------------------------------------------ the preview
     def preview0(self, s0):
@@ -340,8 +400,8 @@ class ProofError(RuntimeError):
 
 
 # ---------------------------------------------------------------- the certificate
-PROOF_VERSION = 1
-_SOURCES = ("interval.py", "bound.py", "adapters/highway/lane_keeping_proof.py")
+PROOF_VERSION = 2
+_SOURCES = ("interval.py", "affine.py", "taylor.py", "bound.py", "adapters/highway/lane_keeping_proof.py")
 
 
 @dataclass(frozen=True)
@@ -436,6 +496,7 @@ def proof_inputs(env, adapter, phys: LaneKeepingPhysics, rel_tol: float = REL_TO
         "tables": _array_digest(t.s, t.kappa, t.arc, t.heading),
         "domain": [lo, hi],
         "rel_tol": float(rel_tol),
+        "form": FORM,
         "allowance": IMPLEMENTATION_ALLOWANCE,
     }
 
@@ -454,6 +515,8 @@ def _prove_slice(args, progress=None) -> ProvenBound:
         initial_splits=cuts,
         known_lower=known,
         progress=progress,
+        form=FORM,
+        batch=BATCH,
     )
 
 
