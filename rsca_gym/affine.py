@@ -217,54 +217,66 @@ class Affine:
 
     def piecewise(self, fn: PiecewiseLinear) -> Affine:
         """``fn(self)`` for a piecewise-linear table: the line of the segment at the centre, plus
-        the exact extremes of the (piecewise-linear) deviation at the range's ends and nodes."""
-        xs, ys, n = fn.xs, fn.ys, fn.xs.size
+        the exact extremes of the deviation (``pl_deviation``); wide ranges take the interval
+        enclosure, without correlation."""
         lo, hi = self.bounds()
-        f0 = np.interp(self.c, xs, ys)
-        k = np.clip(np.searchsorted(xs, self.c, side="right") - 1, 0, n - 2)
-        slope = (ys[k + 1] - ys[k]) / (xs[k + 1] - xs[k])
-        slope = np.where((self.c < xs[0]) | (self.c >= xs[-1]), 0.0, slope)  # np.interp is flat outside
-
-        def dev(t):  # φ(t) - f0 - slope (t - c), and a bound of its rounding
-            v = np.interp(t, xs, ys)
-            lin = slope * (t - self.c)
-            return v - f0 - lin, ROUND * (np.abs(v) + np.abs(f0) + np.abs(lin) + np.abs(slope) * np.abs(t))
-
-        d_lo, pad_lo = dev(lo)
-        d_hi, pad_hi = dev(hi)
-        dmin, dmax = np.minimum(d_lo, d_hi), np.maximum(d_lo, d_hi)
-        pad = np.maximum(pad_lo, pad_hi)
-        i0 = np.searchsorted(xs, lo, side="right")  # first node strictly above lo
-        i1 = np.searchsorted(xs, hi, side="left")  # first node at or above hi
-        count = i1 - i0
-        many = count > _PL_NODES
-        for j in range(int(min(np.max(count, initial=0), _PL_NODES))):
-            idx = np.minimum(i0 + j, n - 1)
-            inside = (j < count) & ~many
-            d, pd = dev(xs[idx])
-            dmin = np.where(inside, np.minimum(dmin, d), dmin)
-            dmax = np.where(inside, np.maximum(dmax, d), dmax)
-            pad = np.where(inside, np.maximum(pad, pd), pad)
-        pad = pad + 2.0 * fn._pad  # np.interp's own rounding, at f0 and at the point
-        shift = 0.5 * (dmin + dmax)
+        f0, slope, shift, half, pad, many = pl_deviation(fn, self.c, lo, hi)
         c = f0 + shift
         a = slope * self.a
         err = (
             np.abs(slope) * self.e
-            + 0.5 * (dmax - dmin)
+            + half
             + pad
             + ROUND * (np.abs(c) + np.abs(shift) + np.abs(a).sum(axis=0) + np.abs(slope) * self.radius)
         )
         out = Affine(c, a, _up(err))
-        if np.any(many):  # a wide range: the interval enclosure, without correlation
-            w = fn(Interval(lo, hi))
-            mid = 0.5 * (w.lo + w.hi)
-            half = _up(np.maximum(w.hi - mid, mid - w.lo))
-            out = Affine(np.where(many, mid, out.c), np.where(many, 0.0, out.a), np.where(many, half, out.e))
+        if np.any(many):
+            mid, w = pl_fallback(fn, lo, hi)
+            out = Affine(np.where(many, mid, out.c), np.where(many, 0.0, out.a), np.where(many, w, out.e))
         return out
 
     def __repr__(self) -> str:
         return f"Affine(m={self.c.shape[0]}, p={self.a.shape[1]})"
+
+
+def pl_deviation(fn: PiecewiseLinear, c: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+    """The table ``fn`` over ``[lo, hi]`` against its segment's line at ``c`` ((m,) each):
+    ``(f0, slope, shift, half, pad, many)`` with fn(t) - f0 - slope (t - c) ∈ shift ± half for
+    every t in the range (the deviation is piecewise linear: its extremes lie at the ends and the
+    nodes inside), ``pad`` the rounding of those evaluations, and ``many`` where more than
+    ``_PL_NODES`` nodes lie inside (the caller's fallback)."""
+    xs, ys, n = fn.xs, fn.ys, fn.xs.size
+    f0 = np.interp(c, xs, ys)
+    k = np.clip(np.searchsorted(xs, c, side="right") - 1, 0, n - 2)
+    slope = (ys[k + 1] - ys[k]) / (xs[k + 1] - xs[k])
+    slope = np.where((c < xs[0]) | (c >= xs[-1]), 0.0, slope)  # np.interp is flat outside
+
+    def dev(t):  # fn(t) - f0 - slope (t - c), and a bound of its rounding
+        v = np.interp(t, xs, ys)
+        lin = slope * (t - c)
+        return v - f0 - lin, ROUND * (np.abs(v) + np.abs(f0) + np.abs(lin) + np.abs(slope) * np.abs(t))
+
+    d_lo, pad_lo = dev(lo)
+    d_hi, pad_hi = dev(hi)
+    dmin, dmax, pad = np.minimum(d_lo, d_hi), np.maximum(d_lo, d_hi), np.maximum(pad_lo, pad_hi)
+    i0 = np.searchsorted(xs, lo, side="right")  # first node strictly above lo
+    i1 = np.searchsorted(xs, hi, side="left")  # first node at or above hi
+    count = i1 - i0
+    many = count > _PL_NODES
+    for j in range(int(min(np.max(count, initial=0), _PL_NODES))):
+        inside = (j < count) & ~many
+        d, pd = dev(xs[np.minimum(i0 + j, n - 1)])
+        dmin, dmax = np.where(inside, np.minimum(dmin, d), dmin), np.where(inside, np.maximum(dmax, d), dmax)
+        pad = np.where(inside, np.maximum(pad, pd), pad)
+    pad = pad + 2.0 * fn._pad  # np.interp's own rounding, at f0 and at the point
+    return f0, slope, 0.5 * (dmin + dmax), 0.5 * (dmax - dmin), pad, many
+
+
+def pl_fallback(fn: PiecewiseLinear, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(mid, half)``: the interval enclosure of ``fn`` over ``[lo, hi]`` as a centre and a radius."""
+    w = fn(Interval(lo, hi))
+    mid = 0.5 * (w.lo + w.hi)
+    return mid, _up(np.maximum(w.hi - mid, mid - w.lo))
 
 
 def variables(lo: np.ndarray, hi: np.ndarray) -> list[Affine]:

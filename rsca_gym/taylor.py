@@ -33,7 +33,7 @@ from collections.abc import Callable
 import numpy as np
 
 from . import interval as iv
-from .affine import _PL_NODES, ROUND, _up
+from .affine import ROUND, _up, pl_deviation, pl_fallback
 from .interval import Interval, PiecewiseLinear
 
 __all__ = ["Taylor2", "enclose", "variables"]
@@ -238,43 +238,19 @@ class Taylor2:
 
     def piecewise(self, fn: PiecewiseLinear) -> Taylor2:
         """``fn(self)``: the segment's line at the centre plus the exact extremes of the deviation
-        (see ``affine.Affine.piecewise``); wide ranges take the interval enclosure."""
-        xs, ys, n = fn.xs, fn.ys, fn.xs.size
+        (``affine.pl_deviation``); wide ranges take the interval enclosure."""
         lo, hi = self.bounds()
-        f0 = np.interp(self.c, xs, ys)
-        k = np.clip(np.searchsorted(xs, self.c, side="right") - 1, 0, n - 2)
-        slope = (ys[k + 1] - ys[k]) / (xs[k + 1] - xs[k])
-        slope = np.where((self.c < xs[0]) | (self.c >= xs[-1]), 0.0, slope)
-
-        def dev(t):
-            v = np.interp(t, xs, ys)
-            lin = slope * (t - self.c)
-            return v - f0 - lin, ROUND * (np.abs(v) + np.abs(f0) + np.abs(lin) + np.abs(slope) * np.abs(t))
-
-        d_lo, pad_lo = dev(lo)
-        d_hi, pad_hi = dev(hi)
-        dmin, dmax, pad = np.minimum(d_lo, d_hi), np.maximum(d_lo, d_hi), np.maximum(pad_lo, pad_hi)
-        i0, i1 = np.searchsorted(xs, lo, side="right"), np.searchsorted(xs, hi, side="left")
-        count = i1 - i0
-        many = count > _PL_NODES
-        for j in range(int(min(np.max(count, initial=0), _PL_NODES))):
-            inside = (j < count) & ~many
-            d, pd = dev(xs[np.minimum(i0 + j, n - 1)])
-            dmin, dmax = np.where(inside, np.minimum(dmin, d), dmin), np.where(inside, np.maximum(dmax, d), dmax)
-            pad = np.where(inside, np.maximum(pad, pd), pad)
-        shift = 0.5 * (dmin + dmax)
+        f0, slope, shift, half, pad, many = pl_deviation(fn, self.c, lo, hi)
         out = Taylor2(f0 + shift, slope * self.L, slope * self.Q, self.e)
-        err = np.abs(slope) * self.e + 0.5 * (dmax - dmin) + pad + 2.0 * fn._pad
+        err = np.abs(slope) * self.e + half + pad
         out._set_e(_up(err + ROUND * (out._mags() + np.abs(shift) + np.abs(slope) * self.radius)))
         if np.any(many):
-            w = fn(Interval(lo, hi))
-            mid = 0.5 * (w.lo + w.hi)
-            half = _up(np.maximum(w.hi - mid, mid - w.lo))
+            mid, w = pl_fallback(fn, lo, hi)
             out = Taylor2(
                 np.where(many, mid, out.c),
                 np.where(many, 0.0, out.L),
                 np.where(many, 0.0, out.Q),
-                np.where(many, half, out.e),
+                np.where(many, w, out.e),
             )
         return out
 

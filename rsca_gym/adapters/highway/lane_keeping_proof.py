@@ -204,20 +204,7 @@ class LaneKeepingPhysics:
                     break
             return sig
         Qx, Qy, S0 = Interval(qx.lo, qx.hi), Interval(qy.lo, qy.hi), Interval(s0.lo, s0.hi)
-        W = Interval(qx.lo - FOOT_WINDOW, qx.hi + FOOT_WINDOW)
-        ok = self._g_sig(W, Qy, S0).hi < 0.0  # g decreasing on the window: at most one zero there
-        S_lo, S_hi = W.lo.copy(), W.hi.copy()
-        for _ in range(40):
-            m = 0.5 * (S_lo + S_hi)
-            M = Interval(m, m)
-            N = M - self._g(M, Qx, Qy, S0) / self._g_sig(Interval(S_lo, S_hi), Qy, S0)
-            new_lo, new_hi = np.maximum(S_lo, N.lo), np.minimum(S_hi, N.hi)
-            ok &= new_lo <= new_hi  # an empty intersection: no zero in the window
-            new_lo, new_hi = np.where(ok, new_lo, S_lo), np.where(ok, new_hi, S_hi)
-            shrunk = np.all(new_hi - new_lo >= 0.999 * (S_hi - S_lo))
-            S_lo, S_hi = new_lo, new_hi
-            if shrunk:
-                break
+        ok, S_lo, S_hi = self._foot_window(Qx, Qy, S0)
         inf = np.inf
         lo, hi = np.where(ok, S_lo, -inf), np.where(ok, S_hi, inf)
         if qx.glo is None:
