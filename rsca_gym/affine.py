@@ -47,7 +47,45 @@ def _up(t: np.ndarray) -> np.ndarray:
     return t * (1.0 + ROUND) + _TINY
 
 
-class Affine:
+class _Form:
+    """What Affine and Taylor2 share: scalars checked against the boxes, and the operators that
+    follow from ``+``, unary ``-``, ``*`` and ``reciprocal``."""
+
+    __slots__ = ()
+    c: np.ndarray
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def interval(self) -> Interval:
+        return Interval(*self.bounds())
+
+    def _scalar(self, other) -> np.ndarray | None:
+        """None for another form of this kind; else ``other`` as floats of a scalar or (m,) shape."""
+        if isinstance(other, type(self)):
+            return None
+        name = type(self).__name__
+        if isinstance(other, Interval):
+            raise TypeError(f"a {name} cannot be combined with an Interval; convert one of them")
+        v = np.asarray(other, dtype=np.float64)
+        if v.ndim and v.shape != self.c.shape:
+            raise ValueError(f"cannot combine a {name} over {self.c.shape} boxes with an array {v.shape}")
+        return v
+
+    def __sub__(self, other):
+        return self + (-other if isinstance(other, type(self)) else -np.asarray(other, np.float64))
+
+    def __rsub__(self, other):
+        return (-self) + other
+
+    def __rtruediv__(self, other):
+        return self.reciprocal() * other
+
+    def square(self):
+        return self * self
+
+
+class Affine(_Form):
     """``c + a·ε ± e`` over ``m`` boxes (``c``, ``e``: (m,); ``a``: (p, m), one row per variable, so
     sums over the variables are row additions); see the module docstring."""
 
@@ -77,20 +115,7 @@ class Affine:
         r = self.radius
         return iv._down(self.c - r), iv._up(self.c + r)
 
-    def interval(self) -> Interval:
-        return Interval(*self.bounds())
-
     # ------------------------------------------------------------ arithmetic
-    def _scalar(self, other) -> np.ndarray | None:
-        if isinstance(other, Affine):
-            return None
-        if isinstance(other, Interval):
-            raise TypeError("an Affine cannot be combined with an Interval; convert one of them")
-        v = np.asarray(other, dtype=np.float64)
-        if v.ndim and v.shape != self.c.shape:
-            raise ValueError(f"cannot combine an Affine over {self.c.shape} boxes with an array {v.shape}")
-        return v
-
     def __add__(self, other) -> Affine:
         k = self._scalar(other)
         if k is not None:
@@ -103,12 +128,6 @@ class Affine:
 
     def __neg__(self) -> Affine:
         return Affine(-self.c, -self.a, self.e)
-
-    def __sub__(self, other) -> Affine:
-        return self + (-other if isinstance(other, Affine) else -np.asarray(other, np.float64))
-
-    def __rsub__(self, other) -> Affine:
-        return (-self) + other
 
     def __mul__(self, other) -> Affine:
         k = self._scalar(other)
@@ -132,9 +151,6 @@ class Affine:
 
     __rmul__ = __mul__
 
-    def square(self) -> Affine:
-        return self * self
-
     def reciprocal(self) -> Affine:
         """1 / self; unknown where the range reaches 0."""
         lo, hi = self.bounds()
@@ -153,9 +169,6 @@ class Affine:
         c, a = self.c / k, self.a / k
         err = self.e / np.abs(k) + ROUND * (np.abs(c) + np.abs(a).sum(axis=0))
         return Affine(c, a, _up(err))
-
-    def __rtruediv__(self, other) -> Affine:
-        return self.reciprocal() * other
 
     # ------------------------------------------------------------ elementary functions
     def _taylor(self, f0, d0, d_err: float, d2: Interval, f_err: np.ndarray | None = None) -> Affine:

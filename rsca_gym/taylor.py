@@ -33,7 +33,7 @@ from collections.abc import Callable
 import numpy as np
 
 from . import interval as iv
-from .affine import ROUND, _up, pl_deviation, pl_fallback
+from .affine import ROUND, _Form, _up, pl_deviation, pl_fallback
 from .interval import Interval, PiecewiseLinear
 
 __all__ = ["Taylor2", "enclose", "variables"]
@@ -54,7 +54,7 @@ def _ranges(L: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     return RL, q_lo, q_hi
 
 
-class Taylor2:
+class Taylor2(_Form):
     """``c + L·ε + εᵀQε ± e`` over ``m`` boxes; see the module docstring."""
 
     __slots__ = ("L", "Q", "c", "e")
@@ -102,23 +102,10 @@ class Taylor2:
         lo, hi = iv._down(self.c - _up(RL - q_lo + e)), iv._up(self.c + _up(RL + q_hi + e))
         return np.where(np.isnan(lo), -_INF, lo), np.where(np.isnan(hi), _INF, hi)
 
-    def interval(self) -> Interval:
-        return Interval(*self.bounds())
-
     def _mags(self) -> np.ndarray:
         return np.abs(self.c) + np.abs(self.L).sum(axis=0) + np.abs(self.Q).sum(axis=(0, 1))
 
     # ------------------------------------------------------------ arithmetic
-    def _scalar(self, other) -> np.ndarray | None:
-        if isinstance(other, Taylor2):
-            return None
-        if isinstance(other, Interval):
-            raise TypeError("a Taylor2 cannot be combined with an Interval; convert one of them")
-        v = np.asarray(other, dtype=np.float64)
-        if v.ndim and v.shape != self.c.shape:
-            raise ValueError(f"cannot combine a Taylor2 over {self.c.shape} boxes with an array {v.shape}")
-        return v
-
     def __add__(self, other) -> Taylor2:
         k = self._scalar(other)
         if k is not None:
@@ -131,12 +118,6 @@ class Taylor2:
 
     def __neg__(self) -> Taylor2:
         return Taylor2(-self.c, -self.L, -self.Q, self.e)
-
-    def __sub__(self, other) -> Taylor2:
-        return self + (-other if isinstance(other, Taylor2) else -np.asarray(other, np.float64))
-
-    def __rsub__(self, other) -> Taylor2:
-        return (-self) + other
 
     def __mul__(self, other) -> Taylor2:
         k = self._scalar(other)
@@ -162,9 +143,6 @@ class Taylor2:
         return out._set_e(_up(err + ROUND * mags))
 
     __rmul__ = __mul__
-
-    def square(self) -> Taylor2:
-        return self * self
 
     # ------------------------------------------------------------ elementary functions
     def _series(self, f0, d1, d2, d3: Interval, f_err: np.ndarray | None = None) -> Taylor2:
@@ -199,9 +177,6 @@ class Taylor2:
         k = self._scalar(other)
         out = Taylor2(self.c / k, self.L / k, self.Q / k, self.e)
         return out._set_e(_up(self.e / np.abs(k) + ROUND * out._mags()))
-
-    def __rtruediv__(self, other) -> Taylor2:
-        return self.reciprocal() * other
 
     def sin(self) -> Taylor2:
         lo, hi = self.bounds()
