@@ -1,6 +1,6 @@
 """Prove the disturbance box of ``lane-keeping-v0`` and ship it with the package (issue 30).
 
-    python scripts/prove_boxes.py            # prove, write the certificate, print the table
+    python scripts/prove_boxes.py            # prove (hours; resumable), write the certificate, print the table
     python scripts/prove_boxes.py --check    # only compare the shipped certificate with a fresh
                                              # exploration (no proof)
 
@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import time
 import warnings
+from pathlib import Path
 
 import gymnasium as gym
 import highway_env  # noqa: F401  (registers lane-keeping-v0)
@@ -28,8 +29,14 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--check", action="store_true", help="no proof: load the shipped certificate and cross-check it")
     ap.add_argument("--episodes", type=int, default=10, help="exploration episodes of the cross-check (default 10)")
-    ap.add_argument("--max-boxes", type=int, default=100_000_000, help="branch-and-bound budget (default 100,000,000)")
-    ap.add_argument("--workers", type=int, default=2, help="processes, each proving a slice of the lane (default 2)")
+    ap.add_argument("--max-boxes", type=int, default=20_000_000, help="each slice's box budget (default 20,000,000)")
+    ap.add_argument("--workers", type=int, default=2, help="processes proving the lane's slices (default 2)")
+    ap.add_argument(
+        "--resume",
+        type=Path,
+        default=Path("prove_boxes.resume.jsonl"),
+        help="file recording each finished slice, so that a stopped run goes on (default prove_boxes.resume.jsonl)",
+    )
     args = ap.parse_args(argv)
     warnings.filterwarnings("ignore", message=".*is out of date.*")
     env = gym.make("lane-keeping-v0")
@@ -41,17 +48,22 @@ def main(argv: list[str] | None = None) -> int:
     if args.check:
         cert = ad.certificate(env, progress=False)
     else:
-        last = [0.0]
+        t0 = time.perf_counter()
 
-        def tick(boxes, upper, lower, pending):
-            if time.perf_counter() - last[0] > 10.0:
-                last[0] = time.perf_counter()
-                print(
-                    f"  {boxes:>11,d} boxes, {pending:>9,d} open  bound {np.array2string(upper, precision=5)}",
-                    flush=True,
-                )
+        calls = [0]
 
-        cert = lkp.compute_proven_box(env, ad, max_boxes=args.max_boxes, workers=args.workers, progress=tick)
+        def tick(done, slices, boxes, upper):
+            calls[0] += 1
+            rate = (time.perf_counter() - t0) / calls[0]  # s per slice in this run
+            print(
+                f"  slice {done:>3d}/{slices}  {boxes:>12,d} boxes  bound {np.array2string(upper, precision=5)}"
+                f"  ~{rate * (slices - done) / 60:.0f} min left",
+                flush=True,
+            )
+
+        cert = lkp.compute_proven_box(
+            env, ad, max_boxes=args.max_boxes, workers=args.workers, progress=tick, resume=args.resume
+        )
         if not cert.converged:
             print(f"not converged: {cert.bound}")
             return 1

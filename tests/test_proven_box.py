@@ -274,3 +274,36 @@ def test_the_foot_point_and_its_gradient_are_enclosed(lk):
             c = rng.uniform(lo[k] + 1e-6, hi[k] - 1e-6, (50, 3))
             slope = (phys.foot(*(c + d).T) - phys.foot(*(c - d).T)) / 2e-6
             assert np.all(slope >= S.glo[k, j] - 1e-6) and np.all(slope <= S.ghi[k, j] + 1e-6), (k, j)
+
+
+def test_the_sliced_proof_resumes_from_intact_records_only(lk, monkeypatch, tmp_path):
+    """``compute_proven_box`` over a small corner of the domain, cut into slices: every slice is
+    recorded as it finishes; a rerun takes intact records instead of proving again, gives the same
+    certificate, and proves again exactly the slice whose record was corrupted. The bound holds
+    for dense samples of the corner."""
+    env, ad = lk
+    lo, hi = lkp.proof_domain(env, ad)
+    sub_lo, sub_hi = np.r_[0.8 * hi[:5], 40.0], np.r_[hi[:5], 41.5]
+    sub_lo[2], sub_hi[2] = lo[2], 0.8 * lo[2]
+    monkeypatch.setattr(lkp, "proof_domain", lambda env, adapter: (sub_lo.copy(), sub_hi.copy()))
+    monkeypatch.setattr(lkp, "SLICE", 0.5)
+    resume = tmp_path / "resume.jsonl"
+    seen = []
+    cert = lkp.compute_proven_box(env, ad, resume=resume, progress=lambda *a: seen.append(a))
+    assert cert.converged and [s[:2] for s in seen] == [(1, 3), (2, 3), (3, 3)]
+    assert len(resume.read_text().splitlines()) == 3
+    phys = replace(lkp.LaneKeepingPhysics.from_env(env, ad), A=cert.A, B=cert.B, E=cert.E)
+    z = np.r_[np.random.default_rng(3).uniform(sub_lo, sub_hi, (50_000, 6)), box_vertices(sub_lo, sub_hi)]
+    d = np.abs(np.array(phys.residual(*z.T))).max(axis=1)
+    assert np.all(d <= cert.bound) and np.all(cert.attained <= cert.bound)
+
+    real = lkp._prove_slice
+    proved = []
+    monkeypatch.setattr(lkp, "_prove_slice", lambda task: proved.append(task[1][5]) or real(task))
+    again = lkp.compute_proven_box(env, ad, resume=resume)
+    assert proved == [] and np.array_equal(again.bound, cert.bound) and again.boxes == cert.boxes
+    lines = resume.read_text().splitlines()
+    lines[1] = lines[1].replace('"converged": true', '"converged": false')  # tampered: checksum fails
+    resume.write_text("\n".join(lines) + "\n")
+    again = lkp.compute_proven_box(env, ad, resume=resume)
+    assert len(proved) == 1 and np.array_equal(again.bound, cert.bound) and again.converged

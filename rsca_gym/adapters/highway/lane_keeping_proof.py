@@ -488,9 +488,43 @@ def proof_inputs(env, adapter, phys: LaneKeepingPhysics, rel_tol: float = REL_TO
     }
 
 
-def _prove_slice(args, progress=None) -> ProvenBound:
-    """One worker's share: the bound over a slice ``[lo, hi]`` of the lane, closing boxes against
-    the values ``known`` found along the whole lane."""
+SLICE = 3.0  # m of lane per branch-and-bound task (17-170 s each at REL_TOL on this machine)
+
+
+def known_values(phys: LaneKeepingPhysics, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(values (4,), points (4, 6))``: residual values |d_i| attained in the box ``[lo, hi]``,
+    so that every slice closes its boxes against the lane's largest, not only its own: the best of
+    the 32 vertices of X x U at 1,241 foot points, each then polished by L-BFGS-B from its 6 best
+    starts (the maxima lie inside X x U in de_y, de_psi and u). Only a lower bound: the proof's
+    bound does not depend on it, only how soon its boxes close."""
+    from scipy.optimize import minimize
+
+    corners = box_vertices(lo[:5], hi[:5])
+    s_grid = np.linspace(lo[5], hi[5], 1241)
+    seeds = np.c_[np.repeat(corners, s_grid.size, 0), np.tile(s_grid, corners.shape[0])]
+    at = np.abs(np.array(phys.residual(*seeds.T))).T  # (k, 4)
+    vals, pts = np.zeros(4), np.zeros((4, 6))
+    scale = hi - lo
+    for i in range(4):
+        order = np.argsort(-at[:, i], kind="stable")[:6]
+        vals[i], pts[i] = at[order[0], i], seeds[order[0]]
+
+        def neg(t, i=i):
+            z = lo + t * scale
+            return -abs(float(np.asarray(phys.residual(*[np.array([c]) for c in z])[i]).ravel()[0]))
+
+        for k in order:
+            r = minimize(neg, (seeds[k] - lo) / scale, method="L-BFGS-B", bounds=[(0.0, 1.0)] * 6)
+            z = np.clip(lo + np.asarray(r.x) * scale, lo, hi)
+            val = abs(float(np.asarray(phys.residual(*[np.array([c]) for c in z])[i]).ravel()[0]))
+            if val > vals[i]:
+                vals[i], pts[i] = val, z
+    return vals, pts
+
+
+def _prove_slice(args) -> ProvenBound:
+    """One task: the bound over a slice ``[lo, hi]`` of the lane, closing boxes against the values
+    ``known`` found along the whole lane."""
     phys, lo, hi, rel_tol, max_boxes, known = args
     cuts = np.array([2, 2, 2, 2, 2, max(1, math.ceil((hi[5] - lo[5]) / 1.5))])
     return prove_max_abs(
@@ -501,20 +535,65 @@ def _prove_slice(args, progress=None) -> ProvenBound:
         max_boxes=max_boxes,
         initial_splits=cuts,
         known_lower=known,
-        progress=progress,
         form=FORM,
         batch=BATCH,
     )
 
 
+def _slice_record(task_key: str, r: ProvenBound) -> str:
+    """One line of the resume file: a slice's result under the digest of its task, checksummed."""
+    body = {"task": task_key, **{f: [float(t).hex() for t in np.ravel(getattr(r, f))] for f in ("upper", "lower")}}
+    body.update(argmax=[float(t).hex() for t in r.argmax.ravel()], boxes=r.boxes, converged=r.converged)
+    body["seconds"] = float(r.seconds).hex()
+    text = json.dumps(body, sort_keys=True)
+    return json.dumps({"body": body, "sha256": hashlib.sha256(text.encode()).hexdigest()})
+
+
+def _read_records(path: Path | None) -> dict[str, ProvenBound]:
+    """The intact lines of a resume file (a line that does not parse or whose checksum fails is
+    skipped: that slice is proven again)."""
+    out: dict[str, ProvenBound] = {}
+    if path is None or not path.exists():
+        return out
+    for line in path.read_text().splitlines():
+        try:
+            rec = json.loads(line)
+            body = rec["body"]
+            if hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest() != rec["sha256"]:
+                continue
+            arr = {f: np.array([float.fromhex(t) for t in body[f]]) for f in ("upper", "lower", "argmax")}
+            out[body["task"]] = ProvenBound(
+                arr["upper"],
+                arr["lower"],
+                arr["argmax"].reshape(arr["lower"].size, -1),
+                int(body["boxes"]),
+                bool(body["converged"]),
+                float.fromhex(body["seconds"]),
+            )
+        except (ValueError, KeyError, TypeError):
+            continue
+    return out
+
+
 def compute_proven_box(
-    env, adapter, *, rel_tol: float = REL_TOL, max_boxes: int = 100_000_000, workers: int = 1, progress=None
+    env,
+    adapter,
+    *,
+    rel_tol: float = REL_TOL,
+    max_boxes: int = 20_000_000,
+    workers: int = 1,
+    progress=None,
+    resume: Path | None = None,
 ) -> ProvenBox:
     """Fit the minimax model, check the residual function against highway-env, and prove the
-    bound by branch and bound over ``proof_domain`` (minutes to hours): ``workers`` processes
-    each take a slice of the lane (the bound is the largest of theirs; each closes boxes against
-    the values found at the box's vertices along the whole lane); ``progress(boxes, upper, lower,
-    pending)`` with one worker."""
+    bound by branch and bound over ``proof_domain`` (hours): the lane is cut into slices of
+    ``SLICE`` m, proven by ``workers`` processes (each slice closes boxes against the values
+    ``known_values`` finds along the whole lane; ``max_boxes`` is each slice's budget), and the
+    bound is the largest of theirs. ``progress(done, slices, boxes, upper)`` after every slice.
+    ``resume``: a file where each finished slice is recorded (keyed by everything its result
+    depends on, checksummed), so that a stopped run goes on where it was."""
+    from ... import design_cache
+
     t0 = time.perf_counter()
     rk4 = LaneKeepingPhysics.from_env(env, adapter)
     lo, hi = proof_domain(env, adapter)
@@ -523,28 +602,47 @@ def compute_proven_box(
         raise ProofError(f"the residual function differs from highway-env's step by {err:.3g} (> {CONFORMANCE_TOL:g})")
     A, B, E, worst = fit_minimax_model(rk4, lo, hi)
     phys = replace(rk4, A=A, B=B, E=E)
-    corners = box_vertices(lo[:5], hi[:5])
-    s_grid = np.linspace(lo[5], hi[5], 1241)
-    seeds = np.c_[np.repeat(corners, s_grid.size, 0), np.tile(s_grid, corners.shape[0])]
-    at = np.abs(np.array(phys.residual(*seeds.T))).T  # attained values, (k, 4)
-    k = np.argmax(at, axis=0)
-    known, known_arg = at[k, np.arange(4)], seeds[k]
-    edges = np.linspace(lo[5], hi[5], workers + 1)
-    tasks = []
-    for i in range(workers):
+    known, known_arg = known_values(phys, lo, hi)
+    setup = time.perf_counter() - t0
+    n = max(1, math.ceil((hi[5] - lo[5]) / SLICE))
+    edges = np.linspace(lo[5], hi[5], n + 1)
+    base = design_cache.cache_key(proof_inputs(env, adapter, rk4, rel_tol))
+    tasks, keys = [], []
+    for i in range(n):
         s_lo, s_hi = lo.copy(), hi.copy()
         s_lo[5], s_hi[5] = edges[i], edges[i + 1]
-        tasks.append((phys, s_lo, s_hi, rel_tol, max_boxes // workers, known))
+        tasks.append((phys, s_lo, s_hi, rel_tol, max_boxes, known))
+        keys.append(f"{base}:{_array_digest(s_lo, s_hi, known, A, B, E, np.array([rel_tol, max_boxes]))}")
+    results: dict[int, ProvenBound] = {}
+    done = _read_records(resume)
+    for i, k in enumerate(keys):
+        if k in done:
+            results[i] = done[k]
+    todo = [i for i in range(n) if i not in results]
+
+    def finished(i: int, r: ProvenBound) -> None:
+        results[i] = r
+        if resume is not None:
+            with open(resume, "a") as fh:
+                fh.write(_slice_record(keys[i], r) + "\n")
+        if progress is not None:
+            up = np.max([q.upper for q in results.values()], axis=0)
+            progress(len(results), n, sum(q.boxes for q in results.values()), up)
+
     if workers == 1:
-        results = [_prove_slice(tasks[0], progress)]
+        for i in todo:
+            finished(i, _prove_slice(tasks[i]))
     else:
-        from concurrent.futures import ProcessPoolExecutor
+        from concurrent.futures import ProcessPoolExecutor, as_completed
 
         with ProcessPoolExecutor(max_workers=workers) as pool:
-            results = list(pool.map(_prove_slice, tasks))
-    upper = np.max([r.upper for r in results], axis=0)
+            futs = {pool.submit(_prove_slice, tasks[i]): i for i in todo}
+            for f in as_completed(futs):
+                finished(futs[f], f.result())
+    ordered = [results[i] for i in range(n)]
+    upper = np.max([r.upper for r in ordered], axis=0)
     lower, argmax = known.copy(), known_arg.copy()
-    for r in results:
+    for r in ordered:
         better = r.lower > lower
         lower[better], argmax[better] = r.lower[better], r.argmax[better]
     return ProvenBox(
@@ -556,9 +654,9 @@ def compute_proven_box(
         E=E,
         fit_worst=worst,
         s_range=np.array([lo[5], hi[5]]),
-        boxes=int(sum(r.boxes for r in results)),
-        seconds=time.perf_counter() - t0,
-        converged=all(r.converged for r in results),
+        boxes=int(sum(r.boxes for r in ordered)),
+        seconds=setup + float(sum(r.seconds for r in ordered)),  # slices' times summed (a resumed run's too)
+        converged=all(r.converged for r in ordered),
     )
 
 
@@ -600,7 +698,7 @@ def certificate_key(env, adapter) -> tuple[dict, str]:
 
 def proven_box(env, adapter, *, progress: bool = True, inputs_key: tuple[dict, str] | None = None) -> ProvenBox:
     """The certificate for this env and adapter: shipped with the package, else from the user's
-    cache (``design_cache.cache_dir() / "proofs"``), else computed (minutes, with a progress
+    cache (``design_cache.cache_dir() / "proofs"``), else computed (hours on 2 cores, with a progress
     bar) and stored there. Any entry is used only if its inputs equal these exactly and it
     passes ``check_certificate``; otherwise one warning and a rebuild. ``inputs_key``: what
     ``certificate_key`` gives, if the caller has it already."""
@@ -623,12 +721,12 @@ def proven_box(env, adapter, *, progress: bool = True, inputs_key: tuple[dict, s
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(desc="proving D for lane-keeping-v0 (once per configuration)", unit=" boxes", mininterval=1.0)
+        bar = tqdm(desc="proving D for lane-keeping-v0 (once per configuration)", unit=" slices", mininterval=1.0)
 
-    def tick(boxes, upper, lower, pending=0):
+    def tick(done, slices, boxes, upper):
         if bar is not None:
-            bar.n = boxes
-            bar.set_postfix_str("D <= " + np.array2string(upper, precision=4), refresh=False)
+            bar.total, bar.n = slices, done
+            bar.set_postfix_str(f"{boxes:,d} boxes, D <= " + np.array2string(upper, precision=4), refresh=False)
             bar.refresh()
 
     try:
