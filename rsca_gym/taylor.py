@@ -54,6 +54,41 @@ def _ranges(L: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     return RL, q_lo, q_hi
 
 
+_SLACK = 2.0**-44  # the float evaluation's error bound in ``_poly_max``, relative to its terms' magnitudes
+
+
+def _poly_max(c: np.ndarray, L: np.ndarray, Q: np.ndarray, rounds: int = 2) -> np.ndarray:
+    """An upper bound (m,) of max over ε in [-1, 1]^p of c + L·ε + εᵀQε (Q symmetric).
+
+    A variable whose partial derivative L_i + 2 Σ_j Q_ij ε_j keeps its sign on the box (|L_i| >
+    2 Σ_j |Q_ij|) takes its maximum at the end sign(L_i): it is fixed there and the polynomial
+    restricted to the face (``rounds`` times). The rest is bounded one variable at a time, each
+    1-D quadratic L_k ε + Q_kk ε² by its exact maximum over [-1, 1], the cross terms by
+    Σ |Q_kl|. Every float result is within ``_SLACK`` times the magnitude of the terms it is
+    computed from (at most (p + 1)^2 terms, each at most |c| + Σ|L| + Σ|Q|), added at the end."""
+    mag = _up(np.abs(c) + np.abs(L).sum(axis=0) + np.abs(Q).sum(axis=(0, 1)))
+    tol = _SLACK * mag
+    fixed = np.zeros_like(L)  # the fixed variables' ends (±1), 0 where free
+    free = np.ones(L.shape, bool)
+    c1, L1 = c, L
+    for _ in range(rounds):
+        Qf = Q * (free[:, None, :] & free[None, :, :])
+        mono = free & (np.abs(L1) - 2.0 * np.abs(Qf).sum(axis=1) > tol)
+        if not mono.any():
+            break
+        fixed = np.where(mono, np.sign(L1), fixed)
+        free &= ~mono
+        c1 = c + (L * fixed).sum(axis=0) + np.einsum("ijm,im,jm->m", Q, fixed, fixed)
+        L1 = np.where(free, L + 2.0 * np.einsum("ijm,jm->im", Q, fixed), 0.0)
+    Qf = Q * (free[:, None, :] & free[None, :, :])
+    d = np.einsum("iim->im", Qf)
+    off = np.abs(Qf).sum(axis=(0, 1)) - np.abs(d).sum(axis=0)
+    a = np.abs(L1)
+    concave = (d < 0.0) & (a < -2.0 * d)
+    g = np.where(concave, a * a / np.where(concave, -4.0 * d, 1.0), a + d)
+    return c1 + g.sum(axis=0) + off + 2.0 * tol
+
+
 class Taylor2(_Form):
     """``c + L·ε + εᵀQε ± e`` over ``m`` boxes; see the module docstring."""
 
@@ -96,10 +131,12 @@ class Taylor2(_Form):
         return _up(RL + RQ + self.e)
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """Outward-rounded enclosure ``(lo, hi)`` ((m,) each) of the function over each box."""
-        RL, q_lo, q_hi = _ranges(self.L, self.Q)
+        """Outward-rounded enclosure ``(lo, hi)`` ((m,) each) of the function over each box: the
+        polynomial's range by ``_poly_max`` (its monotone variables at their ends), plus ``e``."""
         e = np.where(np.isnan(self.e), _INF, self.e)
-        lo, hi = iv._down(self.c - _up(RL - q_lo + e)), iv._up(self.c + _up(RL + q_hi + e))
+        with np.errstate(all="ignore"):
+            hi = iv._up(_poly_max(self.c, self.L, self.Q) + e)
+            lo = iv._down(-_up(_poly_max(-self.c, -self.L, -self.Q) + e))
         return np.where(np.isnan(lo), -_INF, lo), np.where(np.isnan(hi), _INF, hi)
 
     def _mags(self) -> np.ndarray:

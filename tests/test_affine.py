@@ -9,7 +9,7 @@ import pytest
 from rsca_gym import affine as af
 from rsca_gym import interval as iv
 from rsca_gym import taylor as ty
-from rsca_gym.bound import prove_max_abs
+from rsca_gym.bound import box_vertices, prove_max_abs
 from tests.function_table import FUNCS as COMMON_FUNCS
 
 FUNCS = {**COMMON_FUNCS, "division": (lambda x: (x - 1.0) / 3.0, lambda x: (x - 1.0) / 3.0, (-3, 3), 3.0)}
@@ -170,3 +170,37 @@ def test_monotone_faces_hold_the_extremes():
 def test_a_wrong_form_is_refused():
     with pytest.raises(ValueError, match="form"):
         prove_max_abs(lambda x: [x], [0.0], [1.0], form="taylor")
+
+
+@pytest.mark.parametrize("shape", ["random", "monotone", "concave"])
+def test_the_polynomial_range_bound_holds_and_is_sharper(shape):
+    """``taylor._poly_max`` over [-1, 1]^p: never below the polynomial at 20,000 samples and every
+    vertex (random, monotone-dominated and concave quadratics, p = 1..6), never above the naive
+    bound Σ|L| + Σ max(Q_ii, 0) + Σ_{i≠j} |Q_ij|, and exact (to rounding) where every variable is
+    monotone: then the maximum is the vertex sign(L)."""
+    rng = np.random.default_rng({"random": 1, "monotone": 2, "concave": 3}[shape])
+    for p in range(1, 7):
+        m = 40
+        c = rng.normal(0, 1, m)
+        L = rng.normal(0, 1, (p, m))
+        Q = rng.normal(0, 1, (p, p, m))
+        Q = 0.5 * (Q + Q.transpose(1, 0, 2))
+        if shape == "monotone":
+            Q *= 0.02
+        if shape == "concave":
+            L *= 0.3
+            Q -= 3.0 * np.eye(p)[:, :, None]
+        bound = ty._poly_max(c, L, Q)
+        eps = np.r_[rng.uniform(-1, 1, (20_000, p)), box_vertices(-np.ones(p), np.ones(p))]
+        vals = c[None, :] + eps @ L + np.einsum("ki,ijm,kj->km", eps, Q, eps)
+        assert np.all(vals.max(axis=0) <= bound), (p, (vals.max(axis=0) - bound).max())
+        d = np.einsum("iim->im", Q)
+        naive = c + np.abs(L).sum(0) + np.maximum(d, 0).sum(0) + np.abs(Q).sum((0, 1)) - np.abs(d).sum(0)
+        assert np.all(bound <= naive + 1e-10), p  # (+ the rounding slack)
+        if shape == "monotone":
+            s = np.sign(L)
+            at_vertex = c + np.abs(L).sum(0) + np.einsum("im,ijm,jm->m", s, Q, s)
+            every = np.all(np.abs(L) > 2.0 * np.abs(Q).sum(axis=1) + 1e-9, axis=0)  # all monotone
+            assert every.sum() >= m // 4 and np.allclose(bound[every], at_vertex[every], rtol=0, atol=1e-10), p
+        if shape == "concave" and p == 1:  # one concave variable: the exact interior maximum
+            assert np.allclose(bound, vals.max(axis=0), rtol=0, atol=1e-6)
