@@ -491,42 +491,55 @@ def proof_inputs(env, adapter, phys: LaneKeepingPhysics, rel_tol: float = REL_TO
 SLICE = 3.0  # m of lane per branch-and-bound task (17-170 s each at REL_TOL on this machine)
 
 
-def known_values(phys: LaneKeepingPhysics, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(values (4,), points (4, 6))``: residual values |d_i| attained in the box ``[lo, hi]``,
-    so that every slice closes its boxes against the lane's largest, not only its own: the best of
-    the 32 vertices of X x U at 1,241 foot points, each then polished by L-BFGS-B from its 6 best
-    starts (the maxima lie inside X x U in de_y, de_psi and u). Only a lower bound: the proof's
-    bound does not depend on it, only how soon its boxes close."""
+def known_values(
+    phys: LaneKeepingPhysics, lo: np.ndarray, hi: np.ndarray, n_s: int = 1241, starts: int = 4, n_random: int = 2000
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(values (4,), points (4, 6))``: residual values |d_i| attained in the box ``[lo, hi]``
+    ((6,): x, u, s0), found before the branch and bound so that its boxes close against them from
+    the start. Candidates: the 32 vertices of X x U at ``n_s`` foot points and ``n_random``
+    uniform points (seed 0); each output's ``starts`` best of either kind are polished by
+    L-BFGS-B (the maxima lie inside X x U in de_y, de_psi and u, where the vertices' local
+    maxima do not lead). Only lower bounds: the proven bound does not depend on them, only how
+    soon boxes close."""
     from scipy.optimize import minimize
 
     corners = box_vertices(lo[:5], hi[:5])
-    s_grid = np.linspace(lo[5], hi[5], 1241)
-    seeds = np.c_[np.repeat(corners, s_grid.size, 0), np.tile(s_grid, corners.shape[0])]
-    at = np.abs(np.array(phys.residual(*seeds.T))).T  # (k, 4)
+    s_grid = np.linspace(lo[5], hi[5], n_s)
+    grid = np.c_[np.repeat(corners, s_grid.size, 0), np.tile(s_grid, corners.shape[0])]
+    rand = np.random.default_rng(0).uniform(lo, hi, (n_random, 6))
     vals, pts = np.zeros(4), np.zeros((4, 6))
-    scale = hi - lo
-    for i in range(4):
-        order = np.argsort(-at[:, i], kind="stable")[:6]
-        vals[i], pts[i] = at[order[0], i], seeds[order[0]]
+    scale = np.where(hi > lo, hi - lo, 1.0)
 
-        def neg(t, i=i):
-            z = lo + t * scale
-            return -abs(float(np.asarray(phys.residual(*[np.array([c]) for c in z])[i]).ravel()[0]))
+    def value(z: np.ndarray, i: int) -> float:
+        return abs(float(np.asarray(phys.residual(*[np.array([c]) for c in z])[i]).ravel()[0]))
 
-        for k in order:
-            r = minimize(neg, (seeds[k] - lo) / scale, method="L-BFGS-B", bounds=[(0.0, 1.0)] * 6)
-            z = np.clip(lo + np.asarray(r.x) * scale, lo, hi)
-            val = abs(float(np.asarray(phys.residual(*[np.array([c]) for c in z])[i]).ravel()[0]))
-            if val > vals[i]:
-                vals[i], pts[i] = val, z
+    for seeds in (grid, rand):
+        at = np.abs(np.array(phys.residual(*seeds.T))).T  # (k, 4)
+        for i in range(4):
+            for k in np.argsort(-at[:, i], kind="stable")[:starts]:
+                if at[k, i] > vals[i]:
+                    vals[i], pts[i] = at[k, i], seeds[k]
+                r = minimize(
+                    lambda t, i=i: -value(lo + t * scale, i),
+                    (seeds[k] - lo) / scale,
+                    method="L-BFGS-B",
+                    bounds=[(0.0, 1.0)] * 6,
+                )
+                z = np.clip(lo + np.asarray(r.x) * scale, lo, hi)
+                if value(z, i) > vals[i]:
+                    vals[i], pts[i] = value(z, i), z
     return vals, pts
 
 
 def _prove_slice(args) -> ProvenBound:
-    """One task: the bound over a slice ``[lo, hi]`` of the lane, closing boxes against the values
-    ``known`` found along the whole lane."""
+    """One task: the bound over a slice ``[lo, hi]`` of the lane. Its boxes close against the
+    values ``known`` found along the whole lane and those ``known_values`` finds in the slice
+    (whose points are evaluated first, so the slice's best value starts near its maximum: found
+    only late, depth first, it would leave the early boxes split to a tolerance several times
+    finer than ``rel_tol``)."""
     phys, lo, hi, rel_tol, max_boxes, known = args
     cuts = np.array([2, 2, 2, 2, 2, max(1, math.ceil((hi[5] - lo[5]) / 1.5))])
+    _, local_pts = known_values(phys, lo, hi, n_s=13)
     return prove_max_abs(
         phys.residual,
         lo,
@@ -534,6 +547,7 @@ def _prove_slice(args) -> ProvenBound:
         rel_tol=rel_tol,
         max_boxes=max_boxes,
         initial_splits=cuts,
+        seed_points=local_pts,
         known_lower=known,
         form=FORM,
         batch=BATCH,
