@@ -139,7 +139,8 @@ def prove_max_abs(
             done_upper = np.maximum(done_upper, box_up[closed].max(axis=0))
         if np.any(open_):
             o_lo, o_hi = b_lo[open_], b_hi[open_]
-            g = _split_dim(o_lo, o_hi, gmag[open_], box_up[open_] > target[None, :])
+            width = (e_hi - e_lo)[open_]
+            g = _split_dim(o_lo, o_hi, gmag[open_], box_up[open_] > target[None, :], width, hi - lo)
             m = np.arange(o_lo.shape[0])
             cut = 0.5 * (o_lo[m, g] + o_hi[m, g])
             left_hi, right_lo = o_hi.copy(), o_lo.copy()
@@ -158,10 +159,27 @@ def prove_max_abs(
     return ProvenBound(upper, lower, argmax, boxes, conv and boxes < max_boxes, time.perf_counter() - t0)
 
 
-def _split_dim(lo: np.ndarray, hi: np.ndarray, gmag: np.ndarray, open_out: np.ndarray) -> np.ndarray:
+def _split_dim(
+    lo: np.ndarray,
+    hi: np.ndarray,
+    gmag: np.ndarray,
+    open_out: np.ndarray,
+    width: np.ndarray | None = None,
+    domain: np.ndarray | None = None,
+) -> np.ndarray:
     """Per box, the variable to cut: the largest sum over the still-open outputs of
-    max |∂f_j/∂z_i| x width_i (``gmag``: (m, q, p))."""
+    max |∂f_j/∂z_i| x width_i (``gmag``: (m, q, p)), plus the share of the enclosure's ``width``
+    ((m, q)) those terms do not explain (a Taylor model's remainder, which a table's deviation
+    over a wide range can dominate) given out by the box's widths relative to the ``domain``
+    ((p,)): cutting only the variables the polynomial part names would leave a remainder owed
+    to another one, and the box would never close."""
     w = hi - lo
-    score = np.einsum("mq,mqp->mp", open_out.astype(float), gmag) * w
+    contrib = gmag * w[:, None, :]  # (m, q, p)
+    if width is not None and domain is not None:
+        rest = np.nan_to_num(width - contrib.sum(axis=2), nan=0.0, posinf=0.0)  # unexplained width (m, q)
+        rel = np.where(domain > 0, w / np.where(domain > 0, domain, 1.0), 0.0)
+        share = rel / np.maximum(rel.sum(axis=1, keepdims=True), 1e-300)
+        contrib = contrib + np.maximum(rest, 0.0)[:, :, None] * share[:, None, :]
+    score = np.einsum("mq,mqp->mp", open_out.astype(float), contrib)
     score[w <= 0.0] = -math.inf
     return np.argmax(score, axis=1)

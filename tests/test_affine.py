@@ -204,3 +204,20 @@ def test_the_polynomial_range_bound_holds_and_is_sharper(shape):
             assert every.sum() >= m // 4 and np.allclose(bound[every], at_vertex[every], rtol=0, atol=1e-10), p
         if shape == "concave" and p == 1:  # one concave variable: the exact interior maximum
             assert np.allclose(bound, vals.max(axis=0), rtol=0, atol=1e-6)
+
+
+def test_a_remainder_owed_to_a_variable_the_polynomial_does_not_name_gets_it_cut():
+    """A table of y² (its deviation from the segment's line goes into the Taylor model's
+    remainder, with slope 0 at y = 0) plus 0.01 sin(x): the polynomial part names only x, the
+    remainder only y. The branch and bound must cut y too (the unexplained width is shared by the
+    boxes' relative widths) and converges within a small budget to the true maximum (the table at 0.3, plus 0.01)."""
+    ys = np.linspace(-1.025, 1.025, 42)  # nodes at ±0.025: the segment at y = 0 is flat
+    table = iv.PiecewiseLinear(ys, ys * ys)
+
+    def f(x, y):
+        return [table(y) + 0.01 * iv.sin(x)]
+
+    res = prove_max_abs(f, np.array([-1.0, -0.3]), np.array([2.0, 0.3]), rel_tol=1e-3, max_boxes=20_000, form="taylor2")
+    assert res.converged, (res.boxes, res.upper)
+    top = np.interp(0.3, ys, ys * ys) + 0.01
+    assert top - 1e-12 <= res.upper[0] <= top * 1.001 + 1e-9
