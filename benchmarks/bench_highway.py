@@ -70,7 +70,7 @@ def run(
 def bench(setting: str, episodes: int, max_steps: int) -> None:
     D = None
     if setting == "lane-keeping":
-        D = estimate_disturbance_box(gym.make("lane-keeping-v0"), HighwayLaneKeepingAdapter(), episodes=10, seed=0)
+        D = estimate_disturbance_box(gym.make("lane-keeping-v0"), HighwayLaneKeepingAdapter(None), episodes=10, seed=0)
     # warm-up: the design and the road tables are memoised per adapter, not timed below
     run(setting, D, "rsca", 1, max_steps=min(max_steps, 50))
     sps_none, p_none = run(setting, D, "none", episodes, max_steps=max_steps)

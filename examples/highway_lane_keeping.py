@@ -42,7 +42,7 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args()
 
-    D = estimate_disturbance_box(gym.make("lane-keeping-v0"), HighwayLaneKeepingAdapter(), episodes=10, seed=a.seed)
+    D = estimate_disturbance_box(gym.make("lane-keeping-v0"), HighwayLaneKeepingAdapter(None), episodes=10, seed=a.seed)
     print("measured disturbance box D (half-widths, x 1.5 margin):")
     print("  e_y {:.2e} m, de_y {:.2e} m/s, e_psi {:.2e} rad, de_psi {:.2e} rad/s".format(*D.ub))
 

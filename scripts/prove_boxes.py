@@ -1,6 +1,6 @@
 """Prove the disturbance box of ``lane-keeping-v0`` and ship it with the package (issue 30).
 
-    python scripts/prove_boxes.py            # prove (hours; resumable), write the certificate, print the table
+    python scripts/prove_boxes.py            # prove (~12 min on 2 cores; resumable), write the certificate, print the table
     python scripts/prove_boxes.py --check    # only compare the shipped certificate with a fresh
                                              # exploration (no proof)
 

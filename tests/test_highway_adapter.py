@@ -22,7 +22,7 @@ EPISODES = 20
 @pytest.fixture(scope="module")
 def env_ad():
     env = gym.make("lane-keeping-v0")
-    return env, HighwayLaneKeepingAdapter()
+    return env, HighwayLaneKeepingAdapter(None)  # the rk4 model, D to be measured
 
 
 @pytest.fixture(scope="module")
@@ -78,6 +78,7 @@ def _run(D, policy: str, filt: str, episodes: int = EPISODES, seed: int = 100):
     rng = np.random.default_rng(seed)
     act = _Adversary(rng) if policy == "adversarial" else (lambda obs: rng.uniform(-1, 1, size=1).astype(np.float32))
     out = {"ey": [], "on_lane": [], "res": [], "controller_failures": 0, "detections": 0, "steps": 0, "off_episodes": 0}
+    out["breaches"] = 0
     out["preview_change"], out["preview_change_bound"] = 0.0, np.inf
     shielded = filt != "none"  # unshielded, the car may leave the lane and its preview's end
     for ep in range(episodes):
@@ -99,6 +100,7 @@ def _run(D, policy: str, filt: str, episodes: int = EPISODES, seed: int = 100):
             out["on_lane"].append(wenv.unwrapped.lane.on_lane(wenv.unwrapped.vehicle.position))
             out["controller_failures"] += info["shield"]["controller_failure"]
             out["detections"] += info["shield"]["detection"]
+            out["breaches"] += bool(info["shield"].get("assumption_breach", False))
             out["steps"] += 1
             if shielded and not (term or trunc):  # how much the re-anchored preview moved the entries already planned
                 new = ad.preview(wenv, ad.horizon + 2)
@@ -230,6 +232,23 @@ def test_shield_keeps_the_agent_on_the_road(measured_D, policy):
     assert out["detections"] > 0  # the agent was stopped, not merely harmless
     assert np.all(out["res"] <= measured_D.ub), (out["res"].max(axis=0), measured_D.ub)
     assert 0 < out["preview_change"] <= out["preview_change_bound"]  # the bound added to D holds
+
+
+@pytest.mark.parametrize("policy", ["random", "adversarial"])
+def test_the_default_proven_D_shields_with_no_breach(policy):
+    """The default adapter (the shipped proven D and its minimax model), 5 episodes of 200 steps:
+    every step on the road, the Controller never infeasible, the monitor reports no breach, and
+    every one-step residual lies inside the proven bound (a theorem here, checked anyway)."""
+    out, edge = _run("proven", policy, "rsca", episodes=5, seed=300)
+    env = gym.make("lane-keeping-v0")
+    ad = HighwayLaneKeepingAdapter()
+    ad.on_reset(env, *env.reset(seed=0))
+    bound = ad.certificate(env, progress=False).bound
+    assert out["steps"] == 5 * 200
+    assert out["ey"].max() <= edge and all(out["on_lane"])
+    assert out["off_episodes"] == 0 and out["controller_failures"] == 0 and out["breaches"] == 0
+    assert out["detections"] > 0
+    assert np.all(out["res"] <= bound), (out["res"].max(axis=0), bound)
 
 
 def test_unshielded_adversary_leaves_the_road(measured_D):

@@ -307,3 +307,77 @@ def test_the_sliced_proof_resumes_from_intact_records_only(lk, monkeypatch, tmp_
     resume.write_text("\n".join(lines) + "\n")
     again = lkp.compute_proven_box(env, ad, resume=resume)
     assert len(proved) == 1 and np.array_equal(again.bound, cert.bound) and again.converged
+
+
+# ---------------------------------------------------------------- the shipped certificate (the default D)
+def test_the_default_configuration_ships_a_converged_certificate(lk, monkeypatch, tmp_path):
+    """The default adapter's certificate is shipped (never computed here: a changed input key
+    fails this test until ``python scripts/prove_boxes.py`` is rerun), passes its re-check, and
+    its bound is within the proof's tolerance of a residual it attains."""
+    env, ad = lk
+    monkeypatch.setenv("RSCA_GYM_CACHE", str(tmp_path))
+    monkeypatch.setattr(
+        lkp, "compute_proven_box", lambda *a, **k: pytest.fail("no shipped certificate for the defaults")
+    )
+    with pytest.raises(RuntimeError, match="not bound"):
+        HighwayLaneKeepingAdapter().certificate(env, progress=False)  # refused, never rebuilt
+    cert = ad.certificate(env, progress=False)  # the fixture's default adapter, bound by on_reset
+    assert cert.converged and np.all(np.isfinite(cert.bound))
+    assert np.all(cert.bound >= cert.attained)
+    proof = cert.bound - lkp.IMPLEMENTATION_ALLOWANCE
+    assert np.all(proof <= (1 + lkp.REL_TOL) * cert.attained * (1 + 1e-9)), proof / cert.attained
+
+
+def _env_residuals(env, ad, cert, pts):
+    """|x_{k+1} - (A x + B u + E psi)| of highway-env's own step (a private copy of the env) from
+    each (x, u, s0) of ``pts`` ((k, 6)), for the certificate's model."""
+    import copy
+
+    sim = copy.deepcopy(env.unwrapped)
+    lane, veh = sim.lane, sim.vehicle
+    table = ad.lane_table(sim)
+    out = []
+    for z in pts:
+        x, u, s0 = z[:4], z[4], z[5]
+        h, c = float(lane.heading_at(s0)), lane.position(s0, 0.0)
+        veh.position = np.array([c[0] - x[0] * math.sin(h), c[1] + x[0] * math.cos(h)])
+        veh.heading = h + x[2]
+        veh.lateral_speed = (x[1] - veh.speed * math.sin(x[2])) / math.cos(x[2])
+        veh.yaw_rate = x[3] + veh.speed * table.curvature(s0)
+        xs, s_code = ad.state(sim), ad._foot_point(sim)[0]
+        psi = float(table.preview(s_code, float(veh.speed), ad.policy_period(sim), 1)[0])
+        sim.step(ad.to_action(np.array([u])))
+        out.append(np.abs(ad.state(sim) - (cert.A @ xs + cert.B[:, 0] * u + cert.E[:, 0] * psi)))
+    return np.array(out)
+
+
+def test_no_residual_of_highway_envs_step_exceeds_the_proven_D(lk):
+    """Attacker's points on highway-env's own step: the domain's vertices in (x, u) at fresh random
+    places on the lane, points around each component's maximiser (the certificate's own argmax,
+    jittered), and uniform points: no residual exceeds the proven bound, and the maximiser's
+    neighbourhood comes close to it (the bound is not loose)."""
+    env, ad = lk
+    cert = ad.certificate(env, progress=False)
+    lo, hi = lkp.proof_domain(env, ad)
+    rng = np.random.default_rng(2027)
+    corners = box_vertices(lo[:5], hi[:5])
+    pts = [np.c_[corners[rng.integers(0, 32, 150)], rng.uniform(lo[5], hi[5], 150)]]
+    for j in range(4):
+        jit = rng.normal(0.0, 0.01, (60, 6)) * (hi - lo)
+        pts.append(np.clip(cert.argmax[j] + jit, lo, hi))
+    pts.append(rng.uniform(lo, hi, (150, 6)))
+    d = _env_residuals(env, ad, cert, np.concatenate(pts))
+    assert np.all(d <= cert.bound), (d.max(axis=0), cert.bound)
+    assert np.all(d.max(axis=0) >= cert.bound / (1 + lkp.REL_TOL) / 1.25), (d.max(axis=0), cert.bound)
+
+
+def test_the_exploration_never_exceeds_the_proven_D(lk):
+    """The sampled estimate (the adapter's exploration driver, fresh seeds, no margin) against the
+    default's proven D: every component below it; printed beside it by ``scripts/prove_boxes.py``."""
+    from rsca_gym.adapters.highway import estimate_disturbance_box
+
+    env, ad = lk
+    cert = ad.certificate(env, progress=False)
+    sampled = estimate_disturbance_box(gym.make("lane-keeping-v0"), ad, episodes=5, seed=4242, margin=1.0)
+    assert np.all(sampled.ub <= cert.bound), (sampled.ub, cert.bound)
+    assert np.all(sampled.ub >= cert.bound / 2.0)  # and the proof is not loose against it

@@ -5,9 +5,10 @@ The shield's model is the paper's lateral error model built from the vehicle's *
 yaw inertia, half-lengths), discretised the way highway-env integrates it (one RK4 step per
 policy period). Everything the linear model misses (tyre-slip arctan, sin/cos of the heading
 error, the lane's curvature changing within a step) is a disturbance:
-``estimate_disturbance_box`` measures one-step residuals on rollouts and the design uses that
-bound with a margin, so the guarantee rests on a measured box (a proven one is built in
-``lane_keeping_proof``, opt-in: ``disturbance_bound="proven"``).
+by default D is *proven*: ``lane_keeping_proof`` bounds the residual of the minimax model over the
+shield's whole X x U and every place on the lane (a certificate shipped with the package for the
+default configuration, computed once and cached for others). ``estimate_disturbance_box``
+measures one-step residuals on rollouts instead (a cross-check, or a D for another model).
 
 Four choices are forced by the env and documented here:
 
@@ -146,14 +147,15 @@ class HighwayLaneKeepingAdapter(HighwayAdapter):
     """Shield ``lane-keeping-v0`` with the lateral error model of its own vehicle.
 
     Args:
-        disturbance_bound: the box D: half-widths (4,), a scalar or a ``Box`` (measured with
-            ``estimate_disturbance_box``, say); ``None`` (default: not known yet, only for
-            measuring it); or ``"proven"``: the bound proven over X x U and every place on the
-            lane (``lane_keeping_proof``; computed on first use, long, and cached; needs
-            ``model_fit="minimax"``).
-        model_fit: ``"rk4"`` (default: highway-env's RK4 step of the linear bicycle, a small
-            typical residual) or ``"minimax"`` (the rows [A B E] that minimise the worst residual
-            over the proof's domain: the model a proven D is for).
+        disturbance_bound: ``"proven"`` (default): the bound proven over X x U and every place on
+            the lane (``lane_keeping_proof``: shipped for the default configuration, else computed
+            once, about 12 minutes on 2 cores, and cached; needs ``model_fit="minimax"``); or
+            the box D: half-widths (4,), a scalar or a ``Box`` (measured with
+            ``estimate_disturbance_box``, say); or ``None`` (not known yet: only for measuring it).
+        model_fit: ``"minimax"`` (the rows [A B E] that minimise the worst residual over the
+            proof's domain: the model a proven D is for) or ``"rk4"`` (highway-env's RK4 step of
+            the linear bicycle, a small typical residual); default (``None``): ``"minimax"`` with
+            the proven D, ``"rk4"`` otherwise.
         start_s: where ``on_reset`` puts the car on the sine lane (m along it): a number, or an
             interval ``(lo, hi)`` sampled with the env's ``np_random`` (seeded by ``reset``);
             the default covers one period of the lane.
@@ -170,9 +172,9 @@ class HighwayLaneKeepingAdapter(HighwayAdapter):
 
     def __init__(
         self,
-        disturbance_bound=None,
+        disturbance_bound="proven",
         *,
-        model_fit: str = "rk4",
+        model_fit: str | None = None,
         start_s: float | tuple[float, float] = (0.0, 100.0),
         max_steps: int = 200,
         horizon: int = 30,
@@ -188,6 +190,8 @@ class HighwayLaneKeepingAdapter(HighwayAdapter):
             raise ValueError(
                 f'disturbance_bound must be "proven", None, a number, half-widths or a Box, got {disturbance_bound!r}'
             )
+        if model_fit is None:
+            model_fit = "minimax" if isinstance(disturbance_bound, str) else "rk4"
         if model_fit not in ("minimax", "rk4"):
             raise ValueError(f'model_fit must be "minimax" or "rk4", got {model_fit!r}')
         if isinstance(disturbance_bound, str) and model_fit != "minimax":
@@ -272,6 +276,7 @@ class HighwayLaneKeepingAdapter(HighwayAdapter):
         shipped, cached or computed once), memoised per input."""
         from .lane_keeping_proof import certificate_key, proven_box
 
+        self._steering_range()  # bound first (reset through the adapter): else the re-check fails and would rebuild
         inputs, key = certificate_key(env, self)
         if key not in self._certs:
             self._certs[key] = proven_box(env, self, progress=progress, inputs_key=(inputs, key))
