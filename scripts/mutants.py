@@ -293,6 +293,42 @@ MUTANTS = (
         "_POLISH = 0  # Newton steps",
         (T + "test_proven_box.py::test_the_residual_function_is_highway_envs_step",),
     ),
+    # session 11: the Taylor models' range, the cut's choice, the proof's resume file
+    Mutant(
+        "a monotone variable is fixed at the wrong end of its range",
+        "rsca_gym/taylor.py",
+        "fixed = np.where(mono, np.sign(L1), fixed)",
+        "fixed = np.where(mono, -np.sign(L1), fixed)",
+        (T + "test_affine.py::test_the_polynomial_range_bound_holds_and_is_sharper",),
+    ),
+    Mutant(
+        "every variable is fixed at an end, monotone or not",
+        "rsca_gym/taylor.py",
+        "mono = free & (np.abs(L1) - 2.0 * np.abs(Qf).sum(axis=1) > tol)",
+        "mono = free & (np.abs(L1) >= 0.0)",
+        (T + "test_affine.py::test_the_polynomial_range_bound_holds_and_is_sharper",),
+    ),
+    Mutant(
+        "a concave variable's interior maximum halved",
+        "rsca_gym/taylor.py",
+        "g = np.where(concave, a * a / np.where(concave, -4.0 * d, 1.0), a + d)",
+        "g = np.where(concave, a * a / np.where(concave, -8.0 * d, 1.0), a + d)",
+        (T + "test_affine.py::test_the_polynomial_range_bound_holds_and_is_sharper",),
+    ),
+    Mutant(
+        "the cut ignores the width a remainder owes",
+        "rsca_gym/bound.py",
+        "contrib = contrib + np.maximum(rest, 0.0)[:, :, None] * share[:, None, :]",
+        "contrib = contrib + 0.0 * share[:, None, :]",
+        (T + "test_affine.py::test_a_remainder_owed_to_a_variable_the_polynomial_does_not_name_gets_it_cut",),
+    ),
+    Mutant(
+        "a resume record is taken without its checksum",
+        "rsca_gym/adapters/highway/lane_keeping_proof.py",
+        'if hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest() != rec["sha256"]:',
+        "if False:",
+        (T + "test_proven_box.py::test_the_sliced_proof_resumes_from_intact_records_only",),
+    ),
     # session 8: the followed plan's residual, footprints on curves, frames between instants
     Mutant(
         "the monitor ignores the residual against the followed plan's preview",

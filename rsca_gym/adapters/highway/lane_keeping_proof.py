@@ -488,7 +488,7 @@ def proof_inputs(env, adapter, phys: LaneKeepingPhysics, rel_tol: float = REL_TO
     }
 
 
-SLICE = 3.0  # m of lane per branch-and-bound task (17-170 s each at REL_TOL on this machine)
+SLICE = 3.0  # m of lane per branch-and-bound task (5-30 s each at REL_TOL on this machine)
 
 
 def known_values(
@@ -600,7 +600,7 @@ def compute_proven_box(
     resume: Path | None = None,
 ) -> ProvenBox:
     """Fit the minimax model, check the residual function against highway-env, and prove the
-    bound by branch and bound over ``proof_domain`` (hours): the lane is cut into slices of
+    bound by branch and bound over ``proof_domain`` (about 12 minutes on 2 workers): the lane is cut into slices of
     ``SLICE`` m, proven by ``workers`` processes (each slice closes boxes against the values
     ``known_values`` finds along the whole lane; ``max_boxes`` is each slice's budget), and the
     bound is the largest of theirs. ``progress(done, slices, boxes, upper)`` after every slice.
@@ -712,7 +712,7 @@ def certificate_key(env, adapter) -> tuple[dict, str]:
 
 def proven_box(env, adapter, *, progress: bool = True, inputs_key: tuple[dict, str] | None = None) -> ProvenBox:
     """The certificate for this env and adapter: shipped with the package, else from the user's
-    cache (``design_cache.cache_dir() / "proofs"``), else computed (hours on 2 cores, with a progress
+    cache (``design_cache.cache_dir() / "proofs"``), else computed (about 20 minutes on one process, with a progress
     bar) and stored there. Any entry is used only if its inputs equal these exactly and it
     passes ``check_certificate``; otherwise one warning and a rebuild. ``inputs_key``: what
     ``certificate_key`` gives, if the caller has it already."""
