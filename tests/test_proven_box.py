@@ -351,7 +351,16 @@ def _env_residuals(env, ad, cert, pts):
     return np.array(out)
 
 
-def test_no_residual_of_highway_envs_step_exceeds_the_proven_D(lk):
+@pytest.fixture
+def shipped_only(monkeypatch):
+    """The shipped certificate or a quick failure: a stale one (any edit of the proof's source)
+    must not make the test prove for 20 minutes."""
+    monkeypatch.setattr(
+        lkp, "compute_proven_box", lambda *a, **k: pytest.fail("stale certificate: run python scripts/prove_boxes.py")
+    )
+
+
+def test_no_residual_of_highway_envs_step_exceeds_the_proven_D(lk, shipped_only):
     """Attacker's points on highway-env's own step: the domain's vertices in (x, u) at fresh random
     places on the lane, points around each component's maximiser (the certificate's own argmax,
     jittered), and uniform points: no residual exceeds the proven bound, and the maximiser's
@@ -371,7 +380,7 @@ def test_no_residual_of_highway_envs_step_exceeds_the_proven_D(lk):
     assert np.all(d.max(axis=0) >= cert.bound / (1 + lkp.REL_TOL) / 1.25), (d.max(axis=0), cert.bound)
 
 
-def test_the_exploration_never_exceeds_the_proven_D(lk):
+def test_the_exploration_never_exceeds_the_proven_D(lk, shipped_only):
     """The sampled estimate (the adapter's exploration driver, fresh seeds, no margin) against the
     default's proven D: every component below it; printed beside it by ``scripts/prove_boxes.py``."""
     from rsca_gym.adapters.highway import estimate_disturbance_box
