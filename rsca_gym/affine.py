@@ -311,10 +311,18 @@ def enclose(f: Callable[..., list], lo: np.ndarray, hi: np.ndarray):
     """What ``interval.enclose`` gives, from affine forms: per box and output the enclosure
     ``(lo, hi)`` ((m, q) each), f at the centre ((m, q), a float evaluation), and for the split
     choice ``|a_ij| / rad_j`` ((m, q, p): the linear sensitivity, 1/m-scaled like a gradient)."""
+    return enclose_forms(f, lo, hi, variables, lambda fx: np.abs(fx.a))
+
+
+def enclose_forms(f: Callable[..., list], lo: np.ndarray, hi: np.ndarray, make_vars, share):
+    """``f`` over the boxes ``[lo, hi]`` ((m, p) each) in the forms ``make_vars(lo, hi)`` gives:
+    each output's bounds ``(lo, hi)`` ((m, q) each), f at the centres ((m, q), a float evaluation)
+    and ``share(form).T / rad`` ((m, q, p): each variable's share of the width, scaled like a
+    gradient for the split choice)."""
     lo, hi = np.atleast_2d(np.asarray(lo, float)), np.atleast_2d(np.asarray(hi, float))
     c = 0.5 * (lo + hi)
     with np.errstate(all="ignore"):  # unknown results (inf, NaN) are handled, not warned about
-        over = f(*variables(lo, hi))
+        over = f(*make_vars(lo, hi))
         at_c = f(*[c[:, i] for i in range(c.shape[1])])
     rad = np.maximum(0.5 * (hi - lo), 1e-300)
     out_lo, out_hi, centre, sens = [], [], [], []
@@ -323,7 +331,7 @@ def enclose(f: Callable[..., list], lo: np.ndarray, hi: np.ndarray):
         out_lo.append(b_lo)
         out_hi.append(b_hi)
         centre.append(np.asarray(fc, float))
-        sens.append(np.abs(fx.a).T / rad)
+        sens.append(share(fx).T / rad)
     return np.stack(out_lo, axis=1), np.stack(out_hi, axis=1), np.stack(centre, axis=1), np.stack(sens, axis=1)
 
 

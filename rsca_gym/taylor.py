@@ -33,7 +33,7 @@ from collections.abc import Callable
 import numpy as np
 
 from . import interval as iv
-from .affine import ROUND, _Form, _up, pl_deviation, pl_fallback
+from .affine import ROUND, _Form, _up, enclose_forms, pl_deviation, pl_fallback
 from .interval import Interval, PiecewiseLinear
 
 __all__ = ["Taylor2", "enclose", "variables"]
@@ -290,17 +290,4 @@ def enclose(f: Callable[..., list], lo: np.ndarray, hi: np.ndarray):
     variable's share of the enclosure's width, (|L_i| + 2 Σ_j |Q_ij|) / rad_i ((m, q, p), scaled
     like a gradient: cutting variable i in two halves its linear term and divides its quadratic
     terms by two or four)."""
-    lo, hi = np.atleast_2d(np.asarray(lo, float)), np.atleast_2d(np.asarray(hi, float))
-    c = 0.5 * (lo + hi)
-    with np.errstate(all="ignore"):
-        over = f(*variables(lo, hi))
-        at_c = f(*[c[:, i] for i in range(c.shape[1])])
-    rad = np.maximum(0.5 * (hi - lo), 1e-300)
-    out_lo, out_hi, centre, weight = [], [], [], []
-    for fx, fc in zip(over, at_c, strict=True):
-        b_lo, b_hi = fx.bounds()
-        out_lo.append(b_lo)
-        out_hi.append(b_hi)
-        centre.append(np.asarray(fc, float))
-        weight.append((np.abs(fx.L) + 2.0 * np.abs(fx.Q).sum(axis=1)).T / rad)
-    return np.stack(out_lo, axis=1), np.stack(out_hi, axis=1), np.stack(centre, axis=1), np.stack(weight, axis=1)
+    return enclose_forms(f, lo, hi, variables, lambda fx: np.abs(fx.L) + 2.0 * np.abs(fx.Q).sum(axis=1))

@@ -16,3 +16,14 @@ def designs():
     return {
         (vx, d): rg.design_rsca(rg.lateral_error_model(vx), d) for vx in (5.0, 12.0, 20.0) for d in (1e-2, 1e-3, 1e-4)
     }
+
+
+@pytest.fixture
+def shipped_only(monkeypatch):
+    """lane-keeping-v0's shipped certificate or a quick failure: a stale one (any edit of the
+    proof's source) must not make a test prove for 20 minutes."""
+    from rsca_gym.adapters.highway import lane_keeping_proof as lkp
+
+    monkeypatch.setattr(
+        lkp, "compute_proven_box", lambda *a, **k: pytest.fail("stale certificate: run python scripts/prove_boxes.py")
+    )

@@ -235,15 +235,10 @@ def test_shield_keeps_the_agent_on_the_road(measured_D, policy):
 
 
 @pytest.mark.parametrize("policy", ["random", "adversarial"])
-def test_the_default_proven_D_shields_with_no_breach(policy, monkeypatch):
+def test_the_default_proven_D_shields_with_no_breach(policy, shipped_only):
     """The default adapter (the shipped proven D and its minimax model), 5 episodes of 200 steps:
     every step on the road, the Controller never infeasible, the monitor reports no breach, and
     every one-step residual lies inside the proven bound (a theorem here, checked anyway)."""
-    from rsca_gym.adapters.highway import lane_keeping_proof as lkp
-
-    monkeypatch.setattr(
-        lkp, "compute_proven_box", lambda *a, **k: pytest.fail("stale certificate: run python scripts/prove_boxes.py")
-    )
     out, edge = _run("proven", policy, "rsca", episodes=5, seed=300)
     env = gym.make("lane-keeping-v0")
     ad = HighwayLaneKeepingAdapter()

@@ -310,15 +310,12 @@ def test_the_sliced_proof_resumes_from_intact_records_only(lk, monkeypatch, tmp_
 
 
 # ---------------------------------------------------------------- the shipped certificate (the default D)
-def test_the_default_configuration_ships_a_converged_certificate(lk, monkeypatch, tmp_path):
+def test_the_default_configuration_ships_a_converged_certificate(lk, monkeypatch, tmp_path, shipped_only):
     """The default adapter's certificate is shipped (never computed here: a changed input key
     fails this test until ``python scripts/prove_boxes.py`` is rerun), passes its re-check, and
     its bound is within the proof's tolerance of a residual it attains."""
     env, ad = lk
-    monkeypatch.setenv("RSCA_GYM_CACHE", str(tmp_path))
-    monkeypatch.setattr(
-        lkp, "compute_proven_box", lambda *a, **k: pytest.fail("no shipped certificate for the defaults")
-    )
+    monkeypatch.setenv("RSCA_GYM_CACHE", str(tmp_path))  # no user cache: the shipped one or a failure
     with pytest.raises(RuntimeError, match="not bound"):
         HighwayLaneKeepingAdapter().certificate(env, progress=False)  # refused, never rebuilt
     cert = ad.certificate(env, progress=False)  # the fixture's default adapter, bound by on_reset
@@ -349,15 +346,6 @@ def _env_residuals(env, ad, cert, pts):
         sim.step(ad.to_action(np.array([u])))
         out.append(np.abs(ad.state(sim) - (cert.A @ xs + cert.B[:, 0] * u + cert.E[:, 0] * psi)))
     return np.array(out)
-
-
-@pytest.fixture
-def shipped_only(monkeypatch):
-    """The shipped certificate or a quick failure: a stale one (any edit of the proof's source)
-    must not make the test prove for 20 minutes."""
-    monkeypatch.setattr(
-        lkp, "compute_proven_box", lambda *a, **k: pytest.fail("stale certificate: run python scripts/prove_boxes.py")
-    )
 
 
 def test_no_residual_of_highway_envs_step_exceeds_the_proven_D(lk, shipped_only):

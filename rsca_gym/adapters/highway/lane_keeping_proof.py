@@ -71,16 +71,20 @@ BATCH = 4096  # boxes per evaluation (a Taylor2 over 4,096 boxes holds 36 x 4,09
 
 
 # ---------------------------------------------------------------- the model that minimises the bound
+def _vertex_grid(lo: np.ndarray, hi: np.ndarray, s_grid: np.ndarray) -> np.ndarray:
+    """The 32 vertices of X x U (``lo[:5]``, ``hi[:5]``) at every foot point of ``s_grid``: (32 k, 6)."""
+    corners = box_vertices(lo[:5], hi[:5])
+    return np.c_[np.repeat(corners, s_grid.size, 0), np.tile(s_grid, corners.shape[0])]
+
+
 def fit_minimax_model(phys: LaneKeepingPhysics, lo: np.ndarray, hi: np.ndarray, seed: int = 0):
     """``(A, B, E, worst)``: per state component, the row [A_i B_i E_i] minimising the largest
     |residual_i| over sample points of the box ``[lo, hi]`` ((6,): x, u, s0): its 64 vertex
     combinations of (x, u) at every metre of s0, and 20,000 uniform points. One LP per row
     (``model_fit.minimax_rows``). The fit is only a choice of model: the bound is then proven for
     it over the box."""
-    corners = box_vertices(lo[:5], hi[:5])
-    s_grid = np.arange(math.floor(lo[5]), math.ceil(hi[5]) + 1.0)
-    s_grid = np.clip(s_grid, lo[5], hi[5])
-    pts = np.c_[np.repeat(corners, s_grid.size, 0), np.tile(s_grid, corners.shape[0])]
+    s_grid = np.clip(np.arange(math.floor(lo[5]), math.ceil(hi[5]) + 1.0), lo[5], hi[5])
+    pts = _vertex_grid(lo, hi, s_grid)
     rng = np.random.default_rng(seed)
     pts = np.r_[pts, rng.uniform(lo, hi, (20_000, 6))]
     d = np.array(phys.residual(*pts.T)).T
@@ -246,9 +250,7 @@ def known_values(
     soon boxes close."""
     from scipy.optimize import minimize
 
-    corners = box_vertices(lo[:5], hi[:5])
-    s_grid = np.linspace(lo[5], hi[5], n_s)
-    grid = np.c_[np.repeat(corners, s_grid.size, 0), np.tile(s_grid, corners.shape[0])]
+    grid = _vertex_grid(lo, hi, np.linspace(lo[5], hi[5], n_s))
     rand = np.random.default_rng(0).uniform(lo, hi, (n_random, 6))
     vals, pts = np.zeros(4), np.zeros((4, 6))
     scale = np.where(hi > lo, hi - lo, 1.0)
@@ -269,8 +271,9 @@ def known_values(
                     bounds=[(0.0, 1.0)] * 6,
                 )
                 z = np.clip(lo + np.asarray(r.x) * scale, lo, hi)
-                if value(z, i) > vals[i]:
-                    vals[i], pts[i] = value(z, i), z
+                v = value(z, i)
+                if v > vals[i]:
+                    vals[i], pts[i] = v, z
     return vals, pts
 
 
