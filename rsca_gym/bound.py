@@ -57,16 +57,18 @@ def prove_max_abs(
     progress: Callable[[int, np.ndarray, np.ndarray], None] | None = None,
     form: str = "mean_value",
 ) -> ProvenBound:
-    """Proven ``max |f_j|`` over the box ``[lo, hi]`` ((p,) each); see the module docstring.
+    """Proven ``max |f_j|`` over the box ``[lo, hi]`` ((p,) each), or over the union of boxes
+    ``lo[k], hi[k]`` ((k, p) each: cells of a domain that is not one box); see the module docstring.
+    A variable whose range is a point in every box (a cell's label) is never cut.
 
-    ``abs_tol`` (scalar or (q,)): a box also counts as done for output j when its enclosure is
-    within ``abs_tol_j`` of the best value. ``initial_splits`` ((p,) ints): the box is first cut
-    into this many equal parts per variable (a grid), which helps periodic variables.
-    ``seed_points`` ((k, p)): points of the box where f is evaluated first, so that the best value
-    starts high (the box's vertices, where residual maxima often lie) and boxes close sooner.
-    ``known_lower`` ((q,)): values |f_j| attains somewhere (e.g. elsewhere in a larger box this one
-    is a slice of): a box closes against them too; the bound stays a bound of this box.
-    ``progress(boxes, upper, lower, pending)`` is called after every batch (``pending``: boxes still open).
+        ``abs_tol`` (scalar or (q,)): a box also counts as done for output j when its enclosure is
+        within ``abs_tol_j`` of the best value. ``initial_splits`` ((p,) ints): the box is first cut
+        into this many equal parts per variable (a grid), which helps periodic variables.
+        ``seed_points`` ((k, p)): points of the box where f is evaluated first, so that the best value
+        starts high (the box's vertices, where residual maxima often lie) and boxes close sooner.
+        ``known_lower`` ((q,)): values |f_j| attains somewhere (e.g. elsewhere in a larger box this one
+        is a slice of): a box closes against them too; the bound stays a bound of this box.
+        ``progress(boxes, upper, lower, pending)`` is called after every batch (``pending``: boxes still open).
     """
     import time
 
@@ -82,17 +84,15 @@ def prove_max_abs(
         raise ValueError(f"prove_max_abs: form must be one of {sorted(forms)}, got {form!r}")
     enclosure = forms[form]
     t0 = time.perf_counter()
-    lo, hi = np.asarray(lo, float).ravel(), np.asarray(hi, float).ravel()
-    if lo.shape != hi.shape or np.any(~(lo <= hi)):
+    cells_lo, cells_hi = np.atleast_2d(np.asarray(lo, float)), np.atleast_2d(np.asarray(hi, float))
+    if cells_lo.ndim != 2 or cells_lo.shape != cells_hi.shape or np.any(~(cells_lo <= cells_hi)):
         raise ValueError(f"prove_max_abs: need lo <= hi of one shape, got {lo} and {hi}")
+    lo, hi = cells_lo.min(axis=0), cells_hi.max(axis=0)  # the hull
     p = lo.size
     cuts = np.ones(p, int) if initial_splits is None else np.asarray(initial_splits, int)
-    grids = [np.linspace(lo[i], hi[i], cuts[i] + 1) for i in range(p)]
-    idx = np.stack(np.meshgrid(*[np.arange(c) for c in cuts], indexing="ij"), axis=-1).reshape(-1, p)
-    q_lo = np.stack([grids[i][idx[:, i]] for i in range(p)], axis=1)
-    q_hi = np.stack([grids[i][idx[:, i] + 1] for i in range(p)], axis=1)
-    q_lo[:, cuts == 1], q_hi[:, cuts == 1] = lo[cuts == 1], hi[cuts == 1]  # exact ends
+    q_lo, q_hi = _grid(cells_lo, cells_hi, cuts)
     stack_lo, stack_hi = [q_lo], [q_hi]
+    domain = (cells_hi - cells_lo).max(axis=0)  # the widest cell's widths (the split's scale)
     lower = upper = argmax = None
     done_upper = None
     seed_at = None
@@ -140,7 +140,7 @@ def prove_max_abs(
         if np.any(open_):
             o_lo, o_hi = b_lo[open_], b_hi[open_]
             width = (e_hi - e_lo)[open_]
-            g = _split_dim(o_lo, o_hi, gmag[open_], box_up[open_] > target[None, :], width, hi - lo)
+            g = _split_dim(o_lo, o_hi, gmag[open_], box_up[open_] > target[None, :], width, domain)
             m = np.arange(o_lo.shape[0])
             cut = 0.5 * (o_lo[m, g] + o_hi[m, g])
             left_hi, right_lo = o_hi.copy(), o_lo.copy()
@@ -159,6 +159,21 @@ def prove_max_abs(
     return ProvenBound(upper, lower, argmax, boxes, conv and boxes < max_boxes, time.perf_counter() - t0)
 
 
+def _grid(cells_lo: np.ndarray, cells_hi: np.ndarray, cuts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each cell ``[lo_k, hi_k]`` ((k, p) each) cut into ``cuts`` (p,) equal parts per variable: (n, p) each."""
+    p = cuts.size
+    idx = np.stack(np.meshgrid(*[np.arange(c) for c in cuts], indexing="ij"), axis=-1).reshape(-1, p)
+    parts_lo, parts_hi = [], []
+    for c_lo, c_hi in zip(cells_lo, cells_hi, strict=True):
+        grids = [np.linspace(c_lo[i], c_hi[i], cuts[i] + 1) for i in range(p)]
+        q_lo = np.stack([grids[i][idx[:, i]] for i in range(p)], axis=1)
+        q_hi = np.stack([grids[i][idx[:, i] + 1] for i in range(p)], axis=1)
+        q_lo[:, cuts == 1], q_hi[:, cuts == 1] = c_lo[cuts == 1], c_hi[cuts == 1]  # exact ends
+        parts_lo.append(q_lo)
+        parts_hi.append(q_hi)
+    return np.concatenate(parts_lo), np.concatenate(parts_hi)
+
+
 def _split_dim(
     lo: np.ndarray,
     hi: np.ndarray,
@@ -172,7 +187,8 @@ def _split_dim(
     ((m, q)) those terms do not explain (a Taylor model's remainder, which a table's deviation
     over a wide range can dominate) given out by the box's widths relative to the ``domain``
     ((p,)): cutting only the variables the polynomial part names would leave a remainder owed
-    to another one, and the box would never close."""
+    to another one, and the box would never close. A box whose enclosure is unknown (infinite)
+    for an open output is cut along its widest variable relative to the domain."""
     w = hi - lo
     contrib = gmag * w[:, None, :]  # (m, q, p)
     if width is not None and domain is not None:
@@ -181,5 +197,9 @@ def _split_dim(
         share = rel / np.maximum(rel.sum(axis=1, keepdims=True), 1e-300)
         contrib = contrib + np.maximum(rest, 0.0)[:, :, None] * share[:, None, :]
     score = np.einsum("mq,mqp->mp", open_out.astype(float), contrib)
+    if width is not None and domain is not None:
+        unknown = np.any(open_out & ~np.isfinite(width), axis=1)
+        if np.any(unknown):
+            score[unknown] = rel[unknown]
     score[w <= 0.0] = -math.inf
     return np.argmax(score, axis=1)

@@ -4,7 +4,8 @@ A proof over a large box (``bound.prove_max_abs``) is cut into independent tasks
 box); ``run_slices`` proves them in a process pool, reports progress after each, and appends
 each result to a resume file under a key that names everything the result depends on, so that a
 stopped run goes on where it was. A line that does not parse or whose checksum fails is proven
-again, never trusted. Used by the lane-keeping proof (``adapters/highway/lane_keeping_proof``).
+again, never trusted. ``ProvenBox`` is the certificate such a proof ships. Used by the
+lane-keeping and racetrack proofs (``adapters/highway/lane_keeping_proof``, ``racetrack_proof``).
 """
 
 from __future__ import annotations
@@ -13,13 +14,14 @@ import functools
 import hashlib
 import json
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .bound import ProvenBound
 
-__all__ = ["array_digest", "read_records", "run_slices", "slice_record", "source_digest"]
+__all__ = ["ProvenBox", "array_digest", "read_records", "run_slices", "slice_record", "source_digest"]
 
 
 @functools.lru_cache(maxsize=8)
@@ -31,6 +33,52 @@ def source_digest(rels: tuple[str, ...]) -> str:
     for rel in rels:
         h.update((root / rel).read_bytes())
     return h.hexdigest()[:32]
+
+
+@dataclass(frozen=True)
+class ProvenBox:
+    """A certificate: for every x in X, u in U and place s in ``s_range`` (m) of the proof's
+    domain, |x_{k+1} - (A x + B u + E psi_k)| <= ``bound`` (half-widths (q,), allowance included).
+
+    ``A, B, E``: the model it is proven for (the minimax fit); ``fit_worst``: that fit's largest
+    residual on its samples; ``attained`` (q,): the largest |d_i| found at points of the domain
+    (``argmax`` (q, p): the points, in the proof's variables), so ``bound / attained`` is how
+    close the proof is; ``boxes``, ``seconds``, ``converged``: the branch and bound's record."""
+
+    bound: np.ndarray
+    attained: np.ndarray
+    argmax: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    E: np.ndarray
+    fit_worst: np.ndarray
+    s_range: np.ndarray
+    boxes: int
+    seconds: float
+    converged: bool
+
+    def to_json(self, inputs: dict) -> str:
+        from .design_cache import canonical
+
+        body = {f: canonical(getattr(self, f)) for f in self.__dataclass_fields__}
+        return json.dumps({"inputs": canonical(inputs), "certificate": body}, sort_keys=True, indent=1)
+
+    @classmethod
+    def from_json(cls, text: str) -> tuple[ProvenBox, dict]:
+        data = json.loads(text)
+        body = data["certificate"]
+        vals = {}
+        for f, kind in cls.__annotations__.items():
+            v = body[f]
+            if kind == "np.ndarray":
+                vals[f] = np.array([float.fromhex(t) for t in v["data"]]).reshape(v["shape"])
+            elif kind == "int":
+                vals[f] = int(v)
+            elif kind == "float":
+                vals[f] = float.fromhex(v["f"])
+            else:
+                vals[f] = bool(v)
+        return cls(**vals), {"inputs": data["inputs"]}
 
 
 def array_digest(*arrays: np.ndarray) -> str:

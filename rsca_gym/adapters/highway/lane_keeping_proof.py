@@ -34,17 +34,16 @@ the theorem assumes, stated:
 
 from __future__ import annotations
 
-import json
 import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from ...bound import ProvenBound, box_vertices, prove_max_abs
 from ...model_fit import minimax_rows
-from ...proof_runs import array_digest, run_slices, source_digest
+from ...proof_runs import ProvenBox, array_digest, run_slices, source_digest
 from .lane_keeping_physics import FOOT_WINDOW, LaneKeepingPhysics
 
 __all__ = [
@@ -153,52 +152,6 @@ _SOURCES = (
     "adapters/highway/lane_keeping_physics.py",
     "adapters/highway/lane_keeping_proof.py",
 )
-
-
-@dataclass(frozen=True)
-class ProvenBox:
-    """A certificate: for every x in X, u in U and foot point s0 in ``s_range`` (m),
-    |x_{k+1} - (A x + B u + E psi_k)| <= ``bound`` (half-widths (4,), allowance included).
-
-    ``A, B, E``: the model it is proven for (the minimax fit); ``fit_worst``: that fit's largest
-    residual on its samples; ``attained`` (4,): the largest |d_i| found at points of the box
-    (``argmax`` (4, 6): x, u, s0), so ``bound / attained`` is how close the proof is; ``boxes``,
-    ``seconds``, ``converged``: the branch and bound's record."""
-
-    bound: np.ndarray
-    attained: np.ndarray
-    argmax: np.ndarray
-    A: np.ndarray
-    B: np.ndarray
-    E: np.ndarray
-    fit_worst: np.ndarray
-    s_range: np.ndarray
-    boxes: int
-    seconds: float
-    converged: bool
-
-    def to_json(self, inputs: dict) -> str:
-        from ...design_cache import canonical
-
-        body = {f: canonical(getattr(self, f)) for f in self.__dataclass_fields__}
-        return json.dumps({"inputs": canonical(inputs), "certificate": body}, sort_keys=True, indent=1)
-
-    @classmethod
-    def from_json(cls, text: str) -> tuple[ProvenBox, dict]:
-        data = json.loads(text)
-        body = data["certificate"]
-        vals = {}
-        for f, kind in cls.__annotations__.items():
-            v = body[f]
-            if kind == "np.ndarray":
-                vals[f] = np.array([float.fromhex(t) for t in v["data"]]).reshape(v["shape"])
-            elif kind == "int":
-                vals[f] = int(v)
-            elif kind == "float":
-                vals[f] = float.fromhex(v["f"])
-            else:
-                vals[f] = bool(v)
-        return cls(**vals), {"inputs": data["inputs"]}
 
 
 def proof_domain(env, adapter) -> tuple[np.ndarray, np.ndarray]:
