@@ -34,6 +34,7 @@ class Mutant:
 
 
 T = "tests/"
+RACETRACK_PROOF = ("-k", "not shipped and not envelope", T + "test_racetrack_proof.py")  # not the certificates (stale)
 MUTANTS = (
     # the six of issue 28
     Mutant(
@@ -364,6 +365,42 @@ MUTANTS = (
         "j = tr.projection_jump(e)  # the measured s against a smooth one, at the start and here",
         "j = 0.0",
         (T + "test_highway_racetrack.py",),
+    ),
+    # the racetrack's proof (issue 30's second half)
+    Mutant(
+        "the projection's candidates kept only where their conditions hold with a margin of 1 mm",
+        "rsca_gym/adapters/highway/racetrack_physics.py",
+        "_TOL = 1e-9  # m:",
+        "_TOL = -1e-3  # m:",
+        RACETRACK_PROOF,
+    ),
+    Mutant(
+        "a pair's first segment dropped where it is not strictly nearer (ties go to it)",
+        "rsca_gym/adapters/highway/racetrack_physics.py",
+        "pair_hi[r, c0] &= ~(same & free1 & (gap_lo > _TOL))",
+        "pair_hi[r, c0] &= ~(same & free1 & (gap_hi > _TOL))",
+        RACETRACK_PROOF,
+    ),
+    Mutant(
+        "the candidates' hull without the other candidates' distance from the mean",
+        "rsca_gym/adapters/highway/racetrack_physics.py",
+        "extra[rows] = np.maximum(extra[rows], np.maximum(np.abs(lo), np.abs(hi)))",
+        "extra[rows] = np.maximum(extra[rows], 0.0 * np.abs(lo))",
+        RACETRACK_PROOF,
+    ),
+    Mutant(
+        "a fan's cell on the inside of its vertex instead of the outside",
+        "rsca_gym/adapters/highway/racetrack_physics.py",
+        "side = (-e_max, 0.0) if theta > 0 else (0.0, e_max)",
+        "side = (0.0, e_max) if theta > 0 else (-e_max, 0.0)",
+        RACETRACK_PROOF,
+    ),
+    Mutant(
+        "the preview's third entry with the second pass's curvature (not heading_rates' first pass)",
+        "rsca_gym/adapters/highway/racetrack_physics.py",
+        "pos3 = pos2 + (v * ts) / (1.0 - self.kappa(pos2_first) * e_y)",
+        "pos3 = pos2 + (v * ts) / (1.0 - self.kappa(pos2) * e_y)",
+        RACETRACK_PROOF,
     ),
 )
 

@@ -20,10 +20,16 @@ def designs():
 
 @pytest.fixture
 def shipped_only(monkeypatch):
-    """lane-keeping-v0's shipped certificate or a quick failure: a stale one (any edit of the
-    proof's source) must not make a test prove for 20 minutes."""
+    """The shipped certificates (lane-keeping-v0's, racetrack-v0's) or a quick failure: a stale
+    one (any edit of a proof's source) must not make a test prove for 20 minutes."""
     from rsca_gym.adapters.highway import lane_keeping_proof as lkp
+    from rsca_gym.adapters.highway import racetrack_proof as rtp
 
     monkeypatch.setattr(
         lkp, "compute_proven_box", lambda *a, **k: pytest.fail("stale certificate: run python scripts/prove_boxes.py")
+    )
+    monkeypatch.setattr(
+        rtp,
+        "compute_proven_box",
+        lambda *a, **k: pytest.fail("stale certificate: run python scripts/prove_racetrack.py"),
     )

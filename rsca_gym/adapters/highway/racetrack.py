@@ -60,13 +60,14 @@ from ...design import DesignEnvelopeError, RSCADesign, design_tube_mpc
 from ...design_cache import cache_key
 from ...model import LinearModel
 from ...obstacles import Obstacle, Occupancy, predict_occupancy, refresh_occupancy
+from ...proof_runs import ProvenBox
 from ...sets import Box, EmptySetError
 from ..base import ShieldEpisode
 from .common import HighwayAdapter, wrap_angle
 from .racetrack_fit import SHIPPED, RacetrackExploration, RacetrackFit, fit_key, shipped_fit
 from .track import Track
 
-__all__ = ["DEFAULT_RACETRACK_D", "HighwayRacetrackAdapter", "RacetrackExploration"]
+__all__ = ["DEFAULT_RACETRACK_D", "HighwayRacetrackAdapter", "RacetrackExploration", "design_envelope"]
 
 # The default: the model and D shipped for the env's configuration (``racetrack_fit.SHIPPED``, a
 # minimax fit with D from held-out episodes); refused where none was made. These values are the D
@@ -95,7 +96,11 @@ class HighwayRacetrackAdapter(HighwayAdapter):
     Args:
         disturbance_bound: D as half-widths ``(e_y, e_psi)`` (m, rad) or a ``Box``, for the
             linearised model; default (``DEFAULT_RACETRACK_D``) the model and D fitted for the
-            env's configuration and these caps (``racetrack_fit.SHIPPED``), refused if there is none.
+            env's configuration and these caps (``racetrack_fit.SHIPPED``), refused if there is
+            none; ``"proven"``: the minimax model and the D proven for it over the shield's whole
+            X x U and every place on the track (``racetrack_proof``; shipped for the default
+            configurations, else proven once, about 16 minutes, and cached), refused with the
+            largest D that has a design where the proven one has none.
         fit: a ``RacetrackFit`` (``fit_racetrack_model``) whose model and D to use instead of the
             shipped one; it must have been made for the env's configuration and these caps.
         horizon, R: MPC horizon N (steps of the policy period) and LQR input weight (Q = I).
@@ -133,6 +138,8 @@ class HighwayRacetrackAdapter(HighwayAdapter):
         super().__init__()
         if fit is not None and disturbance_bound is not DEFAULT_RACETRACK_D:
             raise ValueError("give a fit (its model and D) or a disturbance_bound (for the linearised model), not both")
+        if isinstance(disturbance_bound, str) and disturbance_bound != "proven":
+            raise ValueError(f'disturbance_bound must be "proven", half-widths or a Box, got {disturbance_bound!r}')
         if fit is not None and not isinstance(fit, RacetrackFit):
             raise ValueError(f"fit must be a RacetrackFit (fit_racetrack_model), got {type(fit).__name__}")
         self.disturbance_bound, self.fit = disturbance_bound, fit
@@ -167,6 +174,7 @@ class HighwayRacetrackAdapter(HighwayAdapter):
         self._episode: ShieldEpisode | None = None
         self._occupancy: Occupancy | None = None
         self.max_steps = 1500
+        self._certs: dict[str, ProvenBox] = {}
 
     # ------------------------------------------------------------ geometry
     def bind(self, env: gym.Env) -> None:
@@ -262,8 +270,33 @@ class HighwayRacetrackAdapter(HighwayAdapter):
         return fit
 
     def model(self, env: gym.Env) -> LinearModel:
-        """The shield's model: the fit's in force (``fit_in_force``), else the linearised one."""
-        return self._model_of(env, self.fit_in_force(env))
+        """The shield's model: the proven certificate's (``disturbance_bound="proven"``), the fit's
+        in force (``fit_in_force``), else the linearised one."""
+        return self._model_and_D(env)[0]
+
+    def certificate(self, env: gym.Env, progress: bool = True) -> ProvenBox:
+        """The proven residual bound and its model for this env and these caps
+        (``racetrack_proof.proven_box``: shipped, cached or computed once), memoised per input."""
+        from .racetrack_proof import certificate_key, proven_box
+
+        if self.track is None:
+            raise RuntimeError("the adapter is not bound to an env: reset the wrapped env first")
+        _, key = certificate_key(env, self)
+        if key not in self._certs:
+            self._certs[key] = proven_box(env, self, progress=progress)
+        return self._certs[key]
+
+    def _model_and_D(self, env: gym.Env):
+        """``(model, D)`` in force: the certificate's, the fit's, or the linearised model with the D given."""
+        if isinstance(self.disturbance_bound, str):
+            from .racetrack_proof import disturbance_of
+
+            cert = self.certificate(env)
+            m = self.road_model(env)
+            model = LinearModel(cert.A, cert.B, cert.E, ts=m.ts, vx=m.vx)
+            return model, tuple(float(v) for v in disturbance_of(cert.bound, cert.E))
+        fit = self.fit_in_force(env)
+        return self._model_of(env, fit), (self.disturbance_bound if fit is None else fit.D)
 
     def _model_of(self, env: gym.Env, fit: RacetrackFit | None) -> LinearModel:
         if fit is None:
@@ -418,10 +451,8 @@ class HighwayRacetrackAdapter(HighwayAdapter):
 
     # ------------------------------------------------------------ the design
     def design(self, env: gym.Env) -> RSCADesign:
-        fit = self.fit_in_force(env)
-        model = self._model_of(env, fit)
+        model, D = self._model_and_D(env)
         X, U = self.shield_boxes(env)
-        D = self.disturbance_bound if fit is None else fit.D
         D_box = D if isinstance(D, Box) else Box.symmetric(np.broadcast_to(np.asarray(D, float), (model.n,)))
         bound = self.psi_bound(env)
         w = self.track.lane_width
@@ -451,10 +482,10 @@ class HighwayRacetrackAdapter(HighwayAdapter):
                     for name, c in refs.items()
                 }
 
-            try:
-                self._designs[key] = design_tube_mpc(
+            def attempt(D_try: Box) -> RSCADesign:
+                return design_tube_mpc(
                     model,
-                    D_box,
+                    D_try,
                     X,
                     U,
                     regions,
@@ -463,11 +494,17 @@ class HighwayRacetrackAdapter(HighwayAdapter):
                     horizon=self.horizon,
                     curvature_feedforward=self.curvature_feedforward,
                 )
+
+            try:
+                self._designs[key] = attempt(D_box)
             except EmptySetError as exc:
-                raise DesignEnvelopeError(
+                msg = (
                     f"no shield for racetrack-v0 at v = {model.vx} m/s with D = ±{np.round(D_box.ub, 4)} and "
                     f"|psi_dot_des| <= {bound} rad/s: {exc}"
-                ) from exc
+                )
+                if isinstance(self.disturbance_bound, str):
+                    msg += "; " + _envelope_text(attempt, D_box.ub)
+                raise DesignEnvelopeError(msg) from exc
         return self._designs[key]
 
     # ------------------------------------------------------------ traffic
@@ -689,6 +726,54 @@ class HighwayRacetrackAdapter(HighwayAdapter):
 
     def exploration_policy(self, env: gym.Env, seed: int) -> RacetrackExploration:
         return RacetrackExploration(self, env, seed)
+
+
+def design_envelope(attempt, D: np.ndarray, steps: int = 7) -> tuple[float, np.ndarray]:
+    """``(alpha, per)``: the largest alpha in [0, 1] (bisection, ``steps`` designs) for which
+    ``attempt(Box.symmetric(alpha D))`` finds a design, and per component i the largest share of
+    ``D_i`` with a design while the others are at ``alpha D`` (0 where none is found)."""
+
+    def works(d: np.ndarray) -> bool:
+        try:
+            attempt(Box.symmetric(d))
+            return True
+        except EmptySetError:
+            return False
+
+    def bisect(make) -> float:
+        lo_a, hi_a = 0.0, 1.0
+        for _ in range(steps):
+            mid = 0.5 * (lo_a + hi_a)
+            lo_a, hi_a = (mid, hi_a) if works(make(mid)) else (lo_a, mid)
+        return lo_a
+
+    D = np.asarray(D, float)
+    alpha = bisect(lambda a: a * D)
+    per = np.zeros(D.size)
+    for i in range(D.size):
+
+        def one(a: float, i: int = i) -> np.ndarray:
+            d = alpha * D
+            d[i] = max(a, alpha) * D[i]
+            return d
+
+        per[i] = bisect(one) if alpha > 0 else 0.0
+    return alpha, per
+
+
+def _envelope_text(attempt, D: np.ndarray) -> str:
+    """The refusal's envelope: the largest D of the proven one's shape with a design, and which
+    component limits it (``design_envelope``)."""
+    alpha, per = design_envelope(attempt, D)
+    names = ("e_y", "e_psi")
+    if alpha == 0.0:
+        return "no D of its shape down to 1 % of it has a design (smaller caps max_heading_error, max_slip shrink it)"
+    limiting = int(np.argmin(per))
+    return (
+        f"the largest D of its shape with a design is ±{np.round(alpha * D, 5)} ({alpha:.2f} x the proven one); "
+        f"{names[limiting]} limits it (its share {per[limiting]:.2f} of the proven with the other at "
+        f"{alpha:.2f}); smaller caps max_heading_error, max_slip shrink the residual"
+    )
 
 
 def _over_frames(car_s: tuple[np.ndarray, np.ndarray], occ: Occupancy | None):
