@@ -1,4 +1,5 @@
-"""Why a filter refuses an episode at reset: one sentence per alternative (``InfeasibleStartError``)."""
+"""Why a filter refuses an episode at reset: one sentence per alternative (``InfeasibleStartError``);
+and how far a disturbance box is from having a design (``design_envelope``)."""
 
 from __future__ import annotations
 
@@ -8,8 +9,9 @@ from collections.abc import Sequence
 import numpy as np
 
 from .alternatives import BoundAlternative
+from .sets import Box, EmptySetError
 
-__all__ = ["why_infeasible", "why_outside"]
+__all__ = ["design_envelope", "why_infeasible", "why_outside"]
 
 
 def _name(a: BoundAlternative) -> str:
@@ -65,3 +67,36 @@ def why_infeasible(
     return f"no verified safe continuation from the initial state {x0} (last solver status {status}): " + "; ".join(
         parts
     )
+
+
+def design_envelope(attempt, D: np.ndarray, steps: int = 7) -> tuple[float, np.ndarray]:
+    """``(alpha, per)``: the largest alpha in [0, 1] (bisection, ``steps`` designs) for which
+    ``attempt(Box.symmetric(alpha D))`` finds a design, and per component i the largest share of
+    ``D_i`` with a design while the others are at ``alpha D`` (0 where none is found)."""
+
+    def works(d: np.ndarray) -> bool:
+        try:
+            attempt(Box.symmetric(d))
+            return True
+        except EmptySetError:
+            return False
+
+    def bisect(make) -> float:
+        lo_a, hi_a = 0.0, 1.0
+        for _ in range(steps):
+            mid = 0.5 * (lo_a + hi_a)
+            lo_a, hi_a = (mid, hi_a) if works(make(mid)) else (lo_a, mid)
+        return lo_a
+
+    D = np.asarray(D, float)
+    alpha = bisect(lambda a: a * D)
+    per = np.zeros(D.size)
+    for i in range(D.size):
+
+        def one(a: float, i: int = i) -> np.ndarray:
+            d = alpha * D
+            d[i] = max(a, alpha) * D[i]
+            return d
+
+        per[i] = bisect(one) if alpha > 0 else 0.0
+    return alpha, per
