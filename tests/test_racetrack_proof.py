@@ -210,3 +210,36 @@ def test_an_unbound_adapter_has_no_certificate():
         HighwayRacetrackAdapter("proven").certificate(env)
     with pytest.raises(ValueError, match="proven"):
         HighwayRacetrackAdapter("sampled")
+
+
+def test_highway_envs_step_exceeds_the_measured_D_at_a_corner_of_X_x_U():
+    """The shipped (measured) D at 15 Hz is exceeded by highway-env's own step at a state in the
+    shield's X x U: the road's edge with the heading error and slip at their caps (a corner the
+    exploration never combines; the proof's search finds it): 2.3 x D in e_y. The monitor, not
+    a theorem, watches the default racetrack shield."""
+    import copy
+
+    env = gym.make("racetrack-v0", config={"other_vehicles": 0, "policy_frequency": 15})
+    obs, info = env.reset(seed=0)
+    ad = HighwayRacetrackAdapter()
+    ad.on_reset(env, obs, info)
+    X, U = ad.shield_boxes(env)
+    D, m = np.array(ad.fit_in_force(env).D), ad.model(env)
+    sim = copy.deepcopy(env.unwrapped)
+    a2 = HighwayRacetrackAdapter()
+    a2.on_reset(sim, None, {})
+    tr, veh = a2.track, sim.vehicle
+    s = 0.5 * (tr.s[1372] + tr.s[1373])  # on the 17.2 m-radius curve
+    e, ep, u = -float(X.ub[0]), float(X.ub[1]), float(U.ub[0])
+    h = float(tr.heading_at(s))
+    i = int(np.searchsorted(tr.s, s) - 1)
+    ux, uy = tr._dir[i]
+    veh.position = np.array([tr.x[i] + (s - tr.s[i]) * ux - e * uy, tr.y[i] + (s - tr.s[i]) * uy + e * ux])
+    psi0 = float(tr.heading_rates(np.array([s]), np.array([e]), float(veh.speed), 1 / 15, 1)[0, 0])
+    veh.heading = h + ep + a2._X_psi[1] * psi0
+    x = a2.state(sim)
+    assert np.allclose(x, [e, ep], atol=1e-9)
+    w = a2.preview(sim, 1)[0]
+    sim.step(a2.to_action(np.array([u])))
+    d = a2.state(sim) - (m.A @ x + m.B[:, 0] * u + m.E[:, 0] * w)
+    assert abs(d[0]) > 2.0 * D[0], (d, D)
