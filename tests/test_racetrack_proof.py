@@ -243,3 +243,36 @@ def test_highway_envs_step_exceeds_the_measured_D_at_a_corner_of_X_x_U():
     sim.step(a2.to_action(np.array([u])))
     d = a2.state(sim) - (m.A @ x + m.B[:, 0] * u + m.E[:, 0] * w)
     assert abs(d[0]) > 2.0 * D[0], (d, D)
+
+
+class _Sticky:
+    """Random slip held for 1-8 steps, at the caps half the time (unshielded): SB3 ``predict``."""
+
+    def __init__(self, ad, env, seed):
+        self.ad, self.env, self.rng, self.left, self.u = ad, env, np.random.default_rng(seed), 0, 0.0
+
+    def predict(self, obs, deterministic=True):
+        _, U = self.ad.shield_boxes(self.env)
+        if self.left <= 0:
+            cap = float(U.ub[0])
+            self.u = float(self.rng.choice([-cap, cap]) if self.rng.random() < 0.5 else self.rng.uniform(-cap, cap))
+            self.left = int(self.rng.integers(1, 9))
+        self.left -= 1
+        return self.ad.to_action(np.array([self.u])), None
+
+
+@pytest.mark.parametrize("freq", [5, 15])
+def test_no_sampled_residual_exceeds_the_proven_D(certified, shipped_only, freq):
+    """The exploration driver and a sticky random one at the caps (fresh seeds, unshielded,
+    steps that start inside X): every residual, against the step's own preview entry and the one
+    anchored a step earlier (the backup step's), lies inside the proven D."""
+    from rsca_gym.adapters.highway.common import collect_transitions
+
+    env, ad = certified[freq]
+    cert = ad.certificate(env, progress=False)
+    D = rtp.disturbance_of(cert.bound, cert.E)
+    m = ad.model(env)
+    for policy in (None, _Sticky(ad, env, 7)):
+        t = collect_transitions(env, ad, policy, episodes=2, seed=4321, max_steps=120)
+        worst = np.max(np.abs(t.residuals(m)), axis=0)
+        assert np.all(worst <= D), (freq, worst, D)
