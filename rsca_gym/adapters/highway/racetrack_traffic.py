@@ -9,11 +9,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import gymnasium as gym
 import numpy as np
 
 from ...obstacles import Obstacle, Occupancy
+from ...sets import Box
+from .track import Track
 
 __all__ = ["RacetrackTraffic"]
 
@@ -30,7 +33,34 @@ class _Vehicle:
 
 class RacetrackTraffic:
     """The traffic half of ``HighwayRacetrackAdapter`` (a mixin: it reads the adapter's track, foot
-    point, speed, caps and shield boxes)."""
+    point, speed, caps and shield boxes, declared here for type checkers)."""
+
+    track: Track | None
+    max_heading_error: float
+    vehicle_heading_error: float
+    lateral_margin: float
+    progress_tolerance: float
+    speed_margin: float
+    max_steps: int
+    ego_breach: bool
+    _X_psi: np.ndarray
+    _car_s: tuple[np.ndarray, np.ndarray] | None
+    _envelopes: list[_Vehicle]
+    _holes: list[Obstacle]
+    _obstacles: list[Obstacle]
+    _occupancy: Occupancy | None
+
+    if TYPE_CHECKING:  # the adapter's own methods this half calls
+
+        def _foot_point(self, env: gym.Env) -> tuple[float, float, float]: ...
+        def speed(self, env: gym.Env) -> float: ...
+        def policy_period(self, env: gym.Env) -> float: ...
+        def edge_limit(self, env: gym.Env) -> float: ...
+        def psi_max(self, env: gym.Env) -> float: ...
+        def frame_tilt(self, env: gym.Env) -> float: ...
+        def frame_margin(self, env: gym.Env) -> float: ...
+        def _course_bound(self, env: gym.Env) -> float: ...
+        def shield_boxes(self, env: gym.Env, frame_margin: bool = True) -> tuple[Box, Box]: ...
 
     def _others(self, env: gym.Env) -> list:
         ego = env.unwrapped.vehicle
