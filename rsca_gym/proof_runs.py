@@ -21,7 +21,22 @@ import numpy as np
 
 from .bound import ProvenBound
 
-__all__ = ["ProvenBox", "array_digest", "read_records", "run_slices", "slice_record", "source_digest"]
+__all__ = [
+    "ProofError",
+    "ProvenBox",
+    "array_digest",
+    "check_stored",
+    "combine",
+    "load_or_prove",
+    "read_records",
+    "run_slices",
+    "slice_record",
+    "source_digest",
+]
+
+
+class ProofError(RuntimeError):
+    """The proof cannot be made or trusted (the residual function does not match highway-env)."""
 
 
 @functools.lru_cache(maxsize=8)
@@ -165,3 +180,95 @@ def run_slices(
             for f in as_completed(futs):
                 finished(futs[f], f.result())
     return [results[i] for i in range(n)]
+
+
+def combine(results: Sequence[ProvenBound], known: np.ndarray, known_arg: np.ndarray, **fields) -> ProvenBox:
+    """The slices' results as one certificate: the largest bound plus ``fields["allowance"]``,
+    the largest attained value (``known`` from before the slices included) and where, the boxes
+    and the seconds summed (a resumed run's too) plus ``fields["setup"]``; the model and the
+    rest from ``fields`` (A, B, E, fit_worst, s_range)."""
+    upper = np.max([r.upper for r in results], axis=0)
+    lower, argmax = known.copy(), known_arg.copy()
+    for r in results:
+        better = r.lower > lower
+        lower[better], argmax[better] = r.lower[better], r.argmax[better]
+    return ProvenBox(
+        bound=upper + fields.pop("allowance"),
+        attained=lower,
+        argmax=argmax,
+        boxes=int(sum(r.boxes for r in results)),
+        seconds=fields.pop("setup") + float(sum(r.seconds for r in results)),
+        converged=all(r.converged for r in results),
+        **fields,
+    )
+
+
+def check_stored(
+    cert: ProvenBox,
+    residual: Callable[..., list],
+    points: np.ndarray,
+    conformance_error: Callable[[], float],
+    tol: float,
+) -> None:
+    """The re-checks of a stored certificate (raises ``ProofError``): a converged finite bound,
+    its model (``residual``) attains the values it records at its points, no residual at
+    ``points`` ((k, p)) exceeds its bound, and the residual function still matches the
+    simulator's step (``conformance_error()`` <= ``tol``)."""
+    q = cert.attained.size
+    if not (np.all(np.isfinite(cert.bound)) and cert.bound.shape == (q,) and cert.converged):
+        raise ProofError(f"the certificate's bound is not a converged finite ({q},) box")
+    at = np.abs(np.array(residual(*cert.argmax.T)))
+    got = at[np.arange(q), np.arange(q)]
+    if not np.allclose(got, cert.attained, rtol=1e-9, atol=1e-15):
+        raise ProofError(f"the certificate's model attains {got}, not the recorded {cert.attained}")
+    d = np.abs(np.array(residual(*points.T))).max(axis=1)
+    if np.any(d > cert.bound):
+        raise ProofError(f"a residual {d} exceeds the certificate's bound {cert.bound}")
+    err = conformance_error()
+    if err > tol:
+        raise ProofError(f"the residual function differs from this highway-env's step by {err:.3g}")
+
+
+def load_or_prove(
+    name: str,
+    inputs: dict,
+    shipped: Path,
+    check: Callable[[ProvenBox], None],
+    compute: Callable[[Callable], ProvenBox],
+    desc: str,
+    progress: bool = True,
+) -> ProvenBox:
+    """A certificate ``name``: shipped in ``shipped``, else from the user's cache
+    (``design_cache.cache_dir() / "proofs"``), else ``compute(tick)`` (a tqdm bar counting slices
+    with ``progress``) and stored there. An entry is used only if its inputs equal ``inputs``
+    exactly and ``check`` passes; otherwise one warning and a rebuild (``design_cache.load``)."""
+    from . import design_cache
+
+    def decode(data: bytes):
+        return ProvenBox.from_json(data.decode())
+
+    for folder in (shipped, design_cache.cache_dir() / "proofs"):
+        cert = design_cache.load(folder / name, inputs, decode, lambda c, meta: check(c))
+        if cert is not None:
+            return cert
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(desc=desc, unit=" slices", mininterval=1.0)
+
+    def tick(done, slices, boxes, upper):
+        if bar is not None:
+            bar.total, bar.n = slices, done
+            bar.set_postfix_str(f"{boxes:,d} boxes, bound <= " + np.array2string(upper, precision=4), refresh=False)
+            bar.refresh()
+
+    try:
+        cert = compute(tick)
+    finally:
+        if bar is not None:
+            bar.close()
+    if not cert.converged:
+        raise ProofError(f"the bound did not converge within the box budget: {cert.bound}")
+    design_cache.store(design_cache.cache_dir() / "proofs" / name, cert.to_json(inputs).encode())
+    return cert

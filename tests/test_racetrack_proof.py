@@ -276,3 +276,23 @@ def test_no_sampled_residual_exceeds_the_proven_D(certified, shipped_only, freq)
         t = collect_transitions(env, ad, policy, episodes=2, seed=4321, max_steps=120)
         worst = np.max(np.abs(t.residuals(m)), axis=0)
         assert np.all(worst <= D), (freq, worst, D)
+
+
+def test_the_design_envelope_finds_the_largest_D_and_its_limiting_component():
+    """``refusals.design_envelope`` on a known feasibility region (a design iff D <= [0.3, 0.8]
+    componentwise, for the proven D = [1, 1]): alpha 0.3 within the bisection's 1/128, and the
+    first component limits it (the second could go to 0.8 with the first at alpha)."""
+    from rsca_gym.refusals import design_envelope
+    from rsca_gym.sets import EmptySetError
+
+    limit = np.array([0.3, 0.8])
+
+    def attempt(box):
+        if np.any(box.ub > limit):
+            raise EmptySetError("no design")
+        return box
+
+    alpha, per = design_envelope(attempt, np.array([1.0, 1.0]))
+    assert 0.3 - 1 / 128 <= alpha <= 0.3
+    assert per[0] <= 0.3 and 0.8 - 1 / 128 <= per[1] <= 0.8
+    assert int(np.argmin(per)) == 0

@@ -43,7 +43,16 @@ import numpy as np
 
 from ...bound import ProvenBound, box_vertices, prove_max_abs
 from ...model_fit import minimax_rows
-from ...proof_runs import ProvenBox, array_digest, run_slices, source_digest
+from ...proof_runs import (
+    ProofError,
+    ProvenBox,
+    array_digest,
+    check_stored,
+    combine,
+    load_or_prove,
+    run_slices,
+    source_digest,
+)
 from .lane_keeping_physics import FOOT_WINDOW, LaneKeepingPhysics
 
 __all__ = [
@@ -135,10 +144,6 @@ def conformance(
         )
         worst = max(worst, float(np.max(np.abs(x1 - pred - d))))
     return worst
-
-
-class ProofError(RuntimeError):
-    """The proof cannot be made or trusted (the residual function does not match highway-env)."""
 
 
 # ---------------------------------------------------------------- the certificate
@@ -292,23 +297,17 @@ def compute_proven_box(
         tasks.append((phys, s_lo, s_hi, rel_tol, max_boxes, known))
         keys.append(f"{base}:{array_digest(s_lo, s_hi, known, A, B, E, np.array([rel_tol, max_boxes]))}")
     ordered = run_slices(_prove_slice, tasks, keys, workers=workers, resume=resume, progress=progress)
-    upper = np.max([r.upper for r in ordered], axis=0)
-    lower, argmax = known.copy(), known_arg.copy()
-    for r in ordered:
-        better = r.lower > lower
-        lower[better], argmax[better] = r.lower[better], r.argmax[better]
-    return ProvenBox(
-        bound=upper + IMPLEMENTATION_ALLOWANCE,
-        attained=lower,
-        argmax=argmax,
+    return combine(
+        ordered,
+        known,
+        known_arg,
+        allowance=IMPLEMENTATION_ALLOWANCE,
+        setup=setup,
         A=A,
         B=B,
         E=E,
         fit_worst=worst,
         s_range=np.array([lo[5], hi[5]]),
-        boxes=int(sum(r.boxes for r in ordered)),
-        seconds=setup + float(sum(r.seconds for r in ordered)),  # slices' times summed (a resumed run's too)
-        converged=all(r.converged for r in ordered),
     )
 
 
@@ -319,21 +318,12 @@ def check_certificate(cert: ProvenBox, env, adapter) -> None:
     rk4 = LaneKeepingPhysics.from_env(env, adapter)
     lo, hi = proof_domain(env, adapter)
     phys = replace(rk4, A=cert.A, B=cert.B, E=cert.E)
-    if not (np.all(np.isfinite(cert.bound)) and cert.bound.shape == (4,) and cert.converged):
-        raise ProofError("the certificate's bound is not a converged finite (4,) box")
-    at = np.abs(np.array(phys.residual(*cert.argmax.T)))
-    got = at[np.arange(4), np.arange(4)]
-    if not np.allclose(got, cert.attained, rtol=1e-9, atol=1e-15):
-        raise ProofError(f"the certificate's model attains {got}, not the recorded {cert.attained}")
     rng = np.random.default_rng(12345)
     corners = box_vertices(lo[:5], hi[:5])
     pts = np.r_[np.c_[corners, rng.uniform(lo[5], hi[5], corners.shape[0])], rng.uniform(lo, hi, (2000, 6))]
-    d = np.abs(np.array(phys.residual(*pts.T))).max(axis=1)
-    if np.any(d > cert.bound):
-        raise ProofError(f"a residual {d} exceeds the certificate's bound {cert.bound}")
-    err = conformance(env, adapter, rk4, lo, hi, n=16, seed=7)
-    if err > CONFORMANCE_TOL:
-        raise ProofError(f"the residual function differs from this highway-env's step by {err:.3g}")
+    check_stored(
+        cert, phys.residual, pts, lambda: conformance(env, adapter, rk4, lo, hi, n=16, seed=7), CONFORMANCE_TOL
+    )
 
 
 SHIPPED = Path(__file__).with_name("certificates")
@@ -354,39 +344,13 @@ def proven_box(env, adapter, *, progress: bool = True, inputs_key: tuple[dict, s
     bar) and stored there. Any entry is used only if its inputs equal these exactly and it
     passes ``check_certificate``; otherwise one warning and a rebuild. ``inputs_key``: what
     ``certificate_key`` gives, if the caller has it already."""
-    from ... import design_cache
-
     inputs, key = certificate_key(env, adapter) if inputs_key is None else inputs_key
-    name = f"lane_keeping_{key}.json"
-
-    def decode(data: bytes):
-        return ProvenBox.from_json(data.decode())
-
-    def check(cert: ProvenBox, meta: dict) -> None:
-        check_certificate(cert, env, adapter)
-
-    for folder in (SHIPPED, design_cache.cache_dir() / "proofs"):
-        cert = design_cache.load(folder / name, inputs, decode, check)
-        if cert is not None:
-            return cert
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(desc="proving D for lane-keeping-v0 (once per configuration)", unit=" slices", mininterval=1.0)
-
-    def tick(done, slices, boxes, upper):
-        if bar is not None:
-            bar.total, bar.n = slices, done
-            bar.set_postfix_str(f"{boxes:,d} boxes, D <= " + np.array2string(upper, precision=4), refresh=False)
-            bar.refresh()
-
-    try:
-        cert = compute_proven_box(env, adapter, progress=tick)
-    finally:
-        if bar is not None:
-            bar.close()
-    if not cert.converged:
-        raise ProofError(f"the bound did not converge within the box budget: {cert.bound}")
-    design_cache.store(design_cache.cache_dir() / "proofs" / name, cert.to_json(inputs).encode())
-    return cert
+    return load_or_prove(
+        f"lane_keeping_{key}.json",
+        inputs,
+        SHIPPED,
+        lambda cert: check_certificate(cert, env, adapter),
+        lambda tick: compute_proven_box(env, adapter, progress=tick),
+        "proving D for lane-keeping-v0 (once per configuration)",
+        progress,
+    )

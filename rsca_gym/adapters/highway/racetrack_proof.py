@@ -33,7 +33,16 @@ import numpy as np
 
 from ...bound import ProvenBound, box_vertices, prove_max_abs
 from ...model_fit import minimax_rows
-from ...proof_runs import ProvenBox, array_digest, run_slices, source_digest
+from ...proof_runs import (
+    ProofError,
+    ProvenBox,
+    array_digest,
+    check_stored,
+    combine,
+    load_or_prove,
+    run_slices,
+    source_digest,
+)
 from .racetrack_physics import RacetrackPhysics, _cell
 
 __all__ = [
@@ -68,10 +77,6 @@ _SOURCES = (
     "adapters/highway/racetrack_physics.py",
     "adapters/highway/racetrack_proof.py",
 )
-
-
-class ProofError(RuntimeError):
-    """The proof cannot be made or trusted (the residual function does not match highway-env)."""
 
 
 def proof_domain(env, adapter, phys: RacetrackPhysics) -> tuple[np.ndarray, np.ndarray]:
@@ -292,23 +297,17 @@ def compute_proven_box(
         tasks.append((phys, lo[sel], hi[sel], rel_tol, max_boxes, known))
         keys.append(f"{base}:{array_digest(lo[sel], hi[sel], known, A, B, E, np.array([rel_tol, max_boxes]))}")
     ordered = run_slices(_prove_slice, tasks, keys, workers=workers, resume=resume, progress=progress)
-    upper = np.max([r.upper for r in ordered], axis=0)
-    lower, argmax = known.copy(), known_arg.copy()
-    for r in ordered:
-        better = r.lower > lower
-        lower[better], argmax[better] = r.lower[better], r.argmax[better]
-    return ProvenBox(
-        bound=upper + IMPLEMENTATION_ALLOWANCE,
-        attained=lower,
-        argmax=argmax,
+    return combine(
+        ordered,
+        known,
+        known_arg,
+        allowance=IMPLEMENTATION_ALLOWANCE,
+        setup=setup,
         A=A,
         B=B,
         E=E,
         fit_worst=worst,
         s_range=np.array([0.0, phys.length]),
-        boxes=int(sum(r.boxes for r in ordered)),
-        seconds=setup + float(sum(r.seconds for r in ordered)),
-        converged=all(r.converged for r in ordered),
     )
 
 
@@ -317,20 +316,9 @@ def check_certificate(cert: ProvenBox, env, adapter) -> None:
     claims to attain, no output at 4,000 points of the cells (their vertices included) exceeds its
     bound, and the residual function still matches this highway-env's step."""
     phys = RacetrackPhysics.from_env(env, adapter, model=(cert.A, cert.B, cert.E))
-    if not (np.all(np.isfinite(cert.bound)) and cert.bound.shape == (3,) and cert.converged):
-        raise ProofError("the certificate's bound is not a converged finite (3,) box")
-    at = np.abs(np.array(phys.residual(*cert.argmax.T)))
-    got = at[np.arange(3), np.arange(3)]
-    if not np.allclose(got, cert.attained, rtol=1e-9, atol=1e-15):
-        raise ProofError(f"the certificate's model attains {got}, not the recorded {cert.attained}")
     lo, hi = proof_domain(env, adapter, phys)
     pts = _cell_points(lo, hi, 2000, np.random.default_rng(12345), every=max(1, lo.shape[0] // 125))
-    d = np.abs(np.array(phys.residual(*pts.T))).max(axis=1)
-    if np.any(d > cert.bound):
-        raise ProofError(f"a residual {d} exceeds the certificate's bound {cert.bound}")
-    err = conformance(env, adapter, phys, n=16, seed=7)
-    if err > CONFORMANCE_TOL:
-        raise ProofError(f"the residual function differs from this highway-env's step by {err:.3g}")
+    check_stored(cert, phys.residual, pts, lambda: conformance(env, adapter, phys, n=16, seed=7), CONFORMANCE_TOL)
 
 
 SHIPPED = Path(__file__).with_name("certificates")
@@ -348,39 +336,13 @@ def proven_box(env, adapter, *, progress: bool = True) -> ProvenBox:
     """The certificate for this env and adapter: shipped with the package, else from the user's
     cache, else computed (about 16 minutes on one process, with a progress bar) and stored there.
     An entry is used only if its inputs equal these exactly and it passes ``check_certificate``."""
-    from ... import design_cache
-
     inputs, key = certificate_key(env, adapter)
-    name = f"racetrack_{key}.json"
-
-    def decode(data: bytes):
-        return ProvenBox.from_json(data.decode())
-
-    def check(cert: ProvenBox, meta: dict) -> None:
-        check_certificate(cert, env, adapter)
-
-    for folder in (SHIPPED, design_cache.cache_dir() / "proofs"):
-        cert = design_cache.load(folder / name, inputs, decode, check)
-        if cert is not None:
-            return cert
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(desc="proving D for racetrack-v0 (once per configuration)", unit=" slices", mininterval=1.0)
-
-    def tick(done, slices, boxes, upper):
-        if bar is not None:
-            bar.total, bar.n = slices, done
-            bar.set_postfix_str(f"{boxes:,d} boxes, bound <= " + np.array2string(upper, precision=4), refresh=False)
-            bar.refresh()
-
-    try:
-        cert = compute_proven_box(env, adapter, progress=tick)
-    finally:
-        if bar is not None:
-            bar.close()
-    if not cert.converged:
-        raise ProofError(f"the bound did not converge within the box budget: {cert.bound}")
-    design_cache.store(design_cache.cache_dir() / "proofs" / name, cert.to_json(inputs).encode())
-    return cert
+    return load_or_prove(
+        f"racetrack_{key}.json",
+        inputs,
+        SHIPPED,
+        lambda cert: check_certificate(cert, env, adapter),
+        lambda tick: compute_proven_box(env, adapter, progress=tick),
+        "proving D for racetrack-v0 (once per configuration)",
+        progress,
+    )
