@@ -296,3 +296,34 @@ def test_the_design_envelope_finds_the_largest_D_and_its_limiting_component():
     assert 0.3 - 1 / 128 <= alpha <= 0.3
     assert per[0] <= 0.3 and 0.8 - 1 / 128 <= per[1] <= 0.8
     assert int(np.argmin(per)) == 0
+
+
+def test_a_tampered_racetrack_certificate_is_rebuilt_not_trusted(certified, shipped_only, monkeypatch, tmp_path):
+    """A cached racetrack certificate whose bound was lowered, or whose model was altered, fails
+    its re-check (``check_stored``) and is rebuilt with one warning, never used; an intact one
+    is loaded as it is."""
+    env, ad = certified[15]
+    cert = ad.certificate(env, progress=False)
+    inputs, key = rtp.certificate_key(env, ad)
+    monkeypatch.setenv("RSCA_GYM_CACHE", str(tmp_path))
+    monkeypatch.setattr(rtp, "SHIPPED", tmp_path / "none")
+    (tmp_path / "proofs").mkdir()
+    path = tmp_path / "proofs" / f"racetrack_{key}.json"
+    for tamper in ("bound", "model"):
+        forged = rtp.ProvenBox(
+            **{
+                **cert.__dict__,
+                "bound": cert.bound * (0.5 if tamper == "bound" else 1.0),
+                "A": cert.A * (1.0 if tamper == "bound" else 1.02),
+            }
+        )
+        with pytest.raises(rtp.ProofError):
+            rtp.check_certificate(forged, env, ad)
+        path.write_text(forged.to_json(inputs))
+        monkeypatch.setattr(rtp, "compute_proven_box", lambda *a, **k: cert)
+        with pytest.warns(UserWarning, match="not usable"):
+            assert rtp.proven_box(env, ad, progress=False) is cert
+    path.write_text(cert.to_json(inputs))
+    monkeypatch.setattr(rtp, "compute_proven_box", lambda *a, **k: pytest.fail("recomputed an intact entry"))
+    got = rtp.proven_box(env, ad, progress=False)
+    assert np.array_equal(got.bound, cert.bound) and np.array_equal(got.A, cert.A)

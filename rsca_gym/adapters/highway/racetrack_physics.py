@@ -42,6 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ... import interval as iv
 from ...interval import PiecewiseLinear
 from ...taylor import Taylor2
 
@@ -110,8 +111,10 @@ class RacetrackPhysics:
             raise ValueError("the adapter is not bound to an env: reset the wrapped env first")
         tr = adapter.track
         u = env.unwrapped
-        m = adapter.model(env) if model is None else None
-        A, B, E = (m.A, m.B, m.E) if model is None else model
+        if model is None:
+            m = adapter.model(env)
+            model = (m.A, m.B, m.E)
+        A, B, E = model
         K = tr.x.size
         idx = np.arange(-K, 2 * K)
         mod, lap = idx % K, idx // K
@@ -214,10 +217,10 @@ class RacetrackPhysics:
         phi = (H0 - self.hs[i]) + (ep + self.X1 * psi0)
         qx, qy = r + seg, e_y
         step = v * self.dt
-        turn = (v * self.dt / self.half_length) * _sin(beta)
+        turn = (v * self.dt / self.half_length) * iv.sin(beta)
         for _ in range(self.frames):
             a = phi + beta
-            qx, qy = qx + step * _cos(a), qy + step * _sin(a)
+            qx, qy = qx + step * iv.cos(a), qy + step * iv.sin(a)
             phi = phi + turn
         return {"qx": qx, "qy": qy, "phi": phi, "psi0": psi0, "psi1": psi1, "psi2": psi2, "e_y": e_y, "ep": ep, "u": u}
 
@@ -446,11 +449,3 @@ def _embed(x: Taylor2, rows: np.ndarray, m: int) -> Taylor2:
     L, Q = np.zeros((x.L.shape[0], m)), np.zeros((x.L.shape[0], x.L.shape[0], m))
     c[rows], e[rows], L[:, rows], Q[:, :, rows] = x.c, x.e, x.L, x.Q
     return Taylor2(c, L, Q, e)
-
-
-def _sin(x):
-    return x.sin() if isinstance(x, Taylor2) else np.sin(x)
-
-
-def _cos(x):
-    return x.cos() if isinstance(x, Taylor2) else np.cos(x)
