@@ -9,31 +9,34 @@ certifies the agent again, with ``handback="certified"``).
 
 ``info["shield"]`` every step (inputs in physical units, e.g. rad):
 
-==================  ======================================================================
-key                 meaning
-==================  ======================================================================
-mode                "operating" | "backup" | "controller"
-intervened          the applied input is not the agent's (mode != "operating")
-detection           a detection event happened at this step
-u_operating         the agent's input (m,), after clipping to U
-u_applied           the input sent to the env (m,)
-feasible            the problem behind ``u_applied`` was solved and verified
-solver_status       "optimal", "infeasible", "precheck", "timeout", "unverified", "error:..."
-solve_time_s        wall time of the QP solves this step (s)
-clipped             the agent's input was outside U and was clipped
-controller_failure  no verified Controller plan and no valid candidate (the fallback plan was applied)
-assumption_breach   this step left what the guarantee assumes: the one-step model residual
-                    outside D (against this step's preview, and on a backup or candidate
-                    step against the preview of the plan it follows), an obstacle outside
-                    its predicted occupancy, or the preview outside Psi
-                    (``monitor.AssumptionMonitor``; never on the built-in env)
-preview_breach      the re-anchored preview left the design's Psi where a plan's tail
-                    relies on it (one of the causes of ``assumption_breach``)
-k                   step index within the episode
-episode             only on the last step: steps, interventions, detections,
-                    controller_failures, timeouts, assumption_breaches, mode_steps,
-                    first_detection_step, first_detection_distance_m, intervention_rate
-==================  ======================================================================
+====================  ====================================================================
+key                   meaning
+====================  ====================================================================
+mode                  "operating" | "backup" | "controller"
+intervened            the applied input is not the agent's (mode != "operating")
+detection             a detection event happened at this step
+u_operating           the agent's input (m,), after clipping to U
+u_applied             the input sent to the env (m,)
+feasible              the problem behind ``u_applied`` was solved and verified
+solver_status         "optimal", "infeasible", "precheck", "timeout", "unverified", "error:..."
+solve_time_s          wall time of the QP solves this step (s)
+clipped               the agent's input was outside U and was clipped
+controller_failure    no verified Controller plan and no valid candidate (the fallback plan was applied)
+assumption_breach     this step left what the guarantee assumes: the one-step model residual
+                      outside D (against this step's preview, and on a backup or candidate
+                      step against the preview of the plan it follows), an obstacle outside
+                      its predicted occupancy, or the preview outside Psi
+                      (``monitor.AssumptionMonitor``; never on the built-in env)
+preview_breach        the re-anchored preview left the design's Psi where a plan's tail
+                      relies on it (one of the causes of ``assumption_breach``)
+acceleration_clipped  a component of the action the shield does not certify was changed
+                      to keep the adapter's assumptions (highway-v0's acceleration, clipped
+                      to the speed band: ``finalize_action``); False for the other adapters
+k                     step index within the episode
+episode               only on the last step: steps, interventions, detections,
+                      controller_failures, timeouts, assumption_breaches, mode_steps,
+                      first_detection_step, first_detection_distance_m, intervention_rate
+====================  ====================================================================
 
 With ``filter="none"`` the wrapper passes every action through untouched (and reports
 ``mode="operating"``), so trajectories equal the raw env's.
@@ -143,6 +146,8 @@ class SafetyWrapper(gym.Wrapper):
                 raise ValueError(f"{name} must be >= 0, got {v!r}")
         self.filter_name, self.handback = filter, handback
         self.adapter = adapter if adapter is not None else LaneKeepingAdapter()
+        # an adapter whose actions carry components the shield does not certify sets them per step
+        self._finalizes = type(self.adapter).finalize_action is not ShieldAdapter.finalize_action
         self.solver, self.time_budget_s, self.input_policy = solver, time_budget_s, input_policy
         self.intervention_penalty = float(intervention_penalty)
         self.intervention_step_penalty = float(intervention_step_penalty)
@@ -296,6 +301,7 @@ class SafetyWrapper(gym.Wrapper):
             "controller_failure": False,
             "assumption_breach": False,
             "preview_breach": False,
+            "acceleration_clipped": False,
             "k": k,
         }
         return obs, reward, term, trunc, info, shield
@@ -331,6 +337,14 @@ class SafetyWrapper(gym.Wrapper):
                 raise RuntimeError(
                     f"the adapter maps the shield's input {dec.u_applied} to an action that applies {u_sent}"
                 )
+        a_o = self.adapter.to_action(dec.u_operating) if dec.intervened else None
+        acc_clipped = False
+        if self._finalizes:  # an action with components the shield does not certify (highway-v0's acceleration)
+            applied, acc_clipped = self.adapter.finalize_action(self.env, applied, a)
+            if not np.array_equal(self.adapter.to_input(applied), u_sent):
+                raise RuntimeError(f"the adapter's finalize_action changed the certified input {u_sent}")
+            if a_o is not None:
+                a_o = self.adapter.finalize_action(self.env, a_o, a)[0]
         obs, reward, term, trunc, info = self.env.step(applied)
         breach = self.monitor.check(
             filt.design,
@@ -342,8 +356,7 @@ class SafetyWrapper(gym.Wrapper):
             preview_breach,
             dec.nominal,
         )
-        if dec.intervened:
-            a_o = self.adapter.to_action(dec.u_operating)
+        if a_o is not None:
             reward = float(reward) - self.intervention_step_penalty
             reward -= self.intervention_penalty * float(np.abs(np.asarray(applied) - a_o).sum())
         shield = {
@@ -359,6 +372,7 @@ class SafetyWrapper(gym.Wrapper):
             "controller_failure": dec.controller_failure,
             "assumption_breach": breach,
             "preview_breach": preview_breach,
+            "acceleration_clipped": bool(acc_clipped),
             "k": k,
         }
         ep["assumption_breaches"] += breach

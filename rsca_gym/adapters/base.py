@@ -9,7 +9,9 @@ An adapter turns one Gymnasium env into the numpy world of the RSCA core:
 - ``state(env)``: the true state x_k (n,) in the model's coordinates;
 - ``to_input(action)`` / ``to_action(u)``: the agent's action to the physical input u (m,) and
   back;
-- optionally ``on_reset(env, obs, info)`` to adjust a fresh episode,
+- optionally ``finalize_action(env, action, requested)`` for actions with components the shield
+  does not certify (highway-v0's acceleration: taken from the agent's action, clipped to the
+  adapter's assumptions), ``on_reset(env, obs, info)`` to adjust a fresh episode,
   ``schedule(env, k)`` to refine the schedule during the episode (e.g. a preview re-anchored at
   the vehicle's real position, or moving obstacles predicted again), ``assumption_breach(env, k)``
   (an obstacle seen outside its prediction) and ``obstacle_distance(env)`` (m) for the episode
@@ -69,6 +71,14 @@ class ShieldAdapter(ABC):
     @abstractmethod
     def to_action(self, u: np.ndarray) -> np.ndarray:
         """A physical input u (m,) to an action the env accepts."""
+
+    def finalize_action(self, env: gym.Env, action: np.ndarray, requested: np.ndarray) -> tuple[np.ndarray, bool]:
+        """``(action to send, changed)``: ``action`` (it carries the certified input) with every
+        component the shield does not certify set from ``requested`` (the agent's action) within
+        the adapter's assumptions, and whether such a component differs from the agent's. It must
+        not change the certified input: the wrapper checks ``to_input`` of the result against it
+        bit for bit. Called before the env steps. Default: ``action`` unchanged."""
+        return action, False
 
     def on_reset(self, env: gym.Env, obs, info: dict):
         """Hook after ``env.reset``; returns ``(obs, info)`` (default: unchanged)."""

@@ -3,6 +3,8 @@
 - ``HighwayLaneKeepingAdapter``: ``lane-keeping-v0`` (a dynamic bicycle on a sine lane);
 - ``HighwayRacetrackAdapter``: ``racetrack-v0`` (a kinematic car on a closed two-lane track, with
   IDM traffic predicted as moving obstacles);
+- ``HighwayEnvAdapter``: ``highway-v0`` with ``ContinuousAction`` (steering certified, the speed
+  kept in a band by clipping the acceleration, D proven; no traffic yet);
 - ``estimate_disturbance_box``: D measured from one-step residuals of an exploration driver;
 - ``fit_racetrack_model``: the racetrack's model fitted minimax, D from held-out episodes.
 
@@ -11,6 +13,7 @@ each env's geometry and model in its own module.
 """
 
 from .common import HighwayAdapter, estimate_disturbance_box
+from .highway_v0 import HighwayEnvAdapter, HighwayEnvExploration
 from .lane_keeping import ExplorationPolicy, HighwayLaneKeepingAdapter, LaneTable, highway_vehicle_params
 from .racetrack import DEFAULT_RACETRACK_D, HighwayRacetrackAdapter
 from .racetrack_fit import RacetrackExploration, RacetrackFit, fit_racetrack_model
@@ -20,6 +23,8 @@ __all__ = [
     "DEFAULT_RACETRACK_D",
     "ExplorationPolicy",
     "HighwayAdapter",
+    "HighwayEnvAdapter",
+    "HighwayEnvExploration",
     "HighwayLaneKeepingAdapter",
     "HighwayRacetrackAdapter",
     "LaneTable",

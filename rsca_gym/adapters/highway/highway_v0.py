@@ -1,0 +1,431 @@
+"""Adapter for highway-env's ``highway-v0`` with continuous actions: the lateral shield (issue 26, step 1).
+
+    env = rsca_gym.SafetyWrapper(
+        gym.make("highway-v0", config={"action": {"type": "ContinuousAction"}, "vehicles_count": 0}),
+        adapter=HighwayEnvAdapter(),
+    )
+
+**What it shields.** The agent chooses acceleration and steering (``ContinuousAction``, both
+mapped from [-1, 1]: ``[acceleration, steering]``). The shield certifies the steering with the
+RSCA, keeps the ego's whole footprint on the road on every simulation frame, and keeps its speed
+in a band ``v_c ± dv`` around its speed at reset (25 m/s on highway-v0) by clipping the agent's
+acceleration (``finalize_action``: the speed after the step's frames stays in the band; reported as
+``info["shield"]["acceleration_clipped"]``). Other vehicles are not shielded yet (the design note
+``docs/highway_v0_design.md``, steps 3-5): an env with traffic is refused at reset, never driven
+blind.
+
+**The model** (``highway_v0_proof``): ``x = [e_y, e_psi]`` (the offset from the road's centre
+line and the heading, m and rad) and the input ``u = beta = atan(tan(delta) / 2)`` (the kinematic
+slip angle of the steering angle delta, in which the car turns linearly), highway-env's Euler
+frames linearised at the band's centre and composed over one policy period. The straight road has
+no preview (psi = 0). **D is proven**, not sampled: the residual's bound over the shield's whole
+X x U x band by interval branch and bound (well under a second, memoised).
+
+**The constraints.** |e_psi| <= ``max_heading_error``, |beta| <= ``max_slip`` (default: the slip
+that turns the car by at most 2 ``max_heading_error`` in one policy period at the band's top
+speed, capped at 0.1 rad and at the env's steering range). |e_y| keeps the footprint
+(``W/2 + L/2 sin|e_psi|``) inside the outer lane edges at the instants and, with ``frame_margin``,
+at every frame between them. Terminal sets: bands of width ``terminal_band`` around each lane's
+centre (moved inwards where X ⊖ Z cuts an outer lane's). ``speed_band=None`` takes the widest band of ``SPEED_BANDS`` with a design (at highway-v0's
+1 Hz only a fixed speed has one: a band of ±0.1 m/s already moves e_y by 0.1 m in 1 s against
+the model; measured in the README).
+"""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+
+from ...design import DesignEnvelopeError, RSCADesign, design_tube_mpc
+from ...design_cache import cache_key
+from ...model import LinearModel
+from ...schedule import ConstraintSchedule
+from ...sets import Box, EmptySetError
+from ..base import ShieldEpisode
+from .common import HighwayAdapter, wrap_angle
+from .highway_v0_proof import StraightRoadPhysics, proven_disturbance
+
+__all__ = ["SPEED_BANDS", "HighwayEnvAdapter", "HighwayEnvExploration"]
+
+SPEED_BANDS = (1.0, 0.5, 0.2, 0.1, 0.0)  # m/s: the half-widths ``speed_band=None`` tries, widest first
+_ROADS: dict[str, tuple[float, float, float]] = {}  # lanes' key -> (centre y, half width, heading)
+
+
+def _road_of(network) -> tuple[float, float, float]:
+    """``(y_c, half_width, heading)`` of a road of straight, parallel, adjacent lanes along x of one
+    width (highway-v0's ``straight_road_network``); ``ValueError`` for any other road."""
+    from highway_env.road.lane import StraightLane
+
+    lanes = [lane for ts in network.graph.values() for ls in ts.values() for lane in ls]
+    if not lanes or not all(isinstance(lane, StraightLane) for lane in lanes):
+        raise ValueError("HighwayEnvAdapter needs a road of straight lanes (highway-v0's straight_road_network)")
+    width = float(lanes[0].width)
+    ys = sorted(float(lane.start[1]) for lane in lanes)
+    for lane in lanes:
+        if float(lane.start[1]) != float(lane.end[1]) or float(lane.end[0]) <= float(lane.start[0]):
+            raise ValueError("HighwayEnvAdapter needs lanes along +x (highway-v0's road with angle 0)")
+        if float(lane.width) != width:
+            raise ValueError("HighwayEnvAdapter needs lanes of one width")
+    gaps = np.diff(ys)
+    if len(set(ys)) != len(ys) or np.any(np.abs(gaps - width) > 1e-9):
+        raise ValueError(f"HighwayEnvAdapter needs adjacent lanes {width} m apart, got lane centres at y = {ys}")
+    return 0.5 * (ys[0] + ys[-1]), 0.5 * (ys[-1] - ys[0]) + width / 2, 0.0
+
+
+class HighwayEnvAdapter(HighwayAdapter):
+    """Shield ``highway-v0`` with ``ContinuousAction`` (see the module docstring).
+
+    Args:
+        speed_band: the half-width dv (m/s) of the speed band around the speed at reset; ``None``:
+            the widest of ``SPEED_BANDS`` with a design. Refused (``DesignEnvelopeError``, naming
+            the widest band that has one) where no design exists.
+        max_heading_error: cap on |e_psi| (rad).
+        max_slip: cap on |beta| (rad); default from ``max_heading_error`` (module docstring).
+        horizon: MPC horizon N in policy steps (default: 2 s of steps, at least 10).
+        R: LQR input weight (Q = I).
+        terminal_band: width (m) of the terminal sets' bands around the lane centres.
+    """
+
+    def __init__(
+        self,
+        speed_band: float | None = None,
+        *,
+        max_heading_error: float = 0.1,
+        max_slip: float | None = None,
+        horizon: int | None = None,
+        R: float = 1.0,
+        terminal_band: float = 1.0,
+    ) -> None:
+        super().__init__()
+        for name, value in (("max_heading_error", max_heading_error), ("R", R), ("terminal_band", terminal_band)):
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        if speed_band is not None and not (isinstance(speed_band, int | float) and 0 <= speed_band < math.inf):
+            raise ValueError(f"speed_band must be None or a finite number >= 0 (m/s), got {speed_band!r}")
+        if max_slip is not None and not (isinstance(max_slip, int | float) and 0 < max_slip < math.pi / 2):
+            raise ValueError(f"max_slip must be None or in (0, pi/2) rad, got {max_slip!r}")
+        if horizon is not None and not (isinstance(horizon, int) and horizon >= 2):
+            raise ValueError(f"horizon must be None or an integer >= 2, got {horizon!r}")
+        self.speed_band = None if speed_band is None else float(speed_band)
+        self.max_heading_error, self.max_slip = float(max_heading_error), max_slip
+        self.horizon_steps, self.R, self.terminal_band = horizon, float(R), float(terminal_band)
+        self._road: tuple[float, float, float] | None = None
+        self._v_c: float | None = None
+        self._band: float | None = None  # the band in force this episode (m/s)
+        self._episode: ShieldEpisode | None = None
+
+    # ------------------------------------------------------------ binding
+    def bind(self, env: gym.Env) -> None:
+        """Read the road, the action layout, the car and the speed at reset; refuse what is not covered."""
+        u = env.unwrapped
+        at = u.action_type
+        if type(at).__name__ != "ContinuousAction" or not at.lateral:
+            raise ValueError(
+                "HighwayEnvAdapter needs config={'action': {'type': 'ContinuousAction'}} with steering "
+                f"(got {type(at).__name__})"
+            )
+        super().bind(env)
+        if type(u.vehicle).__name__ != "Vehicle":
+            raise ValueError(
+                f"HighwayEnvAdapter models highway-env's kinematic Vehicle, got {type(u.vehicle).__name__}"
+            )
+        others = len(u.road.vehicles) - 1
+        if others:
+            raise ValueError(
+                f"HighwayEnvAdapter does not shield traffic yet (docs/highway_v0_design.md, steps 3-5): the env has "
+                f"{others} other vehicles; make it with config={{..., 'vehicles_count': 0}}"
+            )
+        net = u.road.network
+        key = repr(sorted(repr(lane.to_config()) for ts in net.graph.values() for ls in ts.values() for lane in ls))
+        if key not in _ROADS:
+            _ROADS[key] = _road_of(net)
+        self._road = _ROADS[key]
+        sim, pol = int(u.config["simulation_frequency"]), int(u.config["policy_frequency"])
+        if sim % pol:
+            raise ValueError(f"simulation_frequency ({sim}) must be a multiple of policy_frequency ({pol})")
+        self._longitudinal = bool(at.longitudinal)
+        self._acc_range = tuple(float(a) for a in at.acceleration_range)
+        if self._acc_range[0] != -self._acc_range[1]:
+            raise ValueError(f"HighwayEnvAdapter needs a symmetric acceleration range, got {self._acc_range}")
+        self._v_c = float(u.vehicle.speed)
+        if not (math.isfinite(self._v_c) and self._v_c > 0):
+            raise ValueError(f"HighwayEnvAdapter needs the ego moving forward at reset, got speed {self._v_c!r} m/s")
+        self.max_steps = math.ceil(float(u.config["duration"]) * pol)
+
+    def _bound(self) -> tuple[float, float, float]:
+        if self._road is None or self._v_c is None:
+            raise RuntimeError("the adapter is not bound to an env yet: reset the env through the adapter first")
+        return self._road
+
+    def frames(self, env: gym.Env) -> int:
+        cfg = env.unwrapped.config
+        return int(cfg["simulation_frequency"]) // int(cfg["policy_frequency"])
+
+    def _dt(self, env: gym.Env) -> float:
+        return 1.0 / float(env.unwrapped.config["simulation_frequency"])
+
+    def _car(self, env: gym.Env) -> tuple[float, float]:
+        veh = type(env.unwrapped.vehicle)
+        return float(veh.LENGTH), float(veh.WIDTH)
+
+    def slip_cap(self, env: gym.Env, band: float) -> float:
+        """The cap on |beta| (rad): ``max_slip``, or the slip that turns the car by 2 ``max_heading_error``
+        in one policy period at the band's top speed (at most 0.1), within the steering range."""
+        L, _ = self._car(env)
+        beta_env = float(np.arctan(0.5 * np.tan(self._steering_range())))
+        if self.max_slip is not None:
+            return min(float(self.max_slip), beta_env)
+        T = self.frames(env) * self._dt(env)
+        turn = 2.0 * self.max_heading_error * (L / 2.0) / ((self._v_c + band) * T)
+        return min(0.1, math.asin(min(turn, 1.0)), beta_env)
+
+    def physics(self, env: gym.Env, band: float) -> StraightRoadPhysics:
+        """The residual's inputs for a speed band of half-width ``band`` (m/s)."""
+        self._bound()
+        L, _ = self._car(env)
+        a_env = max(abs(a) for a in self._acc_range) if self._longitudinal else 0.0
+        return StraightRoadPhysics(
+            self._v_c,
+            float(band) if self._longitudinal else 0.0,
+            self.frames(env),
+            self._dt(env),
+            L,
+            self.max_heading_error,
+            self.slip_cap(env, band),
+            a_env,
+        )
+
+    # ------------------------------------------------------------ sets and model
+    def frame_margin(self, env: gym.Env, band: float) -> float:
+        """How far (m) e_y at a frame between two policy instants can lie outside the interval of its
+        values at the instants (0 with one frame per action).
+
+        Proof: within a step the course ``phi_j = e_psi_j + beta`` moves monotonically (a held beta
+        turns the car the same way every frame) inside (-pi/2, pi/2), so e_y as a function of the
+        distance travelled is piecewise linear with monotone slopes ``sin(phi_j)``: convex or
+        concave. Such a function departs from its chord by at most ``S (m_max - m_min) / 4`` over a
+        distance S, and the slopes differ by at most the turn ``S sin|beta| / (L/2)`` (sin is
+        1-Lipschitz): at most ``S^2 sin|beta| / (2 L)`` with ``S = F dt (v_c + dv)``."""
+        F = self.frames(env)
+        if F <= 1:
+            return 0.0
+        L, _ = self._car(env)
+        S = F * self._dt(env) * (self._v_c + band)
+        return S * S * math.sin(self.slip_cap(env, band)) / (2.0 * L)
+
+    def shield_boxes(self, env: gym.Env, band: float | None = None) -> tuple[Box, Box]:
+        """X over ``[e_y, e_psi]`` and U over beta for the band (default: the one in force)."""
+        band = self._band_in_force(env) if band is None else band
+        _, half, _ = self._bound()
+        L, W = self._car(env)
+        h = self.max_heading_error
+        e = half - (W / 2 + (L / 2) * math.sin(h)) - self.frame_margin(env, band)
+        if e <= 0:
+            raise ValueError(f"the road leaves no room for the car: |e_y| <= {e:.3f} m")
+        b = self.slip_cap(env, band)
+        return Box([-e, -h], [e, h]), Box([-b], [b])
+
+    def model(self, env: gym.Env, band: float | None = None) -> LinearModel:
+        band = self._band_in_force(env) if band is None else band
+        A, B = self.physics(env, band).linear_model()
+        T = self.frames(env) * self._dt(env)
+        return LinearModel(A, B, np.zeros((2, 1)), ts=T, vx=self._v_c)
+
+    def proven_box(self, env: gym.Env, band: float | None = None) -> tuple[np.ndarray, np.ndarray, int]:
+        """``(D, attained, boxes)`` of ``highway_v0_proof.proven_disturbance`` for the band."""
+        band = self._band_in_force(env) if band is None else band
+        return proven_disturbance(self.physics(env, band))
+
+    # ------------------------------------------------------------ the design
+    def _try_design(self, env: gym.Env, band: float) -> RSCADesign:
+        model = self.model(env, band)
+        X, U = self.shield_boxes(env, band)
+        D, _, _ = self.proven_box(env, band)
+        y_c, _, _ = self._bound()
+        lanes = env.unwrapped.road.network.lanes_list()
+        refs = {f"lane{i}": float(lane.start[1]) - y_c for i, lane in enumerate(lanes)}
+        N = self.horizon_steps or max(10, math.ceil(2.0 / model.ts))
+        key = cache_key({"model": model, "D": D, "X": X.ub, "U": U.ub, "refs": refs, "N": N, "R": self.R})
+        if key not in self._designs:
+            half = self.terminal_band / 2
+
+            def regions(zb: Box) -> dict[str, tuple[Box, np.ndarray]]:
+                # each lane's band, moved inwards where the outer lanes' lie partly outside X ⊖ Z
+                lo, hi = X.lb[0] - zb.lb[0] + half, X.ub[0] - zb.ub[0] - half
+                out = {}
+                for n, c in refs.items():
+                    c = min(max(c, lo), hi) if lo <= hi else 0.0
+                    out[n] = (Box([c - half, X.lb[1]], [c + half, X.ub[1]]), np.array([c, 0.0]))
+                return out
+
+            self._designs[key] = design_tube_mpc(
+                model, Box.symmetric(D), X, U, regions, psi_bound=(0.0, 0.0), R=np.array([[self.R]]), horizon=N
+            )
+        return self._designs[key]
+
+    def _band_in_force(self, env: gym.Env) -> float:
+        if self._band is None:
+            self.design(env)
+        assert self._band is not None
+        return self._band
+
+    def design(self, env: gym.Env) -> RSCADesign:
+        """The design for the band asked for (or the widest of ``SPEED_BANDS`` with one); refused
+        with ``DesignEnvelopeError`` naming the proven D and the widest band that has a design."""
+        self._bound()
+        bands = SPEED_BANDS if self.speed_band is None else (self.speed_band,)
+        if not self._longitudinal:
+            bands = (0.0,)
+        errors = []
+        for band in bands:
+            try:
+                design = self._try_design(env, band)
+            except EmptySetError as exc:
+                errors.append((band, exc))
+                continue
+            self._band = band
+            return design
+        band, exc = errors[0]
+        D, _, _ = self.proven_box(env, band)
+        widest = next((b for b in SPEED_BANDS if b < band and self._works(env, b)), None)
+        hint = (
+            f"the widest band of {SPEED_BANDS} with a design is ±{widest} m/s"
+            if widest is not None
+            else "no band has one: lower max_heading_error or max_slip"
+        )
+        hz = env.unwrapped.config["policy_frequency"]
+        raise DesignEnvelopeError(
+            f"no shield for highway-v0 at {hz} Hz, v = {self._v_c} ± {band} m/s with the proven D = ±{np.round(D, 4)} "
+            f"(|e_psi| <= {self.max_heading_error}, |beta| <= {self.slip_cap(env, band):.4f} rad): {exc}; {hint}"
+        ) from exc
+
+    def _works(self, env: gym.Env, band: float) -> bool:
+        try:
+            self._try_design(env, band)
+            return True
+        except EmptySetError:
+            return False
+
+    # ------------------------------------------------------------ protocol
+    def on_reset(self, env: gym.Env, obs, info: dict):
+        self.bind(env)
+        self._band, self._episode = None, None
+        return obs, info
+
+    def episode(self, env: gym.Env) -> ShieldEpisode:
+        design = self.design(env)
+        n = self.max_steps + 1
+        X = design.X
+        schedule = ConstraintSchedule(np.tile(X.lb, (n, 1)), np.tile(X.ub, (n, 1)), np.zeros(n), None)
+        self._episode = ShieldEpisode(design, schedule)
+        return self._episode
+
+    def state(self, env: gym.Env) -> np.ndarray:
+        """``[e_y, e_psi]``: the offset from the road's centre line (m) and the heading (rad)."""
+        y_c, _, head = self._bound()
+        veh = env.unwrapped.vehicle
+        return np.array([float(veh.position[1]) - y_c, wrap_angle(float(veh.heading) - head)])
+
+    def preview(self, env: gym.Env, n_steps: int) -> np.ndarray:
+        return np.zeros(n_steps)
+
+    def speed_range(self) -> tuple[float, float]:
+        """The band ``(v_lo, v_hi)`` (m/s) the speed is kept in this episode."""
+        if self._band is None or self._v_c is None:
+            raise RuntimeError("no episode yet: reset the wrapped env first")
+        return self._v_c - self._band, self._v_c + self._band
+
+    def assumption_breach(self, env: gym.Env, k: int) -> bool:
+        """The speed outside the band the proven D holds for (only an env changed behind the shield's back)."""
+        lo, hi = self.speed_range()
+        return not (lo <= float(env.unwrapped.vehicle.speed) <= hi)
+
+    # ------------------------------------------------------------ actions
+    def steering(self, action: np.ndarray) -> np.ndarray:
+        """The steering angle (rad, (1,)) highway-env applies: the action's last entry, clipped and
+        mapped as ``ContinuousAction`` does."""
+        lo, hi = -self._steering_range(), self._steering_range()
+        a = np.clip(np.asarray(action, dtype=np.float64).reshape(-1)[-1:], -1, 1)
+        return lo + (a - (-1)) * (hi - lo) / (1 - (-1))
+
+    def input_of(self, delta: np.ndarray) -> np.ndarray:
+        """``beta = atan(tan(delta) / 2)`` (rad), as highway-env's ``Vehicle.step`` computes it."""
+        return np.arctan(1 / 2 * np.tan(delta))
+
+    def steering_of(self, u: np.ndarray) -> np.ndarray:
+        return np.arctan(2.0 * np.tan(u))
+
+    def to_action(self, u: np.ndarray) -> np.ndarray:
+        """The action that applies u: ``[0 (hold the speed), steering]`` (``finalize_action`` then
+        sets the acceleration the agent asked for, clipped to the band)."""
+        steer = self.action_for(self.steering_of(np.asarray(u, dtype=np.float64).reshape(1)))
+        return np.concatenate([[0.0], steer]) if self._longitudinal else steer
+
+    def finalize_action(self, env: gym.Env, action: np.ndarray, requested: np.ndarray) -> tuple[np.ndarray, bool]:
+        """``(action, clipped)``: ``action``'s steering with the acceleration of ``requested`` (the
+        agent's), clipped so that the speed stays in the band on every frame of this step.
+
+        The speeds are the env's own float sums ``v += a dt`` (F frames, checked one by one); the
+        acceleration is the largest in the band's direction that keeps them in it, else 0, which
+        keeps the speed exactly."""
+        if not self._longitudinal:
+            return action, False
+        out = np.array(action, dtype=np.float64)
+        want = float(np.clip(np.asarray(requested, dtype=np.float64).reshape(-1)[0], -1.0, 1.0))
+        lo_a, hi_a = self._acc_range
+        v_lo, v_hi = self.speed_range()
+        v, F, dt = float(env.unwrapped.vehicle.speed), self.frames(env), self._dt(env)
+
+        def acc(a0: float) -> float:  # ContinuousAction's lmap
+            return lo_a + (a0 - (-1)) * (hi_a - lo_a) / (1 - (-1))
+
+        def keeps(a0: float) -> bool:
+            s, a = v, acc(a0)
+            for _ in range(F):
+                s += a * dt
+                if not v_lo <= s <= v_hi:
+                    return False
+            return True
+
+        a0 = want
+        if not keeps(a0):  # the nearest acceleration that reaches the band's edge at the step's end
+            target = min(max(acc(want), (v_lo - v) / (F * dt)), (v_hi - v) / (F * dt))
+            a0 = float(np.clip((target - lo_a) * 2.0 / (hi_a - lo_a) - 1.0, -1.0, 1.0))
+            for i in range(53):  # its rounding: towards 0 by 2^(i - 52) of itself, the last step to exactly 0
+                if keeps(a0):
+                    break
+                a0 *= 1.0 - 2.0 ** (i - 52)  # (no acceleration keeps the speed where it is, inside the band)
+        out[0] = a0
+        return out, a0 != want
+
+    # ------------------------------------------------------------ exploration
+    def exploration_policy(self, env: gym.Env, seed: int) -> HighwayEnvExploration:
+        return HighwayEnvExploration(self, env, seed)
+
+
+class HighwayEnvExploration:
+    """A driver that sweeps X x U x band (SB3 ``predict`` interface) for the sampled cross-check of
+    the proven D: a random steering held for a random number of steps, turned back towards the
+    centre line near the road's edge or the heading cap, and a random acceleration."""
+
+    def __init__(self, adapter: HighwayEnvAdapter, env: gym.Env, seed: int = 0) -> None:
+        self.adapter, self.env = adapter, env
+        self.rng = np.random.default_rng(seed)
+        self._u, self._left = 0.0, 0
+
+    def predict(self, obs, deterministic: bool = True):
+        ad, env = self.adapter, self.env
+        X, U = ad.shield_boxes(env)
+        e_y, e_psi = ad.state(env)
+        b = float(U.ub[0])
+        if self._left <= 0:
+            self._u, self._left = float(self.rng.choice([-b, b, self.rng.uniform(-b, b)])), int(self.rng.integers(1, 6))
+        self._left -= 1
+        u = self._u
+        if abs(e_y) > 0.7 * X.ub[0] or abs(e_psi) > 0.8 * X.ub[1]:
+            u = -b * float(np.sign(e_y if abs(e_y) > 0.7 * X.ub[0] else e_psi))
+        steer = ad.action_for(ad.steering_of(np.array([u])))
+        acc = self.rng.uniform(-1.0, 1.0)
+        return (np.array([acc, steer[0]]) if ad._longitudinal else steer).astype(np.float32), None

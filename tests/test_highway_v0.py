@@ -1,0 +1,212 @@
+"""highway-v0 with continuous actions under ``HighwayEnvAdapter`` (issue 26, step 1): the proven D
+against highway-env's own step, the speed band, drivers on every frame, refusals."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import gymnasium as gym
+import highway_env  # noqa: F401  (registers highway-v0)
+import numpy as np
+import pytest
+
+from rsca_gym import SafetyWrapper
+from rsca_gym.adapters.highway import HighwayEnvAdapter
+from rsca_gym.adapters.highway.highway_v0_proof import StraightRoadPhysics, proven_disturbance
+from rsca_gym.design import DesignEnvelopeError
+
+warnings.filterwarnings("ignore", message=".*is out of date.*")
+
+
+def _raw(hz: int, **config):
+    cfg = {"action": {"type": "ContinuousAction"}, "vehicles_count": 0, "policy_frequency": hz, **config}
+    return gym.make("highway-v0", config=cfg)
+
+
+def _bound(hz: int, **kw):
+    env = _raw(hz)
+    env.reset(seed=0)
+    ad = HighwayEnvAdapter(**kw)
+    ad.on_reset(env, None, {})
+    ad.design(env)
+    return env, ad
+
+
+def _place(env, ad, e_y: float, e_psi: float, v: float) -> None:
+    veh = env.unwrapped.vehicle
+    veh.position = np.array([100.0, ad._road[0] + e_y])
+    veh.heading, veh.speed = e_psi, v
+    veh.crashed, veh.impact = False, None
+
+
+def _measured(env, ad, e_psi: float, beta: float, v: float, a0: float, e_y: float = 0.0):
+    """highway-env's own step from (e_y, e_psi, v) with the steering of beta and action a0 for the
+    acceleration: ``(residual (2,), beta applied, acceleration applied)``."""
+    _place(env, ad, e_y, e_psi, v)
+    steer = ad.action_for(ad.steering_of(np.array([beta])))
+    action = np.array([a0, steer[0]])
+    b = float(ad.input_of(ad.steering(action))[0])
+    acc = -5.0 + (a0 + 1.0) * 10.0 / 2.0
+    x = ad.state(env)
+    env.step(action)
+    m = ad.model(env)
+    return ad.state(env) - (m.A @ x + m.B[:, 0] * b), b, acc
+
+
+@pytest.mark.parametrize("hz", [1, 5, 15])
+def test_residual_function_is_highway_envs_step(hz):
+    """The proof's residual equals highway-env's step as the adapter reads it (random states,
+    every band corner), to 1e-12; a heading updated before the position is caught."""
+    env, ad = _bound(hz, speed_band=0.5 if hz > 1 else 0.0)
+    phys = ad.physics(env, ad._band)
+    rng = np.random.default_rng(hz)
+    worst = worst_bug = 0.0
+
+    class HeadingFirst(StraightRoadPhysics):  # a planted bug: the frame's turn before its move
+        def residual(self, e_psi, beta, v0, a):
+            A, B = self.linear_model()
+            y, h, v = 0.0 * e_psi, e_psi, v0
+            for _ in range(self.frames):
+                h = h + v * np.sin(beta) * self.dt / (self.L / 2)
+                y = y + v * self.dt * np.sin(h + beta)
+                v = v + a * self.dt
+            return [y - (A[0, 1] * e_psi + B[0, 0] * beta), h - (A[1, 1] * e_psi + B[1, 0] * beta)]
+
+    bug = HeadingFirst(*(getattr(phys, f) for f in StraightRoadPhysics.__dataclass_fields__))
+    lo, hi = phys.domain()
+    for _ in range(40):
+        z = rng.uniform(lo, hi)
+        a0 = float(np.clip(z[3] / 5.0, -1, 1))
+        r, b, acc = _measured(env, ad, z[0], z[1], z[2], a0, e_y=rng.uniform(-5, 5))
+        worst = max(worst, float(np.max(np.abs(r - np.array(phys.residual(z[0], b, z[2], acc))))))
+        worst_bug = max(worst_bug, float(np.max(np.abs(r - np.array(bug.residual(z[0], b, z[2], acc))))))
+    assert worst < 1e-12
+    assert worst_bug > 1e-4
+
+
+@pytest.mark.parametrize("hz,band", [(5, 0.5), (15, 1.0), (1, 0.0)])
+def test_proven_d_is_tight_and_holds_at_sampled_and_vertex_states(hz, band):
+    """D bounds |residual| at every vertex of the domain and 2,000 random points (highway-env's
+    own step on 60 of them), and is within 2 % (+ the float allowance) of a value attained."""
+    env, ad = _bound(hz, speed_band=band)
+    phys = ad.physics(env, band)
+    D, attained, boxes = proven_disturbance(phys)
+    assert np.all(D <= 1.0201 * attained + 2e-11) and boxes > 0
+    lo, hi = phys.domain()
+    from rsca_gym.bound import box_vertices
+
+    pts = np.vstack([box_vertices(lo, hi), np.random.default_rng(7).uniform(lo, hi, (2000, 4))])
+    r = np.abs(np.stack(phys.residual(*pts.T), axis=1))
+    assert np.all(r <= D)
+    assert np.max(r, axis=0) @ np.ones(2) > 0.9 * attained.sum()  # the vertices reach the maximum
+    for z in pts[:: len(pts) // 60]:
+        a0 = float(np.clip(z[3] / 5.0, -1, 1))
+        res, _, _ = _measured(env, ad, z[0], z[1], z[2], a0)
+        assert np.all(np.abs(res) <= D)
+
+
+class Driver:
+    def __init__(self, kind: str, seed: int = 0) -> None:
+        self.kind, self.rng = kind, np.random.default_rng(seed)
+
+    def __call__(self, k: int) -> np.ndarray:
+        if self.kind == "random":
+            return self.rng.uniform(-1, 1, 2)
+        if self.kind == "full-throttle-full-lock":
+            return np.array([1.0, 1.0])
+        if self.kind == "brake-full-lock-right":
+            return np.array([-1.0, -1.0])
+        return np.array([self.rng.choice([-1.0, 1.0]), 1.0 if (k // 4) % 2 else -1.0])  # bang-bang
+
+
+def _run(hz: int, kind: str, steps: int, shielded: bool = True, seed: int = 0) -> dict:
+    raw = _raw(hz)
+    env = SafetyWrapper(raw, adapter=HighwayEnvAdapter()) if shielded else raw
+    env.reset(seed=seed)
+    u = raw.unwrapped
+    veh = u.vehicle
+    L, W = veh.LENGTH, veh.WIDTH
+    lanes = u.road.network.lanes_list()
+    y_lo, y_hi = min(la.start[1] for la in lanes) - 2.0, max(la.start[1] for la in lanes) + 2.0
+    out = {"frames": 0, "off_frames": 0, "crashes": 0, "breaches": 0, "band_frames": 0, "steps": 0}
+    band = env.adapter.speed_range() if shielded else (-math.inf, math.inf)
+    step = veh.step
+
+    def each_frame(dt):
+        step(dt)
+        out["frames"] += 1
+        reach = W / 2 * abs(math.cos(veh.heading)) + L / 2 * abs(math.sin(veh.heading))
+        out["off_frames"] += not (y_lo <= veh.position[1] - reach and veh.position[1] + reach <= y_hi)
+        out["band_frames"] += not (band[0] <= veh.speed <= band[1])
+
+    veh.step = each_frame
+    drv = Driver(kind, seed)
+    for k in range(steps):
+        _, _, term, trunc, info = env.step(drv(k).astype(np.float32))
+        out["steps"] += 1
+        out["crashes"] += bool(veh.crashed)
+        if shielded:
+            out["breaches"] += info["shield"]["assumption_breach"]
+        if term or trunc:
+            break
+    return out
+
+
+@pytest.mark.parametrize("hz,steps", [(1, 40), (5, 80), (15, 90)])
+@pytest.mark.parametrize("kind", ["random", "full-throttle-full-lock", "brake-full-lock-right", "bang-bang"])
+def test_drivers_keep_the_footprint_on_the_road_on_every_frame(hz, steps, kind):
+    """Shielded: no frame with a corner of the car off the road, the speed in its band on every
+    frame, no breach of the monitor; unshielded, the full-lock drivers leave the road."""
+    out = _run(hz, kind, steps)
+    assert out["frames"] == out["steps"] * (15 // hz)
+    assert out["off_frames"] == 0 and out["crashes"] == 0 and out["breaches"] == 0 and out["band_frames"] == 0
+    if kind != "random" and kind != "bang-bang":
+        assert _run(hz, kind, steps, shielded=False)["off_frames"] > 0
+
+
+def test_acceleration_is_clipped_to_the_band_and_steering_is_untouched():
+    """Full throttle rides the band's top without crossing it; the certified steering is what
+    highway-env applies (bit for bit); a finalize_action that changes it is refused."""
+    raw = _raw(5)
+    env = SafetyWrapper(raw, adapter=HighwayEnvAdapter(speed_band=0.5))
+    env.reset(seed=1)
+    lo, hi = env.adapter.speed_range()
+    seen = []
+    for _ in range(20):
+        _, _, _, _, info = env.step(np.array([1.0, 0.0], dtype=np.float32))
+        sh = info["shield"]
+        v = raw.unwrapped.vehicle.speed
+        seen.append(v)
+        assert lo <= v <= hi
+        assert np.array_equal(sh["u_applied"], env.adapter.input_of(env.adapter.steering(np.array([0.0, 0.0]))))
+    assert max(seen) > hi - 1e-9 and info["shield"]["acceleration_clipped"]
+
+    class Tamper(HighwayEnvAdapter):
+        def finalize_action(self, env, action, requested):
+            out, c = super().finalize_action(env, action, requested)
+            out[1] += 1e-12  # a hair more steering than certified
+            return out, c
+
+    env = SafetyWrapper(_raw(5), adapter=Tamper())
+    env.reset(seed=0)
+    with pytest.raises(RuntimeError, match="finalize_action changed the certified input"):
+        env.step(np.array([0.3, 0.5], dtype=np.float32))
+
+
+def test_refusals_name_what_is_not_covered():
+    """Traffic, a discrete action, and a speed band without a design at 1 Hz are refused with one
+    clear message; the 1 Hz default takes the fixed speed, which has a design."""
+    with pytest.raises(ValueError, match=r"does not shield traffic yet.*vehicles_count"):
+        SafetyWrapper(
+            gym.make("highway-v0", config={"action": {"type": "ContinuousAction"}}), adapter=HighwayEnvAdapter()
+        ).reset(seed=0)
+    with pytest.raises(ValueError, match="ContinuousAction"):
+        SafetyWrapper(gym.make("highway-v0", config={"vehicles_count": 0}), adapter=HighwayEnvAdapter()).reset(seed=0)
+    with pytest.raises(DesignEnvelopeError, match=r"1 Hz, v = 25.0 ± 1.0 m/s.*widest band .* is ±0.0 m/s"):
+        SafetyWrapper(_raw(1), adapter=HighwayEnvAdapter(speed_band=1.0)).reset(seed=0)
+    env = SafetyWrapper(_raw(1), adapter=HighwayEnvAdapter())
+    env.reset(seed=0)
+    assert env.adapter.speed_range() == (25.0, 25.0)
+    with pytest.raises(ValueError, match="speed_band"):
+        HighwayEnvAdapter(speed_band=-1.0)
