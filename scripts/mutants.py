@@ -402,6 +402,49 @@ MUTANTS = (
         "pos3 = pos2 + (v * ts) / (1.0 - self.kappa(pos2) * e_y)",
         RACETRACK_PROOF,
     ),
+    # highway-v0's lateral shield (issue 26, steps 1-2)
+    Mutant(
+        "the proof's accelerations only up to dv / T (half of what keeps a start in the band)",
+        "rsca_gym/adapters/highway/highway_v0_proof.py",
+        "return min(2.0 * self.dv / (self.frames * self.dt), self.a_env)",
+        "return min(1.0 * self.dv / (self.frames * self.dt), self.a_env)",
+        (T + "test_highway_v0.py",),
+    ),
+    Mutant(
+        "the proof's frames keep the speed of the step's start",
+        "rsca_gym/adapters/highway/highway_v0_proof.py",
+        "            v = v + a * self.dt\n",
+        "            v = v + 0.0 * a * self.dt\n",
+        (T + "test_highway_v0.py",),
+    ),
+    Mutant(
+        "the frame margin dropped (e_y checked at the policy instants only)",
+        "rsca_gym/adapters/highway/highway_v0.py",
+        "return S * S * math.sin(self.slip_cap(env, band)) / (2.0 * L)",
+        "return 0.0 * S * S * math.sin(self.slip_cap(env, band)) / (2.0 * L)",
+        (T + "test_highway_v0.py",),
+    ),
+    Mutant(
+        "the speed band checked a metre per second wide",
+        "rsca_gym/adapters/highway/highway_v0.py",
+        "                if not v_lo <= s <= v_hi:",
+        "                if not v_lo - 1.0 <= s <= v_hi + 1.0:",
+        (T + "test_highway_v0.py",),
+    ),
+    Mutant(
+        "the wrapper trusts finalize_action with the certified input",
+        "rsca_gym/wrappers.py",
+        "if not np.array_equal(self.adapter.to_input(applied), u_sent):",
+        "if False and not np.array_equal(self.adapter.to_input(applied), u_sent):",
+        (T + "test_highway_v0.py",),
+    ),
+    Mutant(
+        "an env with traffic accepted",
+        "rsca_gym/adapters/highway/highway_v0.py",
+        "        if others:\n",
+        "        if others > 1000:\n",
+        (T + "test_highway_v0.py",),
+    ),
 )
 
 

@@ -210,3 +210,53 @@ def test_refusals_name_what_is_not_covered():
     assert env.adapter.speed_range() == (25.0, 25.0)
     with pytest.raises(ValueError, match="speed_band"):
         HighwayEnvAdapter(speed_band=-1.0)
+
+
+@pytest.mark.parametrize("hz", [1, 5])
+def test_frame_margin_bounds_every_frame_between_instants(hz):
+    """From random states, with the slip and acceleration at their caps: every frame's e_y lies
+    within ``frame_margin`` of the interval of the two instants' e_y, and the margin is needed
+    (frames exceed the interval by more than a tenth of it: the bound ignores that both instants'
+    headings lie in X, which keeps the worst case, a turn through the road's direction, away)."""
+    band = 0.0 if hz == 1 else 0.5
+    env, ad = _bound(hz, speed_band=band)
+    phys = ad.physics(env, band)
+    m = ad.frame_margin(env, band)
+    lo, hi = phys.domain()
+    rng = np.random.default_rng(3)
+    veh = env.unwrapped.vehicle
+    ys = []
+    step = veh.step
+
+    def each_frame(dt):
+        step(dt)
+        ys.append(float(veh.position[1]))
+
+    veh.step = each_frame
+    worst = 0.0
+    for _ in range(60):
+        z = np.where(rng.random(4) < 0.7, np.where(rng.random(4) < 0.5, lo, hi), rng.uniform(lo, hi))
+        _place(env, ad, 0.0, z[0], z[2])
+        y0 = float(veh.position[1])
+        ys.clear()
+        steer = ad.action_for(ad.steering_of(np.array([z[1]])))
+        env.step(np.array([float(np.clip(z[3] / 5.0, -1, 1)), steer[0]]))
+        excess = max(max(ys) - max(y0, ys[-1]), min(y0, ys[-1]) - min(ys))
+        assert excess <= m
+        worst = max(worst, excess)
+    assert worst > 0.1 * m
+
+
+def test_proof_domain_covers_every_acceleration_the_clip_applies():
+    """Full throttle from the band's bottom and full brake from its top: the accelerations the
+    clip applies lie inside the proof's domain (which is what makes D cover them)."""
+    env, ad = _bound(5, speed_band=0.2)
+    lo_v, hi_v = ad.speed_range()
+    dom_lo, dom_hi = ad.physics(env, 0.2).domain()
+    a_lo, a_hi = dom_lo[3], dom_hi[3]
+    for v, want in ((lo_v, 1.0), (hi_v, -1.0)):
+        _place(env, ad, 0.0, 0.0, v)
+        out, clipped = ad.finalize_action(env, np.array([0.0, 0.0]), np.array([want, 0.0]))
+        acc = -5.0 + (out[0] + 1.0) * 10.0 / 2.0
+        assert clipped and a_lo <= acc <= a_hi
+        assert abs(acc) > 0.99 * 2 * 0.2 / (3 / 15)  # the full width of the band in one step
