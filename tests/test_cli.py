@@ -166,7 +166,7 @@ RACETRACK = str(ROOT / "examples" / "train_racetrack.py")
 def test_train_racetrack_help_explains_every_option():
     p = _run([sys.executable, RACETRACK, "--help"], timeout=120)
     assert p.returncode == 0
-    flags = ("--filter", "--timesteps", "--n-envs", "--seed", "--policy-frequency", "--out", "--overwrite")
+    flags = ("--env", "--filter", "--timesteps", "--n-envs", "--seed", "--policy-frequency", "--out", "--overwrite")
     for flag in (*flags, "--torch-threads"):
         assert flag in p.stdout
     assert "Ctrl-C" in p.stdout and "(default 20000)" in p.stdout
@@ -180,6 +180,8 @@ def test_train_racetrack_refuses_bad_flags_before_any_work(tmp_path):
         (["--timesteps", "0"], "--timesteps"),
         (["--torch-threads", "-2"], "--torch-threads"),
         (["--policy-frequency", "10"], "--policy-frequency"),
+        (["--policy-frequency", "1"], "--policy-frequency"),  # highway-v0's, not racetrack-v1's
+        (["--env", "highway-v1"], "--env"),
         (["--out", str(tmp_path / "run")], "--overwrite"),
     ]
     for args, flag in cases:
