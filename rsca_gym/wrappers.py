@@ -32,9 +32,11 @@ preview_breach        the re-anchored preview left the design's Psi where a plan
 acceleration_clipped  a component of the action the shield does not certify was changed
                       to keep the adapter's assumptions (highway-v0's acceleration, clipped
                       to the speed band: ``finalize_action``); False for the other adapters
+design_switched       the filter in force changed to another design at this step (highway-v0's
+                      next speed band), whose Supervisor certified the agent's input
 k                     step index within the episode
 episode               only on the last step: steps, interventions, detections,
-                      controller_failures, timeouts, assumption_breaches, mode_steps,
+                      controller_failures, timeouts, assumption_breaches, mode_steps, design_switches,
                       first_detection_step, first_detection_distance_m, intervention_rate
 ====================  ====================================================================
 
@@ -148,6 +150,7 @@ class SafetyWrapper(gym.Wrapper):
         self.adapter = adapter if adapter is not None else LaneKeepingAdapter()
         # an adapter whose actions carry components the shield does not certify sets them per step
         self._finalizes = type(self.adapter).finalize_action is not ShieldAdapter.finalize_action
+        self._switches = type(self.adapter).propose_episode is not ShieldAdapter.propose_episode
         self.solver, self.time_budget_s, self.input_policy = solver, time_budget_s, input_policy
         self.intervention_penalty = float(intervention_penalty)
         self.intervention_step_penalty = float(intervention_step_penalty)
@@ -185,6 +188,7 @@ class SafetyWrapper(gym.Wrapper):
         obs, info = self.env.reset(seed=seed, options=options)
         obs, info = self.adapter.on_reset(self.env, obs, info)
         self._k = 0
+        self._k0 = 0  # the step the filter in force started its schedule at (a design switch moves it)
         self.monitor.reset()
         self._ep = {
             "interventions": 0,
@@ -193,6 +197,7 @@ class SafetyWrapper(gym.Wrapper):
             "timeouts": 0,
             "assumption_breaches": 0,
             "mode_steps": dict.fromkeys(MODES, 0),
+            "design_switches": 0,
             "first_detection_step": None,
             "first_detection_distance_m": None,
         }
@@ -302,14 +307,44 @@ class SafetyWrapper(gym.Wrapper):
             "assumption_breach": False,
             "preview_breach": False,
             "acceleration_clipped": False,
+            "design_switched": False,
             "k": k,
         }
         return obs, reward, term, trunc, info, shield
+
+    def _switch(self, a: np.ndarray, x_k: np.ndarray, u_o: np.ndarray, k: int) -> Decision | None:
+        """A design switch the adapter proposes at step ``k``: a filter of the new design reset at
+        ``x_k`` (its schedule from this step) whose Supervisor certifies ``u_o`` becomes the filter
+        in force and its Decision this step's; else ``None`` and nothing changed (the filter in
+        force untouched)."""
+        ep = self.adapter.propose_episode(self.env, k, a)
+        if ep is None:
+            return None
+        key = ep.design.fingerprint
+        if key not in self._filters:
+            self._filters[key] = self._make_filter(ep.design)
+        filt = self._filters[key]
+        if filt is self.filter:
+            return None
+        try:
+            filt.reset(x_k, ep.schedule)
+        except InfeasibleStartError:
+            return None
+        dec = filt.certify(x_k, u_o, 0)
+        if dec.mode != "operating":
+            return None
+        self.adapter.accept_episode(ep)
+        self.filter, self._k0 = filt, k
+        self._ep["design_switches"] += 1
+        return dec
 
     def _shielded_step(self, a: np.ndarray, k: int):
         """Certify the snapshot ``a``, apply exactly the certified action (or the filter's), monitor."""
         u_o = self.adapter.to_input(a)
         x_k = np.array(self.adapter.state(self.env), dtype=float)  # owned: read once, used after env.step
+        dec = self._switch(a, x_k, u_o, k) if self._switches else None
+        switched = dec is not None
+        kf = k - self._k0  # the step in the filter's own schedule
         refreshed = self.adapter.schedule(self.env, k)
         # an obstacle the per-step refresh found outside its prediction is a breach of this step
         refresh_breach = refreshed is not None and bool(np.any(getattr(self.adapter, "breach", False)))
@@ -317,8 +352,9 @@ class SafetyWrapper(gym.Wrapper):
         assert filt is not None  # set by reset() for every shielded filter
         # a re-anchored preview outside the Psi the terminal sets are robust to, where a plan's tail
         # relies on it (from the end of the Controller's horizon on): also a breach of this step
-        preview_breach = refreshed is not None and preview_outside_psi(refreshed, filt.design, k)
-        dec = filt.certify(x_k, u_o, k, refreshed)
+        preview_breach = refreshed is not None and preview_outside_psi(refreshed, filt.design, kf)
+        if dec is None:
+            dec = filt.certify(x_k, u_o, kf, refreshed)
         self._certified = True
         self.last_decision = dec
         ep = self._ep
@@ -350,7 +386,7 @@ class SafetyWrapper(gym.Wrapper):
             filt.design,
             x_k,
             u_sent,
-            filt.preview(k),
+            filt.preview(kf),
             self.adapter.state(self.env),
             self.adapter.assumption_breach(self.env, k + 1) or refresh_breach,
             preview_breach,
@@ -373,6 +409,7 @@ class SafetyWrapper(gym.Wrapper):
             "assumption_breach": breach,
             "preview_breach": preview_breach,
             "acceleration_clipped": bool(acc_clipped),
+            "design_switched": switched,
             "k": k,
         }
         ep["assumption_breaches"] += breach

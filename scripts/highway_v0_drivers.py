@@ -3,8 +3,9 @@
     python scripts/highway_v0_drivers.py --hz 1 5 15 --episodes 20
 
 Prints, per policy frequency and driver, the episodes' frames with a corner of the car off the
-road, crashes, frames with the speed outside the band, monitor breaches, detections, intervened
-steps and the acceleration clips, shielded and unshielded; then the shield's cost per step
+road, crashes, frames with the speed outside the band in force, monitor breaches, detections,
+intervened steps, acceleration clips, band switches and the speeds driven, shielded, and the
+off-road frames and crashes unshielded; then the shield's cost per step
 against highway-env's own step (median over the shielded steps).
 """
 
@@ -46,15 +47,17 @@ def episode(hz: int, kind: str, seed: int, shielded: bool) -> dict:
     veh = u.vehicle
     lanes = u.road.network.lanes_list()
     y_lo, y_hi = min(la.start[1] for la in lanes) - 2.0, max(la.start[1] for la in lanes) + 2.0
-    band = env.adapter.speed_range() if shielded else (-math.inf, math.inf)
-    out = dict(steps=0, off=0, crash=0, band=0, breach=0, det=0, interv=0, acc=0, t_env=[], t_all=[])
+    out = dict(steps=0, off=0, crash=0, band=0, breach=0, det=0, interv=0, acc=0, switch=0, t_env=[], t_all=[])
+    out.update(v_min=math.inf, v_max=-math.inf)
     step = veh.step
 
     def each_frame(dt):
         step(dt)
         reach = veh.WIDTH / 2 * abs(math.cos(veh.heading)) + veh.LENGTH / 2 * abs(math.sin(veh.heading))
         out["off"] += not (y_lo <= veh.position[1] - reach and veh.position[1] + reach <= y_hi)
+        band = env.adapter.speed_range() if shielded else (-math.inf, math.inf)  # the band in force this step
         out["band"] += not (band[0] <= veh.speed <= band[1])
+        out["v_min"], out["v_max"] = min(out["v_min"], veh.speed), max(out["v_max"], veh.speed)
 
     veh.step = each_frame
     inner = raw.step
@@ -81,6 +84,7 @@ def episode(hz: int, kind: str, seed: int, shielded: bool) -> dict:
             out["det"] += sh["detection"]
             out["interv"] += sh["intervened"]
             out["acc"] += sh["acceleration_clipped"]
+            out["switch"] += sh["design_switched"]
         if term or trunc:
             return out
 
@@ -94,9 +98,10 @@ def main(argv: list[str] | None = None) -> int:
         print("error: --episodes must be >= 1 and --hz divide 15 (1, 3, 5, 15)", file=sys.stderr)
         return 2
     print(
-        "| Hz | driver | episodes × steps | shielded: off-road frames, crashes, band frames, breaches | detections, intervened, acc. clipped | unshielded: off-road frames, crashes |"
+        "| Hz | driver | episodes × steps | shielded: off-road frames, crashes, band frames, breaches "
+        "| detections, intervened, acc. clipped, band switches | speeds (m/s) | unshielded: off-road frames, crashes |"
     )
-    print("|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|")
     costs = {}
     for hz in args.hz:
         for kind in DRIVERS:
@@ -108,7 +113,8 @@ def main(argv: list[str] | None = None) -> int:
 
             print(
                 f"| {hz} | {kind} | {args.episodes} × {s[0]['steps']} | {tot(s, 'off')}, {tot(s, 'crash')}, "
-                f"{tot(s, 'band')}, {tot(s, 'breach')} | {tot(s, 'det')}, {tot(s, 'interv')}, {tot(s, 'acc')} | "
+                f"{tot(s, 'band')}, {tot(s, 'breach')} | {tot(s, 'det')}, {tot(s, 'interv')}, {tot(s, 'acc')}, "
+                f"{tot(s, 'switch')} | {min(r['v_min'] for r in s):.1f}-{max(r['v_max'] for r in s):.1f} | "
                 f"{tot(n, 'off')}, {tot(n, 'crash')} |",
                 flush=True,
             )

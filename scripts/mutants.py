@@ -420,8 +420,8 @@ MUTANTS = (
     Mutant(
         "the frame margin dropped (e_y checked at the policy instants only)",
         "rsca_gym/adapters/highway/highway_v0.py",
-        "return S * S * math.sin(self.slip_cap(env, band)) / (2.0 * L)",
-        "return 0.0 * S * S * math.sin(self.slip_cap(env, band)) / (2.0 * L)",
+        "return S * S * math.sin(self.slip_cap(env, band, centre)) / (2.0 * L)",
+        "return 0.0 * S * S * math.sin(self.slip_cap(env, band, centre)) / (2.0 * L)",
         (T + "test_highway_v0.py",),
     ),
     Mutant(
@@ -443,6 +443,20 @@ MUTANTS = (
         "rsca_gym/adapters/highway/highway_v0.py",
         "        if others:\n",
         "        if others > 1000:\n",
+        (T + "test_highway_v0.py",),
+    ),
+    Mutant(
+        "a design switch committed whether or not the new band's Supervisor certified the agent",
+        "rsca_gym/wrappers.py",
+        '        if dec.mode != "operating":\n            return None\n        self.adapter.accept_episode(ep)',
+        "        if False:\n            return None\n        self.adapter.accept_episode(ep)",
+        (T + "test_highway_v0.py",),
+    ),
+    Mutant(
+        "the next band proposed though the speed is not in it",
+        "rsca_gym/adapters/highway/highway_v0.py",
+        "c + band <= self.speeds[1] and c - band <= v <= c + band):",
+        "c + band <= self.speeds[1]):",
         (T + "test_highway_v0.py",),
     ),
 )

@@ -129,8 +129,8 @@ def _run(hz: int, kind: str, steps: int, shielded: bool = True, seed: int = 0) -
     L, W = veh.LENGTH, veh.WIDTH
     lanes = u.road.network.lanes_list()
     y_lo, y_hi = min(la.start[1] for la in lanes) - 2.0, max(la.start[1] for la in lanes) + 2.0
-    out = {"frames": 0, "off_frames": 0, "crashes": 0, "breaches": 0, "band_frames": 0, "steps": 0}
-    band = env.adapter.speed_range() if shielded else (-math.inf, math.inf)
+    out = {"frames": 0, "off_frames": 0, "crashes": 0, "breaches": 0, "band_frames": 0, "steps": 0, "switches": 0}
+    out.update(v_min=math.inf, v_max=-math.inf)
     step = veh.step
 
     def each_frame(dt):
@@ -138,7 +138,9 @@ def _run(hz: int, kind: str, steps: int, shielded: bool = True, seed: int = 0) -
         out["frames"] += 1
         reach = W / 2 * abs(math.cos(veh.heading)) + L / 2 * abs(math.sin(veh.heading))
         out["off_frames"] += not (y_lo <= veh.position[1] - reach and veh.position[1] + reach <= y_hi)
+        band = env.adapter.speed_range() if shielded else (-math.inf, math.inf)  # the band in force this step
         out["band_frames"] += not (band[0] <= veh.speed <= band[1])
+        out["v_min"], out["v_max"] = min(out["v_min"], veh.speed), max(out["v_max"], veh.speed)
 
     veh.step = each_frame
     drv = Driver(kind, seed)
@@ -147,7 +149,10 @@ def _run(hz: int, kind: str, steps: int, shielded: bool = True, seed: int = 0) -
         out["steps"] += 1
         out["crashes"] += bool(veh.crashed)
         if shielded:
-            out["breaches"] += info["shield"]["assumption_breach"]
+            sh = info["shield"]
+            out["breaches"] += sh["assumption_breach"]
+            out["switches"] += sh["design_switched"]
+            assert not sh["design_switched"] or sh["mode"] == "operating"  # only to a band that certified the agent
         if term or trunc:
             break
     return out
@@ -161,6 +166,7 @@ def test_drivers_keep_the_footprint_on_the_road_on_every_frame(hz, steps, kind):
     out = _run(hz, kind, steps)
     assert out["frames"] == out["steps"] * (15 // hz)
     assert out["off_frames"] == 0 and out["crashes"] == 0 and out["breaches"] == 0 and out["band_frames"] == 0
+    assert 20.0 <= out["v_min"] and out["v_max"] <= 30.0  # the ladder's range
     if kind != "random" and kind != "bang-bang":
         assert _run(hz, kind, steps, shielded=False)["off_frames"] > 0
 
@@ -169,7 +175,7 @@ def test_acceleration_is_clipped_to_the_band_and_steering_is_untouched():
     """Full throttle rides the band's top without crossing it; the certified steering is what
     highway-env applies (bit for bit); a finalize_action that changes it is refused."""
     raw = _raw(5)
-    env = SafetyWrapper(raw, adapter=HighwayEnvAdapter(speed_band=0.5))
+    env = SafetyWrapper(raw, adapter=HighwayEnvAdapter(speed_band=0.5, speeds=None))  # one band
     env.reset(seed=1)
     lo, hi = env.adapter.speed_range()
     seen = []
@@ -260,3 +266,33 @@ def test_proof_domain_covers_every_acceleration_the_clip_applies():
         acc = -5.0 + (out[0] + 1.0) * 10.0 / 2.0
         assert clipped and a_lo <= acc <= a_hi
         assert abs(acc) > 0.99 * 2 * 0.2 / (3 / 15)  # the full width of the band in one step
+
+
+@pytest.mark.parametrize("hz", [5, 15])
+def test_the_ladder_of_bands_takes_full_throttle_to_the_top_and_full_brake_to_the_bottom(hz):
+    """Full throttle climbs band by band to the ladder's top (30 m/s) and full brake back to its
+    bottom; each switch only where the new band certified the agent, the speed in the band in force
+    on every frame, no breach; proposing changes nothing in the adapter."""
+    raw = _raw(hz)
+    ad = HighwayEnvAdapter()
+    env = SafetyWrapper(raw, adapter=ad)
+    env.reset(seed=2)
+    veh = raw.unwrapped.vehicle
+    steps = 50 if hz == 5 else 120
+    switches = {"up": 0, "down": 0}
+    for phase, acc in (("up", 1.0), ("down", -1.0)):
+        for _ in range(steps):
+            a = np.array([acc, 0.0])
+            before = {k: v for k, v in vars(ad).items() if k not in ("_designs",)}
+            ep = ad.propose_episode(raw, 0, a)
+            assert {k: v for k, v in vars(ad).items() if k not in ("_designs",)}.keys() == before.keys()
+            assert all(vars(ad)[k] is before[k] or vars(ad)[k] == before[k] for k in before if k != "_designs")
+            assert ep is None or ep.key[1] == ad._j + (1 if acc > 0 else -1)
+            _, _, _, _, info = env.step(a.astype(np.float32))
+            lo, hi = ad.speed_range()
+            assert lo <= veh.speed <= hi and not info["shield"]["assumption_breach"]
+            switches[phase] += info["shield"]["design_switched"]
+        target = 30.0 if phase == "up" else 20.0
+        assert abs(veh.speed - target) < 1e-6, (phase, veh.speed)
+    dv = ad._band
+    assert switches["up"] == round((30 - dv - 25) / dv) and switches["down"] == round((30 - 20 - 2 * dv) / dv)

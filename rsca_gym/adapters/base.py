@@ -11,7 +11,9 @@ An adapter turns one Gymnasium env into the numpy world of the RSCA core:
   back;
 - optionally ``finalize_action(env, action, requested)`` for actions with components the shield
   does not certify (highway-v0's acceleration: taken from the agent's action, clipped to the
-  adapter's assumptions), ``on_reset(env, obs, info)`` to adjust a fresh episode,
+  adapter's assumptions), ``propose_episode(env, k, action)`` / ``accept_episode(episode)`` for a
+  design switched to during an episode (highway-v0's speed bands), ``on_reset(env, obs, info)`` to
+  adjust a fresh episode,
   ``schedule(env, k)`` to refine the schedule during the episode (e.g. a preview re-anchored at
   the vehicle's real position, or moving obstacles predicted again), ``assumption_breach(env, k)``
   (an obstacle seen outside its prediction) and ``obstacle_distance(env)`` (m) for the episode
@@ -79,6 +81,18 @@ class ShieldAdapter(ABC):
         not change the certified input: the wrapper checks ``to_input`` of the result against it
         bit for bit. Called before the env steps. Default: ``action`` unchanged."""
         return action, False
+
+    def propose_episode(self, env: gym.Env, k: int, action: np.ndarray) -> ShieldEpisode | None:
+        """Another design to continue the episode with from step ``k`` (e.g. highway-v0's next speed
+        band when the agent asks to leave the one in force), or ``None`` (default: never). Must not
+        change the adapter: the wrapper resets a filter of the proposed design at the current state
+        (its schedule indexed from that step) and switches only if that filter's Supervisor
+        certifies the agent's input, then calls ``accept_episode``."""
+        return None
+
+    def accept_episode(self, episode: ShieldEpisode) -> None:
+        """The wrapper switched to ``episode`` (one ``propose_episode`` returned) at this step."""
+        raise NotImplementedError(f"{type(self).__name__} proposes no episodes")
 
     def on_reset(self, env: gym.Env, obs, info: dict):
         """Hook after ``env.reset``; returns ``(obs, info)`` (default: unchanged)."""

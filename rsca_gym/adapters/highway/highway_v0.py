@@ -8,9 +8,14 @@
 **What it shields.** The agent chooses acceleration and steering (``ContinuousAction``, both
 mapped from [-1, 1]: ``[acceleration, steering]``). The shield certifies the steering with the
 RSCA, keeps the ego's whole footprint on the road on every simulation frame, and keeps its speed
-in a band ``v_c ± dv`` around its speed at reset (25 m/s on highway-v0) by clipping the agent's
-acceleration (``finalize_action``: the speed after the step's frames stays in the band; reported as
-``info["shield"]["acceleration_clipped"]``). Other vehicles are not shielded yet (the design note
+in a band ``v_c ± dv`` by clipping the agent's acceleration (``finalize_action``: the speed after
+the step's frames stays in the band; reported as ``info["shield"]["acceleration_clipped"]``). The
+bands form a ladder over ``speeds`` (default 20-30 m/s), centred every dv from the speed at reset
+(25 m/s on highway-v0): when the agent asks to leave the band in force and its speed lies in the
+neighbouring band, the wrapper tries that band's design from the current state and switches only
+if its Supervisor certifies the agent's input (``propose_episode`` / ``accept_episode``;
+``info["shield"]["design_switched"]``): a fresh certified plan of the new design restarts the
+guarantee, exactly as a certified hand-back does. Other vehicles are not shielded yet (the design note
 ``docs/highway_v0_design.md``, steps 3-5): an env with traffic is refused at reset, never driven
 blind.
 
@@ -81,6 +86,10 @@ class HighwayEnvAdapter(HighwayAdapter):
         speed_band: the half-width dv (m/s) of the speed band around the speed at reset; ``None``:
             the widest of ``SPEED_BANDS`` with a design. Refused (``DesignEnvelopeError``, naming
             the widest band that has one) where no design exists.
+        speeds: the range (m/s) a ladder of bands of that half-width covers, centred every dv from
+            the speed at reset (default highway-v0's ``reward_speed_range``); the agent moves to the
+            neighbouring band when it asks to leave the one in force and that band's Supervisor
+            certifies its input (``propose_episode``); ``None``: one band only.
         max_heading_error: cap on |e_psi| (rad).
         max_slip: cap on |beta| (rad); default from ``max_heading_error`` (module docstring).
         horizon: MPC horizon N in policy steps (default: 2 s of steps, at least 10).
@@ -92,6 +101,7 @@ class HighwayEnvAdapter(HighwayAdapter):
         self,
         speed_band: float | None = None,
         *,
+        speeds: tuple[float, float] | None = (20.0, 30.0),
         max_heading_error: float = 0.1,
         max_slip: float | None = None,
         horizon: int | None = None,
@@ -106,14 +116,21 @@ class HighwayEnvAdapter(HighwayAdapter):
             raise ValueError(f"speed_band must be None or a finite number >= 0 (m/s), got {speed_band!r}")
         if max_slip is not None and not (isinstance(max_slip, int | float) and 0 < max_slip < math.pi / 2):
             raise ValueError(f"max_slip must be None or in (0, pi/2) rad, got {max_slip!r}")
+        if speeds is not None:
+            lo_s, hi_s = (float(v) for v in speeds)
+            if not (math.isfinite(lo_s) and math.isfinite(hi_s) and 0 <= lo_s < hi_s):
+                raise ValueError(f"speeds must be None or (lo, hi) with 0 <= lo < hi (m/s), got {speeds!r}")
+            speeds = (lo_s, hi_s)
         if horizon is not None and not (isinstance(horizon, int) and horizon >= 2):
             raise ValueError(f"horizon must be None or an integer >= 2, got {horizon!r}")
         self.speed_band = None if speed_band is None else float(speed_band)
+        self.speeds = speeds
         self.max_heading_error, self.max_slip = float(max_heading_error), max_slip
         self.horizon_steps, self.R, self.terminal_band = horizon, float(R), float(terminal_band)
         self._road: tuple[float, float, float] | None = None
-        self._v_c: float | None = None
-        self._band: float | None = None  # the band in force this episode (m/s)
+        self._v_c: float | None = None  # the speed at reset (m/s): the ladder of bands starts there
+        self._band: float | None = None  # the bands' half-width this episode (m/s)
+        self._j = 0  # the band in force: centred at v_c + j band
         self._episode: ShieldEpisode | None = None
 
     # ------------------------------------------------------------ binding
@@ -170,7 +187,13 @@ class HighwayEnvAdapter(HighwayAdapter):
         veh = type(env.unwrapped.vehicle)
         return float(veh.LENGTH), float(veh.WIDTH)
 
-    def slip_cap(self, env: gym.Env, band: float) -> float:
+    def centre(self, j: int | None = None) -> float:
+        """The centre (m/s) of band j of the ladder (default: the band in force): ``v_c + j dv``."""
+        self._bound()
+        j = self._j if j is None else j
+        return self._v_c + j * (self._band or 0.0)
+
+    def slip_cap(self, env: gym.Env, band: float, centre: float | None = None) -> float:
         """The cap on |beta| (rad): ``max_slip``, or the slip that turns the car by 2 ``max_heading_error``
         in one policy period at the band's top speed (at most 0.1), within the steering range."""
         L, _ = self._car(env)
@@ -178,27 +201,30 @@ class HighwayEnvAdapter(HighwayAdapter):
         if self.max_slip is not None:
             return min(float(self.max_slip), beta_env)
         T = self.frames(env) * self._dt(env)
-        turn = 2.0 * self.max_heading_error * (L / 2.0) / ((self._v_c + band) * T)
+        centre = self._v_c if centre is None else centre
+        turn = 2.0 * self.max_heading_error * (L / 2.0) / ((centre + band) * T)
         return min(0.1, math.asin(min(turn, 1.0)), beta_env)
 
-    def physics(self, env: gym.Env, band: float) -> StraightRoadPhysics:
-        """The residual's inputs for a speed band of half-width ``band`` (m/s)."""
+    def physics(self, env: gym.Env, band: float, centre: float | None = None) -> StraightRoadPhysics:
+        """The residual's inputs for a speed band of half-width ``band`` around ``centre`` (m/s;
+        default the speed at reset)."""
         self._bound()
         L, _ = self._car(env)
         a_env = max(abs(a) for a in self._acc_range) if self._longitudinal else 0.0
+        centre = self._v_c if centre is None else centre
         return StraightRoadPhysics(
-            self._v_c,
+            centre,
             float(band) if self._longitudinal else 0.0,
             self.frames(env),
             self._dt(env),
             L,
             self.max_heading_error,
-            self.slip_cap(env, band),
+            self.slip_cap(env, band, centre),
             a_env,
         )
 
     # ------------------------------------------------------------ sets and model
-    def frame_margin(self, env: gym.Env, band: float) -> float:
+    def frame_margin(self, env: gym.Env, band: float, centre: float | None = None) -> float:
         """How far (m) e_y at a frame between two policy instants can lie outside the interval of its
         values at the instants (0 with one frame per action).
 
@@ -212,37 +238,46 @@ class HighwayEnvAdapter(HighwayAdapter):
         if F <= 1:
             return 0.0
         L, _ = self._car(env)
-        S = F * self._dt(env) * (self._v_c + band)
-        return S * S * math.sin(self.slip_cap(env, band)) / (2.0 * L)
+        centre = self._v_c if centre is None else centre
+        S = F * self._dt(env) * (centre + band)
+        return S * S * math.sin(self.slip_cap(env, band, centre)) / (2.0 * L)
 
-    def shield_boxes(self, env: gym.Env, band: float | None = None) -> tuple[Box, Box]:
+    def shield_boxes(self, env: gym.Env, band: float | None = None, centre: float | None = None) -> tuple[Box, Box]:
         """X over ``[e_y, e_psi]`` and U over beta for the band (default: the one in force)."""
-        band = self._band_in_force(env) if band is None else band
+        if band is None:
+            band, centre = self._band_in_force(env), self.centre()
         _, half, _ = self._bound()
         L, W = self._car(env)
         h = self.max_heading_error
-        e = half - (W / 2 + (L / 2) * math.sin(h)) - self.frame_margin(env, band)
+        e = half - (W / 2 + (L / 2) * math.sin(h)) - self.frame_margin(env, band, centre)
         if e <= 0:
             raise ValueError(f"the road leaves no room for the car: |e_y| <= {e:.3f} m")
-        b = self.slip_cap(env, band)
+        b = self.slip_cap(env, band, centre)
         return Box([-e, -h], [e, h]), Box([-b], [b])
 
-    def model(self, env: gym.Env, band: float | None = None) -> LinearModel:
-        band = self._band_in_force(env) if band is None else band
-        A, B = self.physics(env, band).linear_model()
+    def model(self, env: gym.Env, band: float | None = None, centre: float | None = None) -> LinearModel:
+        """The linear model of the band (default: the one in force)."""
+        if band is None:
+            band, centre = self._band_in_force(env), self.centre()
+        phys = self.physics(env, band, centre)
+        A, B = phys.linear_model()
         T = self.frames(env) * self._dt(env)
-        return LinearModel(A, B, np.zeros((2, 1)), ts=T, vx=self._v_c)
+        return LinearModel(A, B, np.zeros((2, 1)), ts=T, vx=phys.v_c)
 
-    def proven_box(self, env: gym.Env, band: float | None = None) -> tuple[np.ndarray, np.ndarray, int]:
-        """``(D, attained, boxes)`` of ``highway_v0_proof.proven_disturbance`` for the band."""
-        band = self._band_in_force(env) if band is None else band
-        return proven_disturbance(self.physics(env, band))
+    def proven_box(
+        self, env: gym.Env, band: float | None = None, centre: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray, int]:
+        """``(D, attained, boxes)`` of ``highway_v0_proof.proven_disturbance`` for the band
+        (default: the one in force)."""
+        if band is None:
+            band, centre = self._band_in_force(env), self.centre()
+        return proven_disturbance(self.physics(env, band, centre))
 
     # ------------------------------------------------------------ the design
-    def _try_design(self, env: gym.Env, band: float) -> RSCADesign:
-        model = self.model(env, band)
-        X, U = self.shield_boxes(env, band)
-        D, _, _ = self.proven_box(env, band)
+    def _try_design(self, env: gym.Env, band: float, centre: float | None = None) -> RSCADesign:
+        model = self.model(env, band, centre)
+        X, U = self.shield_boxes(env, band, centre)
+        D, _, _ = self.proven_box(env, band, centre)
         y_c, _, _ = self._bound()
         lanes = env.unwrapped.road.network.lanes_list()
         refs = {f"lane{i}": float(lane.start[1]) - y_c for i, lane in enumerate(lanes)}
@@ -311,16 +346,49 @@ class HighwayEnvAdapter(HighwayAdapter):
     # ------------------------------------------------------------ protocol
     def on_reset(self, env: gym.Env, obs, info: dict):
         self.bind(env)
-        self._band, self._episode = None, None
+        self._band, self._j, self._episode = None, 0, None
         return obs, info
 
-    def episode(self, env: gym.Env) -> ShieldEpisode:
-        design = self.design(env)
+    def _episode_of(self, design: RSCADesign, j: int) -> ShieldEpisode:
         n = self.max_steps + 1
         X = design.X
         schedule = ConstraintSchedule(np.tile(X.lb, (n, 1)), np.tile(X.ub, (n, 1)), np.zeros(n), None)
-        self._episode = ShieldEpisode(design, schedule)
+        return ShieldEpisode(design, schedule, key=("band", j))
+
+    def episode(self, env: gym.Env) -> ShieldEpisode:
+        self._episode = self._episode_of(self.design(env), 0)
         return self._episode
+
+    def propose_episode(self, env: gym.Env, k: int, action: np.ndarray) -> ShieldEpisode | None:
+        """The neighbouring band's episode where the agent asks to accelerate (or brake) out of the
+        band in force and its speed already lies in the neighbour, inside ``speeds``; else ``None``
+        (also where the neighbour has no design). Changes nothing: see ``accept_episode``."""
+        if self.speeds is None or not self._band or not self._longitudinal:
+            return None
+        lo_a, hi_a = self._acc_range
+        a0 = float(np.clip(np.asarray(action, dtype=np.float64).reshape(-1)[0], -1.0, 1.0))
+        acc = lo_a + (a0 + 1.0) * (hi_a - lo_a) / 2.0
+        v, T = float(env.unwrapped.vehicle.speed), self.frames(env) * self._dt(env)
+        lo, hi = self.speed_range()
+        step = 1 if v + acc * T > hi else -1 if v + acc * T < lo else 0
+        if not step:
+            return None
+        j = self._j + step
+        c, band = self.centre(j), self._band
+        if not (self.speeds[0] <= c - band and c + band <= self.speeds[1] and c - band <= v <= c + band):
+            return None
+        try:
+            return self._episode_of(self._try_design(env, band, c), j)
+        except EmptySetError:
+            return None
+
+    def accept_episode(self, episode: ShieldEpisode) -> None:
+        """Make the proposed band the one in force (the wrapper calls this once the new band's
+        Supervisor has certified the agent's input from the current state)."""
+        kind, j = episode.key
+        if kind != "band":
+            raise ValueError(f"not an episode this adapter proposed: {episode.key!r}")
+        self._j, self._episode = int(j), episode
 
     def state(self, env: gym.Env) -> np.ndarray:
         """``[e_y, e_psi]``: the offset from the road's centre line (m) and the heading (rad)."""
@@ -335,7 +403,8 @@ class HighwayEnvAdapter(HighwayAdapter):
         """The band ``(v_lo, v_hi)`` (m/s) the speed is kept in this episode."""
         if self._band is None or self._v_c is None:
             raise RuntimeError("no episode yet: reset the wrapped env first")
-        return self._v_c - self._band, self._v_c + self._band
+        c = self.centre()
+        return c - self._band, c + self._band
 
     def assumption_breach(self, env: gym.Env, k: int) -> bool:
         """The speed outside the band the proven D holds for (only an env changed behind the shield's back)."""
