@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rsca_gym.cli._args import CLIParser, positive_int, seed_int
+from rsca_gym.cli._args import CLIParser, nonneg_float, positive_int, seed_int
 
 # torch, stable-baselines3 and highway-env (seconds to import) are imported once the flags are
 # checked: a bad flag is refused at once
@@ -43,7 +43,7 @@ CONFIGS = {
 }
 
 
-def make_env(shielded: bool, policy_frequency: int = 5, env_id: str = "racetrack-v1"):
+def make_env(shielded: bool, policy_frequency: int = 5, env_id: str = "racetrack-v1", penalties=(0.0, 0.0)):
     def _init():
         import gymnasium as gym
         import highway_env  # noqa: F401  (registers racetrack-v1 and highway-v0)
@@ -58,7 +58,9 @@ def make_env(shielded: bool, policy_frequency: int = 5, env_id: str = "racetrack
         env = gym.make(env_id, config={**CONFIGS[env_id][0], "policy_frequency": policy_frequency})
         if shielded:
             adapter = HighwayRacetrackAdapter() if env_id == "racetrack-v1" else HighwayEnvAdapter()
-            env = SafetyWrapper(env, adapter=adapter)
+            env = SafetyWrapper(
+                env, adapter=adapter, intervention_penalty=penalties[0], intervention_step_penalty=penalties[1]
+            )
         return Monitor(env)
 
     return _init
@@ -162,6 +164,18 @@ def parse(argv: list[str] | None = None, default_env: str = "racetrack-v1") -> a
     )
     p.add_argument("--overwrite", action="store_true", help="replace the files of an existing --out folder")
     p.add_argument(
+        "--intervention-penalty",
+        type=nonneg_float,
+        default=0.0,
+        help="shielded: reward -= this * |a_applied - a_agent| on intervened steps (default 0)",
+    )
+    p.add_argument(
+        "--intervention-step-penalty",
+        type=nonneg_float,
+        default=0.0,
+        help="shielded: reward -= this on every intervened step (default 0)",
+    )
+    p.add_argument(
         "--torch-threads", type=int, default=1, help="torch threads per process; 0 keeps torch's default (default 1)"
     )
     a = p.parse_args(argv)
@@ -198,7 +212,8 @@ def main(argv: list[str] | None = None, default_env: str = "racetrack-v1") -> in
         import torch
 
         torch.set_num_threads(a.torch_threads)
-    fns = [make_env(a.filter == "rsca", a.policy_frequency, a.env) for _ in range(a.n_envs)]
+    penalties = (a.intervention_penalty, a.intervention_step_penalty)
+    fns = [make_env(a.filter == "rsca", a.policy_frequency, a.env, penalties) for _ in range(a.n_envs)]
     hz = a.policy_frequency
     print(f"{a.env} at {hz} Hz, {a.n_envs} env(s), filter {a.filter}: building the envs ...", flush=True)
     venv = SubprocVecEnv(fns) if a.n_envs > 1 else DummyVecEnv(fns)
@@ -232,6 +247,8 @@ def main(argv: list[str] | None = None, default_env: str = "racetrack-v1") -> in
         "wall_time_s": wall,
         "steps_per_s": model.num_timesteps / max(wall, 1e-9),
         "torch_threads": a.torch_threads,
+        "intervention_penalty": a.intervention_penalty,
+        "intervention_step_penalty": a.intervention_step_penalty,
         "policy_frequency": a.policy_frequency,
         "crashes_while_learning": cb.totals["crashes"],
         "off_road_steps_while_learning": cb.totals["off_road"],
