@@ -43,7 +43,13 @@ CONFIGS = {
 }
 
 
-def make_env(shielded: bool, policy_frequency: int = 5, env_id: str = "racetrack-v1", penalties=(0.0, 0.0)):
+def make_env(
+    shielded: bool,
+    policy_frequency: int = 5,
+    env_id: str = "racetrack-v1",
+    penalties=(0.0, 0.0),
+    scale_steering: bool = False,
+):
     def _init():
         import gymnasium as gym
         import highway_env  # noqa: F401  (registers racetrack-v1 and highway-v0)
@@ -61,6 +67,14 @@ def make_env(shielded: bool, policy_frequency: int = 5, env_id: str = "racetrack
             env = SafetyWrapper(
                 env, adapter=adapter, intervention_penalty=penalties[0], intervention_step_penalty=penalties[1]
             )
+        if scale_steering:  # the agent's steering action [-1, 1] onto the shield's slip bound at reset
+            probe = gym.make(env_id, config={**CONFIGS[env_id][0], "policy_frequency": policy_frequency})
+            probe.reset(seed=0)
+            ad = HighwayEnvAdapter()
+            ad.on_reset(probe, None, {})
+            _, U = ad.shield_boxes(probe)
+            scale = np.array([1.0, float(ad.action_for(ad.steering_of(U.ub))[0])])
+            env = gym.wrappers.TransformAction(env, lambda a: np.asarray(a, dtype=np.float64) * scale, env.action_space)
         return Monitor(env)
 
     return _init
@@ -164,6 +178,11 @@ def parse(argv: list[str] | None = None, default_env: str = "racetrack-v1") -> a
     )
     p.add_argument("--overwrite", action="store_true", help="replace the files of an existing --out folder")
     p.add_argument(
+        "--scale-steering",
+        action="store_true",
+        help="highway-v0: map the steering action [-1, 1] onto the shield's slip bound (a quarter of the range at 5 Hz)",
+    )
+    p.add_argument(
         "--intervention-penalty",
         type=nonneg_float,
         default=0.0,
@@ -179,6 +198,8 @@ def parse(argv: list[str] | None = None, default_env: str = "racetrack-v1") -> a
         "--torch-threads", type=int, default=1, help="torch threads per process; 0 keeps torch's default (default 1)"
     )
     a = p.parse_args(argv)
+    if a.scale_steering and a.env != "highway-v0":
+        p.error("--scale-steering is for --env highway-v0")
     if a.out is None:
         a.out = Path("runs") / f"{a.env.split('-')[0]}_{a.filter}"
     if a.policy_frequency not in CONFIGS[a.env][1]:
@@ -213,7 +234,9 @@ def main(argv: list[str] | None = None, default_env: str = "racetrack-v1") -> in
 
         torch.set_num_threads(a.torch_threads)
     penalties = (a.intervention_penalty, a.intervention_step_penalty)
-    fns = [make_env(a.filter == "rsca", a.policy_frequency, a.env, penalties) for _ in range(a.n_envs)]
+    fns = [
+        make_env(a.filter == "rsca", a.policy_frequency, a.env, penalties, a.scale_steering) for _ in range(a.n_envs)
+    ]
     hz = a.policy_frequency
     print(f"{a.env} at {hz} Hz, {a.n_envs} env(s), filter {a.filter}: building the envs ...", flush=True)
     venv = SubprocVecEnv(fns) if a.n_envs > 1 else DummyVecEnv(fns)
@@ -249,6 +272,7 @@ def main(argv: list[str] | None = None, default_env: str = "racetrack-v1") -> in
         "torch_threads": a.torch_threads,
         "intervention_penalty": a.intervention_penalty,
         "intervention_step_penalty": a.intervention_step_penalty,
+        "scale_steering": a.scale_steering,
         "policy_frequency": a.policy_frequency,
         "crashes_while_learning": cb.totals["crashes"],
         "off_road_steps_while_learning": cb.totals["off_road"],
