@@ -35,7 +35,7 @@ def _bound(hz: int, **kw):
 
 def _place(env, ad, e_y: float, e_psi: float, v: float) -> None:
     veh = env.unwrapped.vehicle
-    veh.position = np.array([100.0, ad._road[0] + e_y])
+    veh.position = np.array([100.0, ad._road.y_c + e_y])
     veh.heading, veh.speed = e_psi, v
     veh.crashed, veh.impact = False, None
 
@@ -296,3 +296,32 @@ def test_the_ladder_of_bands_takes_full_throttle_to_the_top_and_full_brake_to_th
         assert abs(veh.speed - target) < 1e-6, (phase, veh.speed)
     dv = ad._band
     assert switches["up"] == round((30 - dv - 25) / dv) and switches["down"] == round((30 - 20 - 2 * dv) / dv)
+
+
+@pytest.mark.parametrize("hz", [5, 15])
+def test_no_sampled_residual_exceeds_the_proven_d(hz):
+    """The exploration driver unshielded (fresh seeds), its steering clipped to U and its
+    acceleration to the band (as the shield sends them): every residual of a step that starts
+    in X lies inside the proven D, and the largest reaches a sizeable share of it."""
+    env, ad = _bound(hz)
+    D, _, _ = ad.proven_box(env)
+    X, U = ad.shield_boxes(env)
+    worst = np.zeros(2)
+    for seed in (101, 102):
+        env.reset(seed=seed)
+        ad.on_reset(env, None, {})
+        ad.design(env)
+        pol = ad.exploration_policy(env, seed)
+        for _ in range(60 if hz == 5 else 150):
+            a, _ = pol.predict(None)
+            u = np.clip(ad.to_input(a), U.lb, U.ub)
+            action, _ = ad.finalize_action(env, ad.to_action(u), a)
+            b = ad.to_input(action)
+            x = ad.state(env)
+            m = ad.model(env)
+            env.step(action)
+            if X.contains(x, tol=0.0):
+                r = np.abs(ad.state(env) - (m.A @ x + m.B @ b))
+                assert np.all(r <= D), (r, D)
+                worst = np.maximum(worst, r)
+    assert np.all(worst > 0.2 * D)

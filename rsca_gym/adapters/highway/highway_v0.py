@@ -51,32 +51,12 @@ from ...sets import Box, EmptySetError
 from ..base import ShieldEpisode
 from .common import HighwayAdapter, wrap_angle
 from .highway_v0_proof import StraightRoadPhysics, proven_disturbance
+from .highway_v0_road import StraightRoad, straight_road
 
 __all__ = ["SPEED_BANDS", "HighwayEnvAdapter", "HighwayEnvExploration"]
 
 SPEED_BANDS = (1.0, 0.5, 0.2, 0.1, 0.0)  # m/s: the half-widths ``speed_band=None`` tries, widest first
-_ROADS: dict[str, tuple[float, float, float]] = {}  # lanes' key -> (centre y, half width, heading)
-
-
-def _road_of(network) -> tuple[float, float, float]:
-    """``(y_c, half_width, heading)`` of a road of straight, parallel, adjacent lanes along x of one
-    width (highway-v0's ``straight_road_network``); ``ValueError`` for any other road."""
-    from highway_env.road.lane import StraightLane
-
-    lanes = [lane for ts in network.graph.values() for ls in ts.values() for lane in ls]
-    if not lanes or not all(isinstance(lane, StraightLane) for lane in lanes):
-        raise ValueError("HighwayEnvAdapter needs a road of straight lanes (highway-v0's straight_road_network)")
-    width = float(lanes[0].width)
-    ys = sorted(float(lane.start[1]) for lane in lanes)
-    for lane in lanes:
-        if float(lane.start[1]) != float(lane.end[1]) or float(lane.end[0]) <= float(lane.start[0]):
-            raise ValueError("HighwayEnvAdapter needs lanes along +x (highway-v0's road with angle 0)")
-        if float(lane.width) != width:
-            raise ValueError("HighwayEnvAdapter needs lanes of one width")
-    gaps = np.diff(ys)
-    if len(set(ys)) != len(ys) or np.any(np.abs(gaps - width) > 1e-9):
-        raise ValueError(f"HighwayEnvAdapter needs adjacent lanes {width} m apart, got lane centres at y = {ys}")
-    return 0.5 * (ys[0] + ys[-1]), 0.5 * (ys[-1] - ys[0]) + width / 2, 0.0
+_ROADS: dict[str, StraightRoad] = {}  # by the lanes' configuration
 
 
 class HighwayEnvAdapter(HighwayAdapter):
@@ -127,7 +107,7 @@ class HighwayEnvAdapter(HighwayAdapter):
         self.speeds = speeds
         self.max_heading_error, self.max_slip = float(max_heading_error), max_slip
         self.horizon_steps, self.R, self.terminal_band = horizon, float(R), float(terminal_band)
-        self._road: tuple[float, float, float] | None = None
+        self._road: StraightRoad | None = None
         self._v_c: float | None = None  # the speed at reset (m/s): the ladder of bands starts there
         self._band: float | None = None  # the bands' half-width this episode (m/s)
         self._j = 0  # the band in force: centred at v_c + j band
@@ -157,8 +137,8 @@ class HighwayEnvAdapter(HighwayAdapter):
         net = u.road.network
         key = repr(sorted(repr(lane.to_config()) for ts in net.graph.values() for ls in ts.values() for lane in ls))
         if key not in _ROADS:
-            _ROADS[key] = _road_of(net)
-        self._road = _ROADS[key]
+            _ROADS[key] = straight_road(net)
+        self._road = road = _ROADS[key]
         sim, pol = int(u.config["simulation_frequency"]), int(u.config["policy_frequency"])
         if sim % pol:
             raise ValueError(f"simulation_frequency ({sim}) must be a multiple of policy_frequency ({pol})")
@@ -170,8 +150,15 @@ class HighwayEnvAdapter(HighwayAdapter):
         if not (math.isfinite(self._v_c) and self._v_c > 0):
             raise ValueError(f"HighwayEnvAdapter needs the ego moving forward at reset, got speed {self._v_c!r} m/s")
         self.max_steps = math.ceil(float(u.config["duration"]) * pol)
+        x, reach = float(u.vehicle.position[0]), float(type(u.vehicle).LENGTH) / 2
+        v_top = max(self._v_c + 1.0, self.speeds[1] if self.speeds else 0.0)  # above any band's top
+        if x - reach < road.x_start or x + v_top * float(u.config["duration"]) + reach > road.x_end:
+            raise ValueError(
+                f"HighwayEnvAdapter needs the lanes to last the episode: the ego at x = {x:.1f} m may reach "
+                f"{x + v_top * float(u.config['duration']):.1f} m, the lanes span [{road.x_start}, {road.x_end}] m"
+            )
 
-    def _bound(self) -> tuple[float, float, float]:
+    def _bound(self) -> StraightRoad:
         if self._road is None or self._v_c is None:
             raise RuntimeError("the adapter is not bound to an env yet: reset the env through the adapter first")
         return self._road
@@ -246,7 +233,7 @@ class HighwayEnvAdapter(HighwayAdapter):
         """X over ``[e_y, e_psi]`` and U over beta for the band (default: the one in force)."""
         if band is None:
             band, centre = self._band_in_force(env), self.centre()
-        _, half, _ = self._bound()
+        half = self._bound().half_width
         L, W = self._car(env)
         h = self.max_heading_error
         e = half - (W / 2 + (L / 2) * math.sin(h)) - self.frame_margin(env, band, centre)
@@ -278,9 +265,8 @@ class HighwayEnvAdapter(HighwayAdapter):
         model = self.model(env, band, centre)
         X, U = self.shield_boxes(env, band, centre)
         D, _, _ = self.proven_box(env, band, centre)
-        y_c, _, _ = self._bound()
-        lanes = env.unwrapped.road.network.lanes_list()
-        refs = {f"lane{i}": float(lane.start[1]) - y_c for i, lane in enumerate(lanes)}
+        road = self._bound()
+        refs = {f"lane{i}": y - road.y_c for i, y in enumerate(road.lane_centres)}
         N = self.horizon_steps or max(10, math.ceil(2.0 / model.ts))
         key = cache_key({"model": model, "D": D, "X": X.ub, "U": U.ub, "refs": refs, "N": N, "R": self.R})
         if key not in self._designs:
@@ -392,9 +378,9 @@ class HighwayEnvAdapter(HighwayAdapter):
 
     def state(self, env: gym.Env) -> np.ndarray:
         """``[e_y, e_psi]``: the offset from the road's centre line (m) and the heading (rad)."""
-        y_c, _, head = self._bound()
+        y_c = self._bound().y_c
         veh = env.unwrapped.vehicle
-        return np.array([float(veh.position[1]) - y_c, wrap_angle(float(veh.heading) - head)])
+        return np.array([float(veh.position[1]) - y_c, wrap_angle(float(veh.heading))])
 
     def preview(self, env: gym.Env, n_steps: int) -> np.ndarray:
         return np.zeros(n_steps)
