@@ -74,9 +74,9 @@ MUTANTS = (
     ),
     Mutant(
         "racetrack envelope scales the upper speed by 1/(1 + kappa off)",
-        "rsca_gym/adapters/highway/racetrack.py",
-        "f_hi = (1.0 + tol) / (1.0 - self.track.kappa_max * off)",
-        "f_hi = (1.0 + tol) / (1.0 + self.track.kappa_max * off)",
+        "rsca_gym/adapters/highway/racetrack_traffic.py",
+        "f_hi = (1.0 + tol) / (1.0 - self.track.kappa_bound * off)",
+        "f_hi = (1.0 + tol) / (1.0 + self.track.kappa_bound * off)",
         (T + "test_planted_bugs.py",),
     ),
     Mutant(
@@ -282,7 +282,7 @@ MUTANTS = (
     ),
     Mutant(
         "the foot point's gradient drops its s0 term",
-        "rsca_gym/adapters/highway/lane_keeping_proof.py",
+        "rsca_gym/adapters/highway/lane_keeping_physics.py",
         "parts = [(inv, qx), (inv * yp1, qy), (inv * g_s0, s0)]",
         "parts = [(inv, qx), (inv * yp1, qy)]",
         (T + "test_proven_box.py::test_the_foot_point_and_its_gradient_are_enclosed",),
@@ -325,7 +325,7 @@ MUTANTS = (
     ),
     Mutant(
         "a resume record is taken without its checksum",
-        "rsca_gym/adapters/highway/lane_keeping_proof.py",
+        "rsca_gym/proof_runs.py",
         'if hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest() != rec["sha256"]:',
         "if False:",
         (T + "test_proven_box.py::test_the_sliced_proof_resumes_from_intact_records_only",),
@@ -347,7 +347,7 @@ MUTANTS = (
     ),
     Mutant(
         "footprint lengths along s not scaled for curvature",
-        "rsca_gym/adapters/highway/racetrack.py",
+        "rsca_gym/adapters/highway/racetrack_traffic.py",
         "return 2.0 * (0.5 * math.hypot(length, width) / (1.0 - k * lateral) + tr.projection_jump(lateral))",
         "return 2.0 * (0.5 * math.hypot(length, width) + tr.projection_jump(lateral))",
         (T + "test_highway_racetrack.py",),
@@ -361,7 +361,7 @@ MUTANTS = (
     ),
     Mutant(
         "the ego's progress ignores the projection's jumps",
-        "rsca_gym/adapters/highway/racetrack.py",
+        "rsca_gym/adapters/highway/racetrack_traffic.py",
         "j = tr.projection_jump(e)  # the measured s against a smooth one, at the start and here",
         "j = 0.0",
         (T + "test_highway_racetrack.py",),
