@@ -16,6 +16,8 @@ from rsca_gym.adapters.highway import HighwayEnvAdapter
 from rsca_gym.adapters.highway.highway_v0_proof import StraightRoadPhysics, proven_disturbance
 from rsca_gym.design import DesignEnvelopeError
 
+from .helpers import SilentAfter
+
 warnings.filterwarnings("ignore", message=".*is out of date.*")
 
 
@@ -120,9 +122,10 @@ class Driver:
         return np.array([self.rng.choice([-1.0, 1.0]), 1.0 if (k // 4) % 2 else -1.0])  # bang-bang
 
 
-def _run(hz: int, kind: str, steps: int, shielded: bool = True, seed: int = 0) -> dict:
+def _run(hz: int, kind: str, steps: int, shielded: bool = True, seed: int = 0, armed: list | None = None) -> dict:
     raw = _raw(hz)
-    env = SafetyWrapper(raw, adapter=HighwayEnvAdapter()) if shielded else raw
+    solver = {} if armed is None else {"solver": lambda role: SilentAfter(armed)}
+    env = SafetyWrapper(raw, adapter=HighwayEnvAdapter(), **solver) if shielded else raw
     env.reset(seed=seed)
     u = raw.unwrapped
     veh = u.vehicle
@@ -130,6 +133,7 @@ def _run(hz: int, kind: str, steps: int, shielded: bool = True, seed: int = 0) -
     lanes = u.road.network.lanes_list()
     y_lo, y_hi = min(la.start[1] for la in lanes) - 2.0, max(la.start[1] for la in lanes) + 2.0
     out = {"frames": 0, "off_frames": 0, "crashes": 0, "breaches": 0, "band_frames": 0, "steps": 0, "switches": 0}
+    out["silent_switches"] = 0
     out.update(v_min=math.inf, v_max=-math.inf)
     step = veh.step
 
@@ -152,6 +156,9 @@ def _run(hz: int, kind: str, steps: int, shielded: bool = True, seed: int = 0) -
             sh = info["shield"]
             out["breaches"] += sh["assumption_breach"]
             out["switches"] += sh["design_switched"]
+            if armed is not None:
+                out["silent_switches"] += armed[0] and sh["design_switched"]
+                armed[0] |= sh["detection"]
             assert not sh["design_switched"] or sh["mode"] == "operating"  # only to a band that certified the agent
         if term or trunc:
             break
@@ -325,3 +332,16 @@ def test_no_sampled_residual_exceeds_the_proven_d(hz):
                 assert np.all(r <= D), (r, D)
                 worst = np.maximum(worst, r)
     assert np.all(worst > 0.2 * D)
+
+
+@pytest.mark.parametrize("hz,steps", [(5, 80), (15, 120)])
+@pytest.mark.parametrize("kind", ["random", "full-throttle-full-lock", "bang-bang"])
+def test_a_solver_that_goes_silent_after_the_first_detection_keeps_the_car_on_the_road(hz, steps, kind):
+    """Every QP times out from the first detection on (the Controller follows the Theorem's
+    candidate; a band switch would need a new QP): no frame off the road, the speed in its band,
+    no breach, and no band switch after the solver went silent."""
+    armed = [False]
+    out = _run(hz, kind, steps, armed=armed)
+    assert armed[0], "the driver never triggered a detection"
+    assert out["off_frames"] == 0 and out["crashes"] == 0 and out["breaches"] == 0 and out["band_frames"] == 0
+    assert out["silent_switches"] == 0
