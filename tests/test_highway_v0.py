@@ -345,3 +345,29 @@ def test_a_solver_that_goes_silent_after_the_first_detection_keeps_the_car_on_th
     assert armed[0], "the driver never triggered a detection"
     assert out["off_frames"] == 0 and out["crashes"] == 0 and out["breaches"] == 0 and out["band_frames"] == 0
     assert out["silent_switches"] == 0
+
+
+def test_what_reset_checks_is_watched_at_run_time_and_speed_limits_are_refused():
+    """A vehicle put on the road mid-episode and a speed pushed out of its band behind the shield's
+    back are reported as breaches; an action speed_range narrower than the ladder is refused."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    raw = _raw(5)
+    env = SafetyWrapper(raw, adapter=HighwayEnvAdapter())
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([0.0, 0.0], dtype=np.float32))
+    assert not info["shield"]["assumption_breach"]
+    u = raw.unwrapped
+    u.road.vehicles.append(IDMVehicle(u.road, u.vehicle.position + np.array([60.0, 0.0]), 0.0, 20.0))
+    _, _, _, _, info = env.step(np.array([0.0, 0.0], dtype=np.float32))
+    assert info["shield"]["assumption_breach"]
+    u.road.vehicles.pop()
+    env.reset(seed=0)
+    u.vehicle.speed += 3.0
+    _, _, _, _, info = env.step(np.array([0.0, 0.0], dtype=np.float32))
+    assert info["shield"]["assumption_breach"]
+    cfg = {"action": {"type": "ContinuousAction", "speed_range": [22, 28]}, "vehicles_count": 0, "policy_frequency": 5}
+    with pytest.raises(ValueError, match="speed limits"):
+        SafetyWrapper(gym.make("highway-v0", config=cfg), adapter=HighwayEnvAdapter()).reset(seed=0)
+    env = SafetyWrapper(gym.make("highway-v0", config=cfg), adapter=HighwayEnvAdapter(speeds=(23.0, 27.0)))
+    env.reset(seed=0)

@@ -152,6 +152,13 @@ class HighwayEnvAdapter(HighwayAdapter):
         self.max_steps = math.ceil(float(u.config["duration"]) * pol)
         x, reach = float(u.vehicle.position[0]), float(type(u.vehicle).LENGTH) / 2
         v_top = max(self._v_c + 1.0, self.speeds[1] if self.speeds else 0.0)  # above any band's top
+        v_low = min(self._v_c - 1.0, self.speeds[0] if self.speeds else math.inf)  # below any band's bottom
+        lo_v, hi_v = at.speed_range or (type(u.vehicle).MIN_SPEED, type(u.vehicle).MAX_SPEED)
+        if not (lo_v <= v_low and v_top <= hi_v):  # highway-env would clip the acceleration inside a band
+            raise ValueError(
+                f"HighwayEnvAdapter needs the env's speed limits [{lo_v}, {hi_v}] m/s to hold its bands "
+                f"[{v_low}, {v_top}] m/s (the action's speed_range, or smaller speeds=)"
+            )
         if x - reach < road.x_start or x + v_top * float(u.config["duration"]) + reach > road.x_end:
             raise ValueError(
                 f"HighwayEnvAdapter needs the lanes to last the episode: the ego at x = {x:.1f} m may reach "
@@ -393,9 +400,11 @@ class HighwayEnvAdapter(HighwayAdapter):
         return c - self._band, c + self._band
 
     def assumption_breach(self, env: gym.Env, k: int) -> bool:
-        """The speed outside the band the proven D holds for (only an env changed behind the shield's back)."""
+        """The speed outside the band the proven D holds for, or another vehicle on the road (only an
+        env changed behind the shield's back: both are checked at reset)."""
         lo, hi = self.speed_range()
-        return not (lo <= float(env.unwrapped.vehicle.speed) <= hi)
+        u = env.unwrapped
+        return not (lo <= float(u.vehicle.speed) <= hi) or len(u.road.vehicles) > 1
 
     # ------------------------------------------------------------ actions
     def steering(self, action: np.ndarray) -> np.ndarray:
