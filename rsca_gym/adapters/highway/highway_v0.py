@@ -44,7 +44,6 @@ import gymnasium as gym
 import numpy as np
 
 from ...design import DesignEnvelopeError, RSCADesign, design_tube_mpc
-from ...design_cache import cache_key
 from ...model import LinearModel
 from ...schedule import ConstraintSchedule
 from ...sets import Box, EmptySetError
@@ -57,6 +56,7 @@ __all__ = ["SPEED_BANDS", "HighwayEnvAdapter", "HighwayEnvExploration"]
 
 SPEED_BANDS = (1.0, 0.5, 0.2, 0.1, 0.0)  # m/s: the half-widths ``speed_band=None`` tries, widest first
 _ROADS: dict[str, StraightRoad] = {}  # by the lanes' configuration
+_DESIGNS: dict[tuple, RSCADesign | EmptySetError] = {}  # by everything a band's design depends on (``_try_design``)
 
 
 class HighwayEnvAdapter(HighwayAdapter):
@@ -269,29 +269,45 @@ class HighwayEnvAdapter(HighwayAdapter):
 
     # ------------------------------------------------------------ the design
     def _try_design(self, env: gym.Env, band: float, centre: float | None = None) -> RSCADesign:
+        """The band's design, memoised in-process across adapters by everything it depends on: the
+        physics (model, D, the caps, the frame margin), the road and the car's width (X, the
+        terminal bands' places), N, R and the terminal bands' width."""
+        phys = self.physics(env, band, centre)
+        road = self._bound()
+        _, W = self._car(env)
+        N = self.horizon_steps or max(10, math.ceil(2.0 / (phys.frames * phys.dt)))
+        key = (phys, road, W, N, self.R, self.terminal_band)
+        if key not in _DESIGNS:
+            _DESIGNS[key] = self._build(env, band, centre, N)
+        found = _DESIGNS[key]
+        if isinstance(found, EmptySetError):
+            raise EmptySetError(str(found))  # a fresh one: the stored one keeps its first traceback only
+        return found
+
+    def _build(self, env: gym.Env, band: float, centre: float | None, N: int) -> RSCADesign | EmptySetError:
+        """The design, or the ``EmptySetError`` that says why there is none (memoised too)."""
         model = self.model(env, band, centre)
         X, U = self.shield_boxes(env, band, centre)
         D, _, _ = self.proven_box(env, band, centre)
         road = self._bound()
         refs = {f"lane{i}": y - road.y_c for i, y in enumerate(road.lane_centres)}
-        N = self.horizon_steps or max(10, math.ceil(2.0 / model.ts))
-        key = cache_key({"model": model, "D": D, "X": X.ub, "U": U.ub, "refs": refs, "N": N, "R": self.R})
-        if key not in self._designs:
-            half = self.terminal_band / 2
+        half = self.terminal_band / 2
 
-            def regions(zb: Box) -> dict[str, tuple[Box, np.ndarray]]:
-                # each lane's band, moved inwards where the outer lanes' lie partly outside X ⊖ Z
-                lo, hi = X.lb[0] - zb.lb[0] + half, X.ub[0] - zb.ub[0] - half
-                out = {}
-                for n, c in refs.items():
-                    c = min(max(c, lo), hi) if lo <= hi else 0.0
-                    out[n] = (Box([c - half, X.lb[1]], [c + half, X.ub[1]]), np.array([c, 0.0]))
-                return out
+        def regions(zb: Box) -> dict[str, tuple[Box, np.ndarray]]:
+            # each lane's band, moved inwards where the outer lanes' lie partly outside X ⊖ Z
+            lo, hi = X.lb[0] - zb.lb[0] + half, X.ub[0] - zb.ub[0] - half
+            out = {}
+            for n, c in refs.items():
+                c = min(max(c, lo), hi) if lo <= hi else 0.0
+                out[n] = (Box([c - half, X.lb[1]], [c + half, X.ub[1]]), np.array([c, 0.0]))
+            return out
 
-            self._designs[key] = design_tube_mpc(
+        try:
+            return design_tube_mpc(
                 model, Box.symmetric(D), X, U, regions, psi_bound=(0.0, 0.0), R=np.array([[self.R]]), horizon=N
             )
-        return self._designs[key]
+        except EmptySetError as exc:
+            return exc
 
     def _band_in_force(self, env: gym.Env) -> float:
         if self._band is None:
