@@ -238,8 +238,7 @@ class HighwayEnvAdapter(HighwayAdapter):
 
     def shield_boxes(self, env: gym.Env, band: float | None = None, centre: float | None = None) -> tuple[Box, Box]:
         """X over ``[e_y, e_psi]`` and U over beta for the band (default: the one in force)."""
-        if band is None:
-            band, centre = self._band_in_force(env), self.centre()
+        band, centre = self._band_and_centre(env, band, centre)
         half = self._bound().half_width
         L, W = self._car(env)
         h = self.max_heading_error
@@ -251,8 +250,7 @@ class HighwayEnvAdapter(HighwayAdapter):
 
     def model(self, env: gym.Env, band: float | None = None, centre: float | None = None) -> LinearModel:
         """The linear model of the band (default: the one in force)."""
-        if band is None:
-            band, centre = self._band_in_force(env), self.centre()
+        band, centre = self._band_and_centre(env, band, centre)
         phys = self.physics(env, band, centre)
         A, B = phys.linear_model()
         T = self.frames(env) * self._dt(env)
@@ -263,8 +261,7 @@ class HighwayEnvAdapter(HighwayAdapter):
     ) -> tuple[np.ndarray, np.ndarray, int]:
         """``(D, attained, boxes)`` of ``highway_v0_proof.proven_disturbance`` for the band
         (default: the one in force)."""
-        if band is None:
-            band, centre = self._band_in_force(env), self.centre()
+        band, centre = self._band_and_centre(env, band, centre)
         return proven_disturbance(self.physics(env, band, centre))
 
     # ------------------------------------------------------------ the design
@@ -308,6 +305,10 @@ class HighwayEnvAdapter(HighwayAdapter):
             )
         except EmptySetError as exc:
             return exc
+
+    def _band_and_centre(self, env: gym.Env, band: float | None, centre: float | None) -> tuple[float, float | None]:
+        """``(band, centre)`` as given, or the band in force and its centre where ``band`` is None."""
+        return (band, centre) if band is not None else (self._band_in_force(env), self.centre())
 
     def _band_in_force(self, env: gym.Env) -> float:
         if self._band is None:
@@ -374,9 +375,7 @@ class HighwayEnvAdapter(HighwayAdapter):
         (also where the neighbour has no design). Changes nothing: see ``accept_episode``."""
         if self.speeds is None or not self._band or not self._longitudinal:
             return None
-        lo_a, hi_a = self._acc_range
-        a0 = float(np.clip(np.asarray(action, dtype=np.float64).reshape(-1)[0], -1.0, 1.0))
-        acc = lo_a + (a0 + 1.0) * (hi_a - lo_a) / 2.0
+        acc = self.acceleration(float(np.asarray(action, dtype=np.float64).reshape(-1)[0]))
         v, T = float(env.unwrapped.vehicle.speed), self.frames(env) * self._dt(env)
         lo, hi = self.speed_range()
         step = 1 if v + acc * T > hi else -1 if v + acc * T < lo else 0
@@ -424,11 +423,16 @@ class HighwayEnvAdapter(HighwayAdapter):
 
     # ------------------------------------------------------------ actions
     def steering(self, action: np.ndarray) -> np.ndarray:
-        """The steering angle (rad, (1,)) highway-env applies: the action's last entry, clipped and
-        mapped as ``ContinuousAction`` does."""
-        lo, hi = -self._steering_range(), self._steering_range()
-        a = np.clip(np.asarray(action, dtype=np.float64).reshape(-1)[-1:], -1, 1)
-        return lo + (a - (-1)) * (hi - lo) / (1 - (-1))
+        """The steering angle (rad, (1,)) highway-env applies: the action's last entry (``[acceleration,
+        steering]``), clipped and mapped as ``ContinuousAction`` does (``HighwayAdapter.steering``)."""
+        return super().steering(np.asarray(action, dtype=np.float64).reshape(-1)[-1:])
+
+    def acceleration(self, a0: float) -> float:
+        """The acceleration (m/s²) highway-env applies for the action entry ``a0``: clipped to [-1, 1]
+        and mapped by ``utils.lmap`` onto the acceleration range, the same float operations."""
+        lo_a, hi_a = self._acc_range
+        a0 = min(max(float(a0), -1.0), 1.0)
+        return lo_a + (a0 - (-1)) * (hi_a - lo_a) / (1 - (-1))
 
     def input_of(self, delta: np.ndarray) -> np.ndarray:
         """``beta = atan(tan(delta) / 2)`` (rad), as highway-env's ``Vehicle.step`` computes it."""
@@ -440,7 +444,7 @@ class HighwayEnvAdapter(HighwayAdapter):
     def to_action(self, u: np.ndarray) -> np.ndarray:
         """The action that applies u: ``[0 (hold the speed), steering]`` (``finalize_action`` then
         sets the acceleration the agent asked for, clipped to the band)."""
-        steer = self.action_for(self.steering_of(np.asarray(u, dtype=np.float64).reshape(1)))
+        steer = super().to_action(u)
         return np.concatenate([[0.0], steer]) if self._longitudinal else steer
 
     def finalize_action(self, env: gym.Env, action: np.ndarray, requested: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -455,11 +459,9 @@ class HighwayEnvAdapter(HighwayAdapter):
         out = np.array(action, dtype=np.float64)
         want = float(np.clip(np.asarray(requested, dtype=np.float64).reshape(-1)[0], -1.0, 1.0))
         lo_a, hi_a = self._acc_range
+        acc = self.acceleration
         v_lo, v_hi = self.speed_range()
         v, F, dt = float(env.unwrapped.vehicle.speed), self.frames(env), self._dt(env)
-
-        def acc(a0: float) -> float:  # ContinuousAction's lmap
-            return lo_a + (a0 - (-1)) * (hi_a - lo_a) / (1 - (-1))
 
         def keeps(a0: float) -> bool:
             s, a = v, acc(a0)
