@@ -181,6 +181,13 @@ class SafetyWrapper(gym.Wrapper):
                 **options,
             )
 
+    def _filter_for(self, design) -> SafetyFilter:
+        """The wrapper's filter of ``design``: one per design, keyed by its content (never by a shorter key)."""
+        key = design.fingerprint
+        if key not in self._filters:
+            self._filters[key] = self._make_filter(design)
+        return self._filters[key]
+
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         self._running = False  # until this reset succeeds, step() refuses to run
         self._broken = None
@@ -206,11 +213,7 @@ class SafetyWrapper(gym.Wrapper):
             while True:
                 try:
                     ep = self.adapter.episode(self.env)  # may refuse a blocked road (BlockedRoadError)
-                    # one filter per design, keyed by the design's content (never by a shorter key)
-                    key = ep.design.fingerprint
-                    if key not in self._filters:
-                        self._filters[key] = self._make_filter(ep.design)
-                    filt = self._filters[key]
+                    filt = self._filter_for(ep.design)
                     filt.reset(self.adapter.state(self.env), ep.schedule)
                     break
                 except InfeasibleStartError as exc:
@@ -320,10 +323,7 @@ class SafetyWrapper(gym.Wrapper):
         ep = self.adapter.propose_episode(self.env, k, a)
         if ep is None:
             return None
-        key = ep.design.fingerprint
-        if key not in self._filters:
-            self._filters[key] = self._make_filter(ep.design)
-        filt = self._filters[key]
+        filt = self._filter_for(ep.design)
         if filt is self.filter:
             return None
         try:
