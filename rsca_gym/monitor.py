@@ -14,6 +14,11 @@ nominal step ``(x̄_k, ū_k, x̄_{k+1})`` (``Decision.nominal``) it is
 ``x_{k+1} - x̄_{k+1} - A (x_k - x̄_k) - B (u_k - ū_k)``: the tube's error moves by
 ``e_{k+1} = A_K e_k + d`` exactly when this lies in D, so it is checked against D as well.
 
+The plans and the tube also assume that the env does not move between two steps: the state the
+wrapper reads at step k must be the one it read after step k-1 (or at reset). A state changed in
+between (by a script, another wrapper, a debugger) is reported too (``state_gap``), because a
+backup or a candidate step relies on ``x_k`` lying in its plan's tube.
+
 ``AssumptionMonitor.check`` runs after every shielded step (``SafetyWrapper`` calls it) and
 returns whether this step breached an assumption; the wrapper reports it as
 ``info["shield"]["assumption_breach"]`` and counts breaches per episode. A residual counts as
@@ -123,19 +128,23 @@ class AssumptionMonitor:
         occupancy_breach: bool = False,
         preview_breach: bool = False,
         nominal: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+        *,
+        state_gap: bool = False,
     ) -> bool:
         """True if this step left the assumptions: the residual outside D (beyond ``tol``), the
         residual against the followed plan's preview outside D (``nominal``: ``Decision.nominal``,
         for a backup or a candidate step), an obstacle outside its predicted occupancy
-        (``occupancy_breach``, from the adapter), or a preview entry a plan's tail relies on
-        outside the design's Psi (``preview_breach``)."""
+        (``occupancy_breach``, from the adapter), a preview entry a plan's tail relies on
+        outside the design's Psi (``preview_breach``), or a state ``x_k`` that is not the one read
+        after the previous step (``state_gap``: the env moved between two steps, behind the
+        shield's back; the tube and the plans assume it does not)."""
         r = self.residual(design, x_k, u_k, psi_k, x_next)
         self.last_residual = r
         off = self._outside(r)
         rp = None if nominal is None else self.plan_residual(design, x_k, u_k, nominal, x_next)
         self.last_plan_residual = rp
         plan_off = rp is not None and self._outside(rp)
-        if not off and not plan_off and not occupancy_breach and not preview_breach:
+        if not off and not plan_off and not occupancy_breach and not preview_breach and not state_gap:
             return False
         kinds = []
         if off:
@@ -152,6 +161,8 @@ class AssumptionMonitor:
             kinds.append("an obstacle left its predicted occupancy (its declared speed range or lane)")
         if preview_breach:
             kinds.append("the road's preview left the Psi the terminal sets are robust to")
+        if state_gap:
+            kinds.append("the state changed between the last step and this one (behind the shield's back)")
         if not kinds:
             return False
         self.breaches += 1
@@ -163,6 +174,7 @@ class AssumptionMonitor:
             "plan residual" if plan_off else None,
             "occupancy" if occupancy_breach else None,
             "preview" if preview_breach else None,
+            "state" if state_gap else None,
         ):
             if self.warn and kind is not None and kind not in self._warned:
                 self._warned.add(kind)

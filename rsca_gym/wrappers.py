@@ -25,7 +25,8 @@ controller_failure    no verified Controller plan and no valid candidate (the fa
 assumption_breach     this step left what the guarantee assumes: the one-step model residual
                       outside D (against this step's preview, and on a backup or candidate
                       step against the preview of the plan it follows), an obstacle outside
-                      its predicted occupancy, or the preview outside Psi
+                      its predicted occupancy, the preview outside Psi, or a state that
+                      changed between the last step (or reset) and this one
                       (``monitor.AssumptionMonitor``; never on the built-in env)
 preview_breach        the re-anchored preview left the design's Psi where a plan's tail
                       relies on it (one of the causes of ``assumption_breach``)
@@ -192,6 +193,7 @@ class SafetyWrapper(gym.Wrapper):
         self._running = False  # until this reset succeeds, step() refuses to run
         self._broken = None
         self.filter = None
+        self._x_last: np.ndarray | None = None  # the state read after the last step (or at reset)
         obs, info = self.env.reset(seed=seed, options=options)
         obs, info = self.adapter.on_reset(self.env, obs, info)
         self._k = 0
@@ -232,6 +234,7 @@ class SafetyWrapper(gym.Wrapper):
                     obs, info = self.adapter.on_reset(self.env, obs, info)
             self.filter = filt
             info["shield_redraws"] = redraws
+            self._x_last = np.array(self.adapter.state(self.env), dtype=float)  # the state the filter starts from
         self._running = True
         return obs, info
 
@@ -342,6 +345,8 @@ class SafetyWrapper(gym.Wrapper):
         """Certify the snapshot ``a``, apply exactly the certified action (or the filter's), monitor."""
         u_o = self.adapter.to_input(a)
         x_k = np.array(self.adapter.state(self.env), dtype=float)  # owned: read once, used after env.step
+        # the plans and the tube assume the env did not move between the last reading and this one
+        state_gap = self._x_last is not None and not np.array_equal(x_k, self._x_last)
         dec = self._switch(a, x_k, u_o, k) if self._switches else None
         switched = dec is not None
         kf = k - self._k0  # the step in the filter's own schedule
@@ -382,15 +387,17 @@ class SafetyWrapper(gym.Wrapper):
             if a_o is not None:
                 a_o = self.adapter.finalize_action(self.env, a_o, a)[0]
         obs, reward, term, trunc, info = self.env.step(applied)
+        self._x_last = np.array(self.adapter.state(self.env), dtype=float)
         breach = self.monitor.check(
             filt.design,
             x_k,
             u_sent,
             filt.preview(kf),
-            self.adapter.state(self.env),
+            self._x_last,
             self.adapter.assumption_breach(self.env, k + 1) or refresh_breach,
             preview_breach,
             dec.nominal,
+            state_gap=state_gap,
         )
         if a_o is not None:
             reward = float(reward) - self.intervention_step_penalty

@@ -158,3 +158,28 @@ def test_a_plan_residual_outside_D_is_a_breach_even_when_the_step_residual_is_in
     with pytest.raises(AssumptionBreachError, match="against the preview of the plan this step follows"):
         mon.check(design, x, u, psi, x1, nominal=shifted)
     np.testing.assert_allclose(mon.last_residual, 0.0, atol=1e-12)
+
+
+def test_a_state_moved_between_two_steps_is_a_breach_of_the_next_step():
+    """The env moved behind the shield's back (its state edited between steps, or between reset
+    and the first step): reported on that step, once per edit, never without one; the tube and the
+    plans a backup or candidate step relies on assume the state read after a step is the next one's."""
+    env = SafetyWrapper(LaneKeepingEnv(showcase_scenario()))
+    pp = AdversarialDriver(+1)
+    obs, _ = env.reset(seed=0)
+    env.unwrapped.x = env.unwrapped.x + np.array([0.05, 0.0, 0.0, 0.0])  # before the first step
+    with pytest.warns(UserWarning, match="the state changed between the last step and this one"):
+        obs, _, _, _, info = env.step(pp.predict(obs)[0])
+    assert info["shield"]["assumption_breach"]
+    flagged = []
+    for k in range(1, 40):
+        if k in (10, 25):
+            env.unwrapped.x = env.unwrapped.x.copy()  # the same state again: not a move
+        if k == 30:
+            env.unwrapped.x = env.unwrapped.x + np.array([0.0, 0.0, 1e-12, 0.0])  # one tiny edit counts
+        obs, _, term, trunc, info = env.step(pp.predict(obs)[0])
+        if info["shield"]["assumption_breach"]:
+            flagged.append(k)
+        if term or trunc:
+            break
+    assert flagged == [30]
