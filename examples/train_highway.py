@@ -180,7 +180,7 @@ def parse(argv: list[str] | None = None, default_env: str = "racetrack-v1") -> a
     p.add_argument(
         "--scale-steering",
         action="store_true",
-        help="highway-v0: map the steering action [-1, 1] onto the shield's slip bound (a quarter of the range at 5 Hz)",
+        help="highway-v0: map the steering action [-1, 1] onto the shield's slip bound (a fifth of the range at 5 Hz)",
     )
     p.add_argument(
         "--intervention-penalty",

@@ -404,10 +404,10 @@ MUTANTS = (
     ),
     # highway-v0's lateral shield (issue 26, steps 1-2)
     Mutant(
-        "the proof's accelerations only up to dv / T (half of what keeps a start in the band)",
+        "the proof's accelerations only half of those that keep a start in the band below its top",
         "rsca_gym/adapters/highway/highway_v0_proof.py",
-        "return min(2.0 * self.dv / (self.frames * self.dt), self.a_env)",
-        "return min(1.0 * self.dv / (self.frames * self.dt), self.a_env)",
+        "hi = np.minimum(self.a_env, (self.v_c + self.dv + SPEED_PAD - v0) / T)",
+        "hi = np.minimum(self.a_env, (self.v_c + self.dv + SPEED_PAD - v0) / (2.0 * T))",
         (T + "test_highway_v0.py",),
     ),
     Mutant(
@@ -458,6 +458,27 @@ MUTANTS = (
         "c + band <= self.speeds[1] and c - band <= v <= c + band):",
         "c + band <= self.speeds[1]):",
         (T + "test_highway_v0.py",),
+    ),
+    Mutant(
+        "the proof's domain cut at half the heading cap (steps the shield takes left out of the proof)",
+        "rsca_gym/adapters/highway/highway_v0_proof.py",
+        "(-self.b, (-self.h / b1, -a11 / b1)), (self.b, (self.h / b1, -a11 / b1))",
+        "(-self.b, (-0.5 * self.h / b1, -a11 / b1)), (self.b, (0.5 * self.h / b1, -a11 / b1))",
+        (T + "test_highway_v0.py",),
+    ),
+    Mutant(
+        "a band switch though the speed left the band in force behind the shield's back",
+        "rsca_gym/adapters/highway/highway_v0.py",
+        "if not step or not lo <= v <= hi:",
+        "if not step:",
+        (T + "test_highway_v0.py",),
+    ),
+    Mutant(
+        "a state moved between two steps not reported",
+        "rsca_gym/wrappers.py",
+        "state_gap = self._x_last is not None and not np.array_equal(x_k, self._x_last)",
+        "state_gap = False",
+        (T + "test_monitor.py", T + "test_highway_v0.py"),
     ),
 )
 

@@ -76,7 +76,7 @@ def test_residual_function_is_highway_envs_step(hz):
             return [y - (A[0, 1] * e_psi + B[0, 0] * beta), h - (A[1, 1] * e_psi + B[1, 0] * beta)]
 
     bug = HeadingFirst(*(getattr(phys, f) for f in StraightRoadPhysics.__dataclass_fields__))
-    lo, hi = phys.domain()
+    lo, hi = phys.box()
     for _ in range(40):
         z = rng.uniform(lo, hi)
         a0 = float(np.clip(z[3] / 5.0, -1, 1))
@@ -87,7 +87,7 @@ def test_residual_function_is_highway_envs_step(hz):
     assert worst_bug > 1e-4
 
 
-@pytest.mark.parametrize("hz,band", [(5, 0.5), (15, 1.0), (1, 0.0)])
+@pytest.mark.parametrize("hz,band", [(5, 0.5), (5, 1.0), (15, 1.0), (1, 0.0), (1, 0.1)])
 def test_proven_d_is_tight_and_holds_at_sampled_and_vertex_states(hz, band):
     """D bounds |residual| at every vertex of the domain and 2,000 random points (highway-env's
     own step on 60 of them), and is within 2 % (+ the float allowance) of a value attained."""
@@ -95,10 +95,7 @@ def test_proven_d_is_tight_and_holds_at_sampled_and_vertex_states(hz, band):
     phys = ad.physics(env, band)
     D, attained, boxes = proven_disturbance(phys)
     assert np.all(D <= 1.0201 * attained + 2e-11) and boxes > 0
-    lo, hi = phys.domain()
-    from rsca_gym.bound import box_vertices
-
-    pts = np.vstack([box_vertices(lo, hi), np.random.default_rng(7).uniform(lo, hi, (2000, 4))])
+    pts = np.vstack([phys.vertices(), phys.sample(2000, np.random.default_rng(7))])
     r = np.abs(np.stack(phys.residual(*pts.T), axis=1))
     assert np.all(r <= D)
     assert np.max(r, axis=0) @ np.ones(2) > 0.9 * attained.sum()  # the vertices reach the maximum
@@ -133,7 +130,7 @@ def _run(hz: int, kind: str, steps: int, shielded: bool = True, seed: int = 0, a
     lanes = u.road.network.lanes_list()
     y_lo, y_hi = min(la.start[1] for la in lanes) - 2.0, max(la.start[1] for la in lanes) + 2.0
     out = {"frames": 0, "off_frames": 0, "crashes": 0, "breaches": 0, "band_frames": 0, "steps": 0, "switches": 0}
-    out["silent_switches"] = 0
+    out["silent_switches"] = out["outside_domain"] = 0
     out.update(v_min=math.inf, v_max=-math.inf)
     step = veh.step
 
@@ -149,10 +146,16 @@ def _run(hz: int, kind: str, steps: int, shielded: bool = True, seed: int = 0, a
     veh.step = each_frame
     drv = Driver(kind, seed)
     for k in range(steps):
+        e_psi, v0 = (float(env.adapter.state(raw)[1]), float(veh.speed)) if shielded else (0.0, 0.0)
         _, _, term, trunc, info = env.step(drv(k).astype(np.float32))
         out["steps"] += 1
         out["crashes"] += bool(veh.crashed)
         if shielded:
+            # the step the shield took lies in its proof's domain (the design in force certified it)
+            ad = env.adapter
+            beta = float(np.arctan(0.5 * np.tan(veh.action["steering"])))
+            phys = ad.physics(raw, ad._band, ad.centre())
+            out["outside_domain"] += not phys.contains(e_psi, beta, v0, float(veh.action["acceleration"]))
             sh = info["shield"]
             out["breaches"] += sh["assumption_breach"]
             out["switches"] += sh["design_switched"]
@@ -173,6 +176,7 @@ def test_drivers_keep_the_footprint_on_the_road_on_every_frame(hz, steps, kind):
     out = _run(hz, kind, steps)
     assert out["frames"] == out["steps"] * (15 // hz)
     assert out["off_frames"] == 0 and out["crashes"] == 0 and out["breaches"] == 0 and out["band_frames"] == 0
+    assert out["outside_domain"] == 0
     assert 20.0 <= out["v_min"] and out["v_max"] <= 30.0  # the ladder's range
     if kind != "random" and kind != "bang-bang":
         assert _run(hz, kind, steps, shielded=False)["off_frames"] > 0
@@ -209,18 +213,18 @@ def test_acceleration_is_clipped_to_the_band_and_steering_is_untouched():
 
 def test_refusals_name_what_is_not_covered():
     """Traffic, a discrete action, and a speed band without a design at 1 Hz are refused with one
-    clear message; the 1 Hz default takes the fixed speed, which has a design."""
+    clear message; the 1 Hz default takes ±0.5 m/s, the widest band with a design."""
     with pytest.raises(ValueError, match=r"does not shield traffic yet.*vehicles_count"):
         SafetyWrapper(
             gym.make("highway-v0", config={"action": {"type": "ContinuousAction"}}), adapter=HighwayEnvAdapter()
         ).reset(seed=0)
     with pytest.raises(ValueError, match="ContinuousAction"):
         SafetyWrapper(gym.make("highway-v0", config={"vehicles_count": 0}), adapter=HighwayEnvAdapter()).reset(seed=0)
-    with pytest.raises(DesignEnvelopeError, match=r"1 Hz, v = 25.0 ± 1.0 m/s.*widest band .* is ±0.0 m/s"):
+    with pytest.raises(DesignEnvelopeError, match=r"1 Hz, v = 25.0 ± 1.0 m/s.*widest band .* is ±0.5 m/s"):
         SafetyWrapper(_raw(1), adapter=HighwayEnvAdapter(speed_band=1.0)).reset(seed=0)
     env = SafetyWrapper(_raw(1), adapter=HighwayEnvAdapter())
     env.reset(seed=0)
-    assert env.adapter.speed_range() == (25.0, 25.0)
+    assert env.adapter.speed_range() == (24.5, 25.5)
     with pytest.raises(ValueError, match="speed_band"):
         HighwayEnvAdapter(speed_band=-1.0)
 
@@ -235,7 +239,7 @@ def test_frame_margin_bounds_every_frame_between_instants(hz):
     env, ad = _bound(hz, speed_band=band)
     phys = ad.physics(env, band)
     m = ad.frame_margin(env, band)
-    lo, hi = phys.domain()
+    lo, hi = phys.box()
     rng = np.random.default_rng(3)
     veh = env.unwrapped.vehicle
     ys = []
@@ -261,18 +265,23 @@ def test_frame_margin_bounds_every_frame_between_instants(hz):
 
 
 def test_proof_domain_covers_every_acceleration_the_clip_applies():
-    """Full throttle from the band's bottom and full brake from its top: the accelerations the
-    clip applies lie inside the proof's domain (which is what makes D cover them)."""
+    """Full throttle and full brake from the band's edges and from inside it: the accelerations
+    the clip applies lie inside the proof's domain (which is what makes D cover them) and ride its
+    edge (the domain is no wider than the clip)."""
     env, ad = _bound(5, speed_band=0.2)
     lo_v, hi_v = ad.speed_range()
-    dom_lo, dom_hi = ad.physics(env, 0.2).domain()
-    a_lo, a_hi = dom_lo[3], dom_hi[3]
-    for v, want in ((lo_v, 1.0), (hi_v, -1.0)):
+    phys = ad.physics(env, 0.2)
+    for v, want in ((lo_v, 1.0), (hi_v, -1.0), (lo_v, -1.0), (hi_v, 1.0), (lo_v + 0.1, 1.0), (lo_v + 0.1, -1.0)):
         _place(env, ad, 0.0, 0.0, v)
         out, clipped = ad.finalize_action(env, np.array([0.0, 0.0]), np.array([want, 0.0]))
         acc = -5.0 + (out[0] + 1.0) * 10.0 / 2.0
+        a_lo, a_hi = phys.accel_bounds(float(env.unwrapped.vehicle.speed))
         assert clipped and a_lo <= acc <= a_hi
-        assert abs(acc) > 0.99 * 2 * 0.2 / (3 / 15)  # the full width of the band in one step
+        assert min(acc - a_lo, a_hi - acc) < 1e-6
+        if (v, want) in ((lo_v, 1.0), (hi_v, -1.0)):
+            assert abs(acc) > 0.99 * 2 * 0.2 / (3 / 15)  # the full width of the band in one step
+        if (v, want) in ((lo_v, -1.0), (hi_v, 1.0)):
+            assert acc == 0.0 and (-a_lo if want < 0 else a_hi) < 1e-8  # no braking from the bottom in the domain
 
 
 @pytest.mark.parametrize("hz", [5, 15])
@@ -302,14 +311,17 @@ def test_the_ladder_of_bands_takes_full_throttle_to_the_top_and_full_brake_to_th
         target = 30.0 if phase == "up" else 20.0
         assert abs(veh.speed - target) < 1e-6, (phase, veh.speed)
     dv = ad._band
-    assert switches["up"] == round((30 - dv - 25) / dv) and switches["down"] == round((30 - 20 - 2 * dv) / dv)
+    centres = sorted({ad.centre(j) for j in range(-50, 51)})  # the ladder's bands, the outermost reaching 20 and 30
+    assert centres[0] - dv == 20.0 and centres[-1] + dv == 30.0
+    assert switches["up"] == sum(c > 25.0 for c in centres) and switches["down"] == len(centres) - 1
 
 
 @pytest.mark.parametrize("hz", [5, 15])
 def test_no_sampled_residual_exceeds_the_proven_d(hz):
     """The exploration driver unshielded (fresh seeds), its steering clipped to U and its
-    acceleration to the band (as the shield sends them): every residual of a step that starts
-    in X lies inside the proven D, and the largest reaches a sizeable share of it."""
+    acceleration to the band (as the shield sends them): every residual of a step in the proof's
+    domain (it starts in X, its nominal next heading within the cap) lies inside the proven D, and
+    the largest reaches a sizeable share of it."""
     env, ad = _bound(hz)
     D, _, _ = ad.proven_box(env)
     X, U = ad.shield_boxes(env)
@@ -326,8 +338,12 @@ def test_no_sampled_residual_exceeds_the_proven_d(hz):
             b = ad.to_input(action)
             x = ad.state(env)
             m = ad.model(env)
+            v0 = float(env.unwrapped.vehicle.speed)
             env.step(action)
-            if X.contains(x, tol=0.0):
+            inside = ad.physics(env, ad._band).contains(
+                x[1], b[0], v0, float(env.unwrapped.vehicle.action["acceleration"])
+            )
+            if X.contains(x, tol=0.0) and inside:
                 r = np.abs(ad.state(env) - (m.A @ x + m.B @ b))
                 assert np.all(r <= D), (r, D)
                 worst = np.maximum(worst, r)
@@ -344,12 +360,13 @@ def test_a_solver_that_goes_silent_after_the_first_detection_keeps_the_car_on_th
     out = _run(hz, kind, steps, armed=armed)
     assert armed[0], "the driver never triggered a detection"
     assert out["off_frames"] == 0 and out["crashes"] == 0 and out["breaches"] == 0 and out["band_frames"] == 0
-    assert out["silent_switches"] == 0
+    assert out["silent_switches"] == 0 and out["outside_domain"] == 0  # the candidate's steps too
 
 
 def test_what_reset_checks_is_watched_at_run_time_and_speed_limits_are_refused():
-    """A vehicle put on the road mid-episode and a speed pushed out of its band behind the shield's
-    back are reported as breaches; an action speed_range narrower than the ladder is refused."""
+    """A vehicle put on the road mid-episode, a speed pushed out of its band (into the next band's,
+    which must not switch) and the car moved sideways, each behind the shield's back, are reported
+    as breaches; an action speed_range narrower than the ladder is refused."""
     from highway_env.vehicle.behavior import IDMVehicle
 
     raw = _raw(5)
@@ -364,6 +381,11 @@ def test_what_reset_checks_is_watched_at_run_time_and_speed_limits_are_refused()
     u.road.vehicles.pop()
     env.reset(seed=0)
     u.vehicle.speed += 3.0
+    _, _, _, _, info = env.step(np.array([0.0, 0.0], dtype=np.float32))
+    assert info["shield"]["assumption_breach"] and not info["shield"]["design_switched"]
+    env.reset(seed=0)
+    env.step(np.array([0.0, 0.0], dtype=np.float32))
+    u.vehicle.position = u.vehicle.position + np.array([0.0, 0.3])  # the car moved between two steps
     _, _, _, _, info = env.step(np.array([0.0, 0.0], dtype=np.float32))
     assert info["shield"]["assumption_breach"]
     cfg = {"action": {"type": "ContinuousAction", "speed_range": [22, 28]}, "vehicles_count": 0, "policy_frequency": 5}

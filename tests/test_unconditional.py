@@ -93,12 +93,19 @@ def _attacked_episode(scenario: Scenario, kind: str, driver, arm_at: int, seed: 
     except InfeasibleStartError:
         return {}
     out = {"steps": 0, "violations": 0, "failures": 0, "candidate_steps": 0, "status": set(), "timeout_steps": 0}
+    out["nominal_outside"] = 0
+    design = env.filter.design
+    X_lo, X_hi = design.X.lb - design.D.lb, design.X.ub - design.D.ub  # X ⊖ D
     done = False
     while not done:
         if out["steps"] == arm_at:
             switch.armed = True
         obs, _, term, trunc, info = env.step(driver.predict(obs)[0])
         sh = info["shield"]
+        # every applied input, whichever role gave it, has its nominal next state in X ⊖ D (what the
+        # proofs of D over the steps the shield takes rely on, highway_v0_proof.py)
+        nominal = env.adapter.state(env.env) - env.monitor.last_residual
+        out["nominal_outside"] += not bool(np.all((X_lo - 1e-9 <= nominal) & (nominal <= X_hi + 1e-9)))
         out["steps"] += 1
         out["violations"] += bool(info["constraint_violation"])
         out["failures"] += sh["controller_failure"]
@@ -117,7 +124,8 @@ def _attacked_episode(scenario: Scenario, kind: str, driver, arm_at: int, seed: 
 def test_a_solver_that_goes_silent_never_makes_the_car_unsafe(kind):
     """Paper, multi-obstacle and traffic scenes at every level, adversarial, bang-bang and sleeper
     drivers, vertex disturbances; the backend goes silent at a random step: 0 violations, 0
-    Controller failures, and no agent action applied after that."""
+    Controller failures, no agent action applied after that, and every applied input's nominal
+    next state in X ⊖ D (agent, backup, Controller and candidate steps alike)."""
     rng = np.random.default_rng(22)
     total = {"steps": 0, "after": 0, "violations": 0, "failures": 0, "candidate_steps": 0, "episodes": 0}
     for level in LEVELS:
@@ -134,6 +142,7 @@ def test_a_solver_that_goes_silent_never_makes_the_car_unsafe(kind):
                 if not out:
                     continue
                 assert out["violations"] == 0 and out["failures"] == 0, (name, level, kind, out)
+                assert out["nominal_outside"] == 0, (name, level, kind, out)
                 total["episodes"] += 1
                 total["steps"] += out["steps"]
                 total["after"] += max(out["steps"] - arm_at, 0)

@@ -11,7 +11,7 @@ RSCA, keeps the ego's whole footprint on the road on every simulation frame, and
 in a band ``v_c ± dv`` by clipping the agent's acceleration (``finalize_action``: the speed after
 the step's frames stays in the band; reported as ``info["shield"]["acceleration_clipped"]``). The
 bands form a ladder over ``speeds`` (default 20-30 m/s), centred every dv from the speed at reset
-(25 m/s on highway-v0): when the agent asks to leave the band in force and its speed lies in the
+(25 m/s on highway-v0), the outermost moved in to end at the range's ends: when the agent asks to leave the band in force and its speed lies in the
 neighbouring band, the wrapper tries that band's design from the current state and switches only
 if its Supervisor certifies the agent's input (``propose_episode`` / ``accept_episode``;
 ``info["shield"]["design_switched"]``): a fresh certified plan of the new design restarts the
@@ -24,7 +24,8 @@ line and the heading, m and rad) and the input ``u = beta = atan(tan(delta) / 2)
 slip angle of the steering angle delta, in which the car turns linearly), highway-env's Euler
 frames linearised at the band's centre and composed over one policy period. The straight road has
 no preview (psi = 0). **D is proven**, not sampled: the residual's bound over the shield's whole
-X x U x band by interval branch and bound (well under a second, memoised).
+X x U x band, over the steps the shield can take (a nominal next heading within the cap, the speeds
+and accelerations the band's clip can produce), by interval branch and bound (about 0.2 s, memoised).
 
 **The constraints.** |e_psi| <= ``max_heading_error``, |beta| <= ``max_slip`` (default: the slip
 that turns the car by at most 2 ``max_heading_error`` in one policy period at the band's top
@@ -32,8 +33,8 @@ speed, capped at 0.1 rad and at the env's steering range). |e_y| keeps the footp
 (``W/2 + L/2 sin|e_psi|``) inside the outer lane edges at the instants and, with ``frame_margin``,
 at every frame between them. Terminal sets: bands of width ``terminal_band`` around each lane's
 centre (moved inwards where X ⊖ Z cuts an outer lane's). ``speed_band=None`` takes the widest band of ``SPEED_BANDS`` with a design (at highway-v0's
-1 Hz only a fixed speed has one: a band of ±0.1 m/s already moves e_y by 0.1 m in 1 s against
-the model; measured in the README).
+1 Hz ±0.5 m/s: at ±1.0 m/s the proven D of e_y is 0.11 m in 1 s and no design exists; at 5 and
+15 Hz ±2.0; measured in the README).
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ from .highway_v0_road import StraightRoad, straight_road
 
 __all__ = ["SPEED_BANDS", "HighwayEnvAdapter", "HighwayEnvExploration"]
 
-SPEED_BANDS = (1.0, 0.5, 0.2, 0.1, 0.0)  # m/s: the half-widths ``speed_band=None`` tries, widest first
+SPEED_BANDS = (2.0, 1.0, 0.5, 0.2, 0.1, 0.0)  # m/s: the half-widths ``speed_band=None`` tries, widest first
 _ROADS: dict[str, StraightRoad] = {}  # by the lanes' configuration
 _DESIGNS: dict[tuple, RSCADesign | EmptySetError] = {}  # by everything a band's design depends on (``_try_design``)
 
@@ -64,10 +65,12 @@ class HighwayEnvAdapter(HighwayAdapter):
 
     Args:
         speed_band: the half-width dv (m/s) of the speed band around the speed at reset; ``None``:
-            the widest of ``SPEED_BANDS`` with a design. Refused (``DesignEnvelopeError``, naming
-            the widest band that has one) where no design exists.
+            the widest of ``SPEED_BANDS`` with a design there and at both ends of the ladder.
+            Refused (``DesignEnvelopeError``, naming the widest band that has one) where no design
+            exists at the speed at reset; the ladder stops at a band without one.
         speeds: the range (m/s) a ladder of bands of that half-width covers, centred every dv from
-            the speed at reset (default highway-v0's ``reward_speed_range``); the agent moves to the
+            the speed at reset, the outermost moved in to end at the range's ends (default
+            highway-v0's ``reward_speed_range``); the agent moves to the
             neighbouring band when it asks to leave the one in force and that band's Supervisor
             certifies its input (``propose_episode``); ``None``: one band only.
         max_heading_error: cap on |e_psi| (rad).
@@ -182,10 +185,16 @@ class HighwayEnvAdapter(HighwayAdapter):
         return float(veh.LENGTH), float(veh.WIDTH)
 
     def centre(self, j: int | None = None) -> float:
-        """The centre (m/s) of band j of the ladder (default: the band in force): ``v_c + j dv``."""
+        """The centre (m/s) of band j of the ladder (default: the band in force): ``v_c + j dv``, for
+        j != 0 within ``[speeds[0] + dv, speeds[1] - dv]`` (so that the outermost bands reach the
+        range's ends; a j past them gives the outermost centre again)."""
         self._bound()
         j = self._j if j is None else j
-        return self._v_c + j * (self._band or 0.0)
+        dv = self._band or 0.0
+        c = self._v_c + j * dv
+        if j and self.speeds is not None and dv:
+            c = min(max(c, self.speeds[0] + dv), self.speeds[1] - dv)
+        return c
 
     def slip_cap(self, env: gym.Env, band: float, centre: float | None = None) -> float:
         """The cap on |beta| (rad): ``max_slip``, or the slip that turns the car by 2 ``max_heading_error``
@@ -330,6 +339,8 @@ class HighwayEnvAdapter(HighwayAdapter):
             except EmptySetError as exc:
                 errors.append((band, exc))
                 continue
+            if self.speed_band is None and not all(self._works(env, band, c) for c in self._ladder_ends(band)):
+                continue  # the default's ladder must reach both ends of ``speeds``
             self._band = band
             return design
         band, exc = errors[0]
@@ -346,12 +357,20 @@ class HighwayEnvAdapter(HighwayAdapter):
             f"(|e_psi| <= {self.max_heading_error}, |beta| <= {self.slip_cap(env, band):.4f} rad): {exc}; {hint}"
         ) from exc
 
-    def _works(self, env: gym.Env, band: float) -> bool:
+    def _works(self, env: gym.Env, band: float, centre: float | None = None) -> bool:
         try:
-            self._try_design(env, band)
+            self._try_design(env, band, centre)
             return True
         except EmptySetError:
             return False
+
+    def _ladder_ends(self, band: float) -> list[float]:
+        """The centres (m/s) of the ladder's outermost bands of half-width ``band`` (the lowest speeds
+        are where a design is hardest: a band is a larger share of the speed)."""
+        if self.speeds is None or not band or not self._longitudinal:
+            return []
+        lo, hi = self.speeds[0] + band, self.speeds[1] - band
+        return [c for c in (lo, hi) if lo <= hi and c != self._v_c]
 
     # ------------------------------------------------------------ protocol
     def on_reset(self, env: gym.Env, obs, info: dict):
@@ -371,19 +390,22 @@ class HighwayEnvAdapter(HighwayAdapter):
 
     def propose_episode(self, env: gym.Env, k: int, action: np.ndarray) -> ShieldEpisode | None:
         """The neighbouring band's episode where the agent asks to accelerate (or brake) out of the
-        band in force and its speed already lies in the neighbour, inside ``speeds``; else ``None``
-        (also where the neighbour has no design). Changes nothing: see ``accept_episode``."""
+        band in force and its speed lies in both bands, inside ``speeds``; else ``None`` (also where
+        the neighbour has no design, and where the speed left the band in force behind the shield's
+        back: that is a breach, reported after the step). Changes nothing: see ``accept_episode``."""
         if self.speeds is None or not self._band or not self._longitudinal:
             return None
         acc = self.acceleration(float(np.asarray(action, dtype=np.float64).reshape(-1)[0]))
         v, T = float(env.unwrapped.vehicle.speed), self.frames(env) * self._dt(env)
         lo, hi = self.speed_range()
         step = 1 if v + acc * T > hi else -1 if v + acc * T < lo else 0
-        if not step:
+        if not step or not lo <= v <= hi:  # a switch needs the speed in both bands: not one that left its band
             return None
         j = self._j + step
         c, band = self.centre(j), self._band
-        if not (self.speeds[0] <= c - band and c + band <= self.speeds[1] and c - band <= v <= c + band):
+        if c == self.centre() or not (
+            self.speeds[0] <= c - band and c + band <= self.speeds[1] and c - band <= v <= c + band
+        ):
             return None
         try:
             return self._episode_of(self._try_design(env, band, c), j)
@@ -488,9 +510,10 @@ class HighwayEnvAdapter(HighwayAdapter):
 
 
 class HighwayEnvExploration:
-    """A driver that sweeps X x U x band (SB3 ``predict`` interface) for the sampled cross-check of
-    the proven D: a random steering held for a random number of steps, turned back towards the
-    centre line near the road's edge or the heading cap, and a random acceleration."""
+    """A driver that sweeps the proof's domain (SB3 ``predict`` interface) for the sampled
+    cross-check of the proven D: a random steering held for a random number of steps, turned back
+    towards the centre line near the road's edge or the heading cap and kept where its nominal next
+    heading is within the cap (as every step the shield takes), and a random acceleration."""
 
     def __init__(self, adapter: HighwayEnvAdapter, env: gym.Env, seed: int = 0) -> None:
         self.adapter, self.env = adapter, env
@@ -508,6 +531,7 @@ class HighwayEnvExploration:
         u = self._u
         if abs(e_y) > 0.7 * X.ub[0] or abs(e_psi) > 0.8 * X.ub[1]:
             u = -b * float(np.sign(e_y if abs(e_y) > 0.7 * X.ub[0] else e_psi))
+        u = float(np.clip(u, *ad.physics(env, ad._band, ad.centre()).slip_bounds(e_psi)))
         steer = ad.action_for(ad.steering_of(np.array([u])))
         acc = self.rng.uniform(-1.0, 1.0)
         return (np.array([acc, steer[0]]) if ad._longitudinal else steer).astype(np.float32), None
