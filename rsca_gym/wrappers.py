@@ -34,7 +34,8 @@ acceleration_clipped  a component of the action the shield does not certify was 
                       to keep the adapter's assumptions (highway-v0's acceleration, clipped
                       to the speed band: ``finalize_action``); False for the other adapters
 design_switched       the filter in force changed to another design at this step (highway-v0's
-                      next speed band), whose Supervisor certified the agent's input
+                      next speed band), whose Supervisor certified the agent's input (from
+                      Controller mode: whose Controller plan from this state was verified)
 k                     step index within the episode
 episode               only on the last step: steps, interventions, detections,
                       controller_failures, timeouts, assumption_breaches, mode_steps, design_switches,
@@ -55,6 +56,7 @@ the next ``step()`` raises "call reset() first" naming it.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 from typing import Any, SupportsFloat
 
@@ -322,20 +324,27 @@ class SafetyWrapper(gym.Wrapper):
         """A design switch the adapter proposes at step ``k``: a filter of the new design reset at
         ``x_k`` (its schedule from this step) whose Supervisor certifies ``u_o`` becomes the filter
         in force and its Decision this step's; else ``None`` and nothing changed (the filter in
-        force untouched)."""
+        force untouched). From Controller mode the new design's Controller may take over too: its
+        plan from ``x_k``, verified by the reset (as at an episode's first step), restarts the
+        Theorem's candidate exactly as a certified plan restarts the Supervisor's, so the switch is
+        sound; it is reported as a Controller step, not as a new detection."""
         ep = self.adapter.propose_episode(self.env, k, a)
         if ep is None:
             return None
         filt = self._filter_for(ep.design)
         if filt is self.filter:
             return None
+        in_controller = getattr(self.filter, "mode", None) == "controller"
         try:
             filt.reset(x_k, ep.schedule)
         except InfeasibleStartError:
             return None
         dec = filt.certify(x_k, u_o, 0)
         if dec.mode != "operating":
-            return None
+            # the reset's Controller plan, applied by the new filter's detection at its step 0
+            if not (in_controller and dec.mode == "backup" and dec.feasible and not dec.controller_failure):
+                return None
+            dec = dataclasses.replace(dec, mode="controller", detection=False)
         self.adapter.accept_episode(ep)
         self.filter, self._k0 = filt, k
         self._ep["design_switches"] += 1

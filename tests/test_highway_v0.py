@@ -130,7 +130,8 @@ def _run(hz: int, kind: str, steps: int, shielded: bool = True, seed: int = 0, a
     lanes = u.road.network.lanes_list()
     y_lo, y_hi = min(la.start[1] for la in lanes) - 2.0, max(la.start[1] for la in lanes) + 2.0
     out = {"frames": 0, "off_frames": 0, "crashes": 0, "breaches": 0, "band_frames": 0, "steps": 0, "switches": 0}
-    out["silent_switches"] = out["outside_domain"] = 0
+    out["silent_switches"] = out["outside_domain"] = out["controller_switches"] = 0
+    was_controller = False
     out.update(v_min=math.inf, v_max=-math.inf)
     step = veh.step
 
@@ -162,7 +163,14 @@ def _run(hz: int, kind: str, steps: int, shielded: bool = True, seed: int = 0, a
             if armed is not None:
                 out["silent_switches"] += armed[0] and sh["design_switched"]
                 armed[0] |= sh["detection"]
-            assert not sh["design_switched"] or sh["mode"] == "operating"  # only to a band that certified the agent
+            # only to a band that certified the agent, or from Controller mode to the new band's Controller
+            assert (
+                not sh["design_switched"]
+                or sh["mode"] == "operating"
+                or (was_controller and sh["mode"] == "controller")
+            )
+            out["controller_switches"] += sh["design_switched"] and sh["mode"] == "controller"
+            was_controller = sh["mode"] in ("backup", "controller")
         if term or trunc:
             break
     return out
@@ -393,3 +401,17 @@ def test_what_reset_checks_is_watched_at_run_time_and_speed_limits_are_refused()
         SafetyWrapper(gym.make("highway-v0", config=cfg), adapter=HighwayEnvAdapter()).reset(seed=0)
     env = SafetyWrapper(gym.make("highway-v0", config=cfg), adapter=HighwayEnvAdapter(speeds=(23.0, 27.0)))
     env.reset(seed=0)
+
+
+@pytest.mark.parametrize("hz,steps", [(5, 120), (1, 40)])
+def test_from_controller_mode_the_ladder_is_climbed_by_the_new_bands_controller(hz, steps):
+    """Full throttle with full lock: detected at once, its steering never certifiable again, yet its
+    acceleration climbs the ladder to 30 m/s (and full brake down to 20), each switch handing the
+    car to the new band's Controller from a plan verified at that state; every frame on the road,
+    the speed in the band in force, no breach, every step inside its band's proof domain."""
+    for kind, end in (("full-throttle-full-lock", 30.0), ("brake-full-lock-right", 20.0)):
+        out = _run(hz, kind, steps)
+        assert out["off_frames"] == 0 and out["crashes"] == 0 and out["breaches"] == 0 and out["band_frames"] == 0
+        assert out["outside_domain"] == 0
+        assert out["controller_switches"] == out["switches"] > 0
+        assert abs((out["v_max"] if end > 25 else out["v_min"]) - end) < 1e-6, (kind, out)
