@@ -64,7 +64,9 @@ class ShieldAdapter(ABC):
 
     @abstractmethod
     def state(self, env: gym.Env) -> np.ndarray:
-        """The true state x_k, shape (n,), in SI units."""
+        """The true state x_k, shape (n,), in SI units: a function of the env's state only (the
+        wrapper compares the reading at a step with the one after the last step, bit for bit, and
+        reports a difference as an assumption breach: the env moved between two steps)."""
 
     @abstractmethod
     def to_input(self, action: np.ndarray) -> np.ndarray:
