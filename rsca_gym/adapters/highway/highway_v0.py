@@ -194,6 +194,7 @@ class HighwayEnvAdapter(HighwayAdapter):
         c = self._v_c + j * dv
         if j and self.speeds is not None and dv:
             c = min(max(c, self.speeds[0] + dv), self.speeds[1] - dv)
+            c = min(c, self._v_c) if j < 0 else max(c, self._v_c)  # never past the band at reset
         return c
 
     def slip_cap(self, env: gym.Env, band: float, centre: float | None = None) -> float:
