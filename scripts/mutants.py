@@ -480,6 +480,13 @@ MUTANTS = (
         "state_gap = False",
         (T + "test_monitor.py", T + "test_highway_v0.py"),
     ),
+    Mutant(
+        "the proof's last cell along e_psi and v_0 dropped (a gap in the domain)",
+        "rsca_gym/adapters/highway/highway_v0_proof.py",
+        "for x0, x1 in itertools.pairwise(cuts) if len(cuts) > 1 else [(x_lo, x_hi)]:",
+        "for x0, x1 in itertools.pairwise(cuts[:-1]) if len(cuts) > 2 else [(x_lo, x_hi)]:",
+        (T + "test_highway_v0.py",),
+    ),
 )
 
 

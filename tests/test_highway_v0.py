@@ -3,6 +3,7 @@ against highway-env's own step, the speed band, drivers on every frame, refusals
 
 from __future__ import annotations
 
+import itertools
 import math
 import warnings
 
@@ -415,3 +416,31 @@ def test_from_controller_mode_the_ladder_is_climbed_by_the_new_bands_controller(
         assert out["outside_domain"] == 0
         assert out["controller_switches"] == out["switches"] > 0
         assert abs((out["v_max"] if end > 25 else out["v_min"]) - end) < 1e-6, (kind, out)
+
+
+@pytest.mark.parametrize("hz,band", [(1, 0.5), (5, 2.0), (5, 0.5), (15, 1.0), (15, 0.0)])
+def test_the_proofs_cells_cover_the_domain_also_at_their_cuts(hz, band):
+    """The cells tile e_psi in [-h, h] and v_0 in the band without a gap, and in the cell a point
+    falls in (both cells at a cut) the affine bounds of beta and a contain the true ones, at random
+    points and within a few ulps of every cut and end (where a rounded cut could put a point in the
+    cell of the wrong formula)."""
+    env, ad = _bound(hz, speed_band=band)
+    phys = ad.physics(env, band)
+    lo, hi = phys.cells()
+    rng = np.random.default_rng(hz)
+    for var, bounds, coef in ((0, phys.slip_bounds, slice(4, 8)), (2, phys.accel_bounds, slice(8, 12))):
+        spans = sorted({(float(a), float(b)) for a, b in zip(lo[:, var], hi[:, var], strict=True)})
+        assert spans[0][0] == (-phys.h if var == 0 else phys.v_c - phys.dv)
+        assert spans[-1][1] == (phys.h if var == 0 else phys.v_c + phys.dv)
+        assert all(p[1] == q[0] for p, q in itertools.pairwise(spans))  # no gap, no overlap
+        cuts = np.array([c for sp in spans for c in sp])
+        near = np.concatenate([cuts + k * np.spacing(cuts) for k in (-3, -1, 0, 1, 3)])
+        xs = np.concatenate([rng.uniform(spans[0][0], spans[-1][1], 500), near])
+        xs = xs[(xs >= spans[0][0]) & (xs <= spans[-1][1])]
+        true_lo, true_hi = bounds(xs)
+        for i in range(len(lo)):
+            inside = (lo[i, var] <= xs) & (xs <= hi[i, var])
+            l0, l1, u0, u1 = lo[i, coef]
+            x = xs[inside]
+            assert np.all(l0 + l1 * x <= true_lo[inside] + 1e-12 * (1 + np.abs(true_lo[inside])))
+            assert np.all(u0 + u1 * x >= true_hi[inside] - 1e-12 * (1 + np.abs(true_hi[inside])))

@@ -98,7 +98,9 @@ def test_support_is_max_over_vertices(d):
     verts = np.array([[0, 0], [2, 0], [0, 1]])
     with use_lp_backend("highs"):
         s = triangle().support(d[None, :])[0]
-    assert s == pytest.approx(np.max(verts @ d), abs=1e-8)
+    # HiGHS solves to its 1e-7 feasibility tolerance: with d = [6e-8, -1] it answers 0 for 1.2e-7
+    # (found by hypothesis); a wrong support is off by O(|d|), far above this
+    assert s == pytest.approx(np.max(verts @ d), abs=1e-6)
 
 
 def test_mrpi_box_bound_scalar_exact():
