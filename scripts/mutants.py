@@ -406,8 +406,8 @@ MUTANTS = (
     Mutant(
         "the proof's accelerations only half of those that keep a start in the band below its top",
         "rsca_gym/adapters/highway/highway_v0_proof.py",
-        "hi = np.minimum(self.a_env, (self.v_c + self.dv + SPEED_PAD - v0) / T)",
-        "hi = np.minimum(self.a_env, (self.v_c + self.dv + SPEED_PAD - v0) / (2.0 * T))",
+        "(self.a_env, (top / T, -1.0 / T))",
+        "(self.a_env, (top / (2.0 * T), -1.0 / (2.0 * T)))",
         (T + "test_highway_v0.py",),
     ),
     Mutant(

@@ -92,20 +92,29 @@ class StraightRoadPhysics:
             A, B = A1 @ A, A1 @ B + B1
         return A, B
 
+    def _accel_affine(self) -> tuple[tuple, tuple]:
+        """The acceleration's bounds as ``((L, (p0, p1)), (U, (q0, q1)))``: ``a_lo(v_0) = max(L, p0 + p1
+        v_0)``, ``a_hi(v_0) = min(U, q0 + q1 v_0)`` (module docstring; ``_affine_cells``' arguments)."""
+        T = self.frames * self.dt
+        bottom, top = self.v_c - self.dv - SPEED_PAD, self.v_c + self.dv + SPEED_PAD
+        return (-self.a_env, (bottom / T, -1.0 / T)), (self.a_env, (top / T, -1.0 / T))
+
+    def _slip_affine(self) -> tuple[tuple, tuple]:
+        """The slip's bounds in the same form, over e_psi: within the cap b, the nominal next heading
+        ``A11 e_psi + B1 beta`` within the heading cap h."""
+        A, B = self.linear_model()
+        a11, b1 = float(A[1, 1]), float(B[1, 0])
+        return (-self.b, (-self.h / b1, -a11 / b1)), (self.b, (self.h / b1, -a11 / b1))
+
     def accel_bounds(self, v0):
         """``(a_lo, a_hi)`` (m/s², floats or arrays like ``v0``): the accelerations that keep the
         step's speeds in the band (widened by ``SPEED_PAD``) from ``v0`` (m/s), within ``a_env``."""
-        T = self.frames * self.dt
-        lo = np.maximum(-self.a_env, (self.v_c - self.dv - SPEED_PAD - v0) / T)
-        hi = np.minimum(self.a_env, (self.v_c + self.dv + SPEED_PAD - v0) / T)
-        return lo, hi
+        return _evaluate(self._accel_affine(), v0)
 
     def slip_bounds(self, e_psi):
         """``(beta_lo, beta_hi)`` (rad, like ``e_psi``): the slips within the cap whose nominal next
         heading ``A11 e_psi + B1 beta`` stays within the heading cap h (module docstring)."""
-        A, B = self.linear_model()
-        a11, b1 = float(A[1, 1]), float(B[1, 0])
-        return np.maximum(-self.b, (-self.h - a11 * e_psi) / b1), np.minimum(self.b, (self.h - a11 * e_psi) / b1)
+        return _evaluate(self._slip_affine(), e_psi)
 
     def box(self) -> tuple[np.ndarray, np.ndarray]:
         """The bounding box ``(lo (4,), hi (4,))`` over (e_psi, beta, v_0, a) of the domain (a superset)."""
@@ -122,20 +131,8 @@ class StraightRoadPhysics:
         ``beta = p0 + p1 e_psi + s (q0 + q1 e_psi - p0 - p1 e_psi)`` and
         ``a = l0 + l1 v_0 + t (u0 + u1 v_0 - l0 - l1 v_0)``, s and t in [0, 1]; p0..u1 are points in each
         cell (the bounds of beta and a are affine there; module docstring)."""
-        A, B = self.linear_model()
-        a11, b1 = float(A[1, 1]), float(B[1, 0])
-        T = self.frames * self.dt
-        top = self.v_c + self.dv + SPEED_PAD
-        bottom = self.v_c - self.dv - SPEED_PAD
-        heading = _affine_cells(
-            -self.h, self.h, (-self.b, (-self.h / b1, -a11 / b1)), (self.b, (self.h / b1, -a11 / b1))
-        )
-        speed = _affine_cells(
-            self.v_c - self.dv,
-            self.v_c + self.dv,
-            (-self.a_env, (bottom / T, -1.0 / T)),
-            (self.a_env, (top / T, -1.0 / T)),
-        )
+        heading = _affine_cells(-self.h, self.h, *self._slip_affine())
+        speed = _affine_cells(self.v_c - self.dv, self.v_c + self.dv, *self._accel_affine())
         lo, hi = [], []
         for (e0, e1, p, q), (v0, v1, l, u) in ((h, v) for h in heading for v in speed):
             lo.append([e0, 0.0, v0, 0.0, *p, *q, *l, *u])
@@ -154,10 +151,14 @@ class StraightRoadPhysics:
         beta = self._between(z[:, 0], z[:, 1], *z[:, 4:8].T)
         return np.column_stack([z[:, 0], beta, z[:, 2], self._between(z[:, 2], z[:, 3], *z[:, 8:12].T)])
 
+    def corners(self) -> np.ndarray:
+        """The corners ``(m, 12)`` of every cell, in cell coordinates (``cells``), each once."""
+        lo, hi = self.cells()
+        return np.unique(np.vstack([box_vertices(a, b) for a, b in zip(lo, hi, strict=True)]), axis=0)
+
     def vertices(self) -> np.ndarray:
         """The corners ``(m, 4)`` over (e_psi, beta, v_0, a) of every cell (where maxima often lie)."""
-        lo, hi = self.cells()
-        return self.point(np.unique(np.vstack([box_vertices(a, b) for a, b in zip(lo, hi, strict=True)]), axis=0))
+        return self.point(self.corners())
 
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
         """``(n, 4)`` points over (e_psi, beta, v_0, a) drawn from the domain."""
@@ -189,6 +190,12 @@ class StraightRoadPhysics:
         return [y - (A[0, 1] * e_psi + B[0, 0] * beta), h - (A[1, 1] * e_psi + B[1, 0] * beta)]
 
 
+def _evaluate(bounds: tuple[tuple, tuple], x):
+    """``(max(L, p0 + p1 x), min(U, q0 + q1 x))`` for ``bounds = ((L, (p0, p1)), (U, (q0, q1)))``."""
+    (L, (p0, p1)), (U, (q0, q1)) = bounds
+    return np.maximum(L, p0 + p1 * x), np.minimum(U, q0 + q1 * x)
+
+
 def _affine_cells(x_lo: float, x_hi: float, lower: tuple, upper: tuple) -> list[tuple]:
     """Cells ``(x0, x1, (l0, l1), (u0, u1))`` covering ``[x_lo, x_hi]`` in which the bounds
     ``lo(x) = max(L, p0 + p1 x)`` and ``hi(x) = min(U, q0 + q1 x)`` (``lower = (L, (p0, p1))``,
@@ -216,7 +223,7 @@ def proven_disturbance(phys: StraightRoadPhysics) -> tuple[np.ndarray, np.ndarra
             if not (math.isfinite(getattr(phys, name)) and getattr(phys, name) > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {getattr(phys, name)!r}")
         lo, hi = phys.cells()
-        seeds = np.unique(np.vstack([box_vertices(a, b) for a, b in zip(lo, hi, strict=True)]), axis=0)
+        seeds = phys.corners()
         # the affine form closes the frames' long sums in far fewer boxes (1 Hz: 325 against 27,713),
         # the mean-value form a single frame's (15 Hz: 2,041-6,951 boxes against 6,757-119,989)
         form = "affine" if phys.frames > 1 else "mean_value"
