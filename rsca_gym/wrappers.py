@@ -218,7 +218,8 @@ class SafetyWrapper(gym.Wrapper):
                 try:
                     ep = self.adapter.episode(self.env)  # may refuse a blocked road (BlockedRoadError)
                     filt = self._filter_for(ep.design)
-                    filt.reset(self.adapter.state(self.env), ep.schedule)
+                    x0 = np.array(self.adapter.state(self.env), dtype=float)  # owned: the next step compares with it
+                    filt.reset(x0, ep.schedule)
                     break
                 except InfeasibleStartError as exc:
                     # the paper keeps only starts from which the MPC is feasible; an explicit
@@ -236,7 +237,7 @@ class SafetyWrapper(gym.Wrapper):
                     obs, info = self.adapter.on_reset(self.env, obs, info)
             self.filter = filt
             info["shield_redraws"] = redraws
-            self._x_last = np.array(self.adapter.state(self.env), dtype=float)  # the state the filter starts from
+            self._x_last = x0  # the state the filter starts from
         self._running = True
         return obs, info
 

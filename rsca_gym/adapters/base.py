@@ -89,7 +89,8 @@ class ShieldAdapter(ABC):
         band when the agent asks to leave the one in force), or ``None`` (default: never). Must not
         change the adapter: the wrapper resets a filter of the proposed design at the current state
         (its schedule indexed from that step) and switches only if that filter's Supervisor
-        certifies the agent's input, then calls ``accept_episode``."""
+        certifies the agent's input (from Controller mode: or its Controller plan from that state,
+        verified by the reset, takes over), then calls ``accept_episode``."""
         return None
 
     def accept_episode(self, episode: ShieldEpisode) -> None:

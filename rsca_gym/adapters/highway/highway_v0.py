@@ -11,11 +11,12 @@ RSCA, keeps the ego's whole footprint on the road on every simulation frame, and
 in a band ``v_c ± dv`` by clipping the agent's acceleration (``finalize_action``: the speed after
 the step's frames stays in the band; reported as ``info["shield"]["acceleration_clipped"]``). The
 bands form a ladder over ``speeds`` (default 20-30 m/s), centred every dv from the speed at reset
-(25 m/s on highway-v0), the outermost moved in to end at the range's ends: when the agent asks to leave the band in force and its speed lies in the
-neighbouring band, the wrapper tries that band's design from the current state and switches only
-if its Supervisor certifies the agent's input (``propose_episode`` / ``accept_episode``;
-``info["shield"]["design_switched"]``): a fresh certified plan of the new design restarts the
-guarantee, exactly as a certified hand-back does. Other vehicles are not shielded yet (the design note
+(25 m/s on highway-v0), the outermost moved in to end at the range's ends: when the agent asks to
+leave the band in force and its speed lies in both bands, the wrapper tries the neighbouring
+band's design from the current state and switches only if its Supervisor certifies the agent's
+input, or, from Controller mode, its Controller plan from that state is verified
+(``propose_episode`` / ``accept_episode``; ``info["shield"]["design_switched"]``): a fresh
+verified plan of the new design restarts the guarantee, exactly as a certified hand-back does. Other vehicles are not shielded yet (the design note
 ``docs/highway_v0_design.md``, steps 3-5): an env with traffic is refused at reset, never driven
 blind.
 
@@ -70,9 +71,10 @@ class HighwayEnvAdapter(HighwayAdapter):
             exists at the speed at reset; the ladder stops at a band without one.
         speeds: the range (m/s) a ladder of bands of that half-width covers, centred every dv from
             the speed at reset, the outermost moved in to end at the range's ends (default
-            highway-v0's ``reward_speed_range``); the agent moves to the
-            neighbouring band when it asks to leave the one in force and that band's Supervisor
-            certifies its input (``propose_episode``); ``None``: one band only.
+            highway-v0's ``reward_speed_range``); the agent moves to the neighbouring band when
+            it asks to leave the one in force and that band's Supervisor certifies its input (from
+            Controller mode: or its Controller plan is verified; ``propose_episode``); ``None``:
+            one band only.
         max_heading_error: cap on |e_psi| (rad).
         max_slip: cap on |beta| (rad); default from ``max_heading_error`` (module docstring).
         horizon: MPC horizon N in policy steps (default: 2 s of steps, at least 10).
