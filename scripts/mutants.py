@@ -487,6 +487,41 @@ MUTANTS = (
         "for x0, x1 in itertools.pairwise(cuts[:-1]) if len(cuts) > 2 else [(x_lo, x_hi)]:",
         (T + "test_highway_v0.py",),
     ),
+    Mutant(
+        "IDM cars' acceleration bound 10 % below highway-env's ACC_MAX",
+        "rsca_gym/adapters/highway/idm_envelope.py",
+        "max(float(type(v).ACC_MAX) for v in vehicles),",
+        "0.9 * max(float(type(v).ACC_MAX) for v in vehicles),",
+        (T + "test_idm_envelope.py",),
+    ),
+    Mutant(
+        "IDM cars' fast course bound 5 % below pi/4",
+        "rsca_gym/adapters/highway/idm_envelope.py",
+        "quick = math.cos(math.pi / 4 + ANGLE_MARGIN)",
+        "quick = math.cos(0.95 * math.pi / 4)",
+        (T + "test_idm_envelope.py",),
+    ),
+    Mutant(
+        "IDM cars' slow course bound without 5 % of the largest slip",
+        "rsca_gym/adapters/highway/idm_envelope.py",
+        "slow = math.cos(min(th + beta_max + ANGLE_MARGIN, math.pi))",
+        "slow = math.cos(min(th + 0.95 * beta_max, math.pi))",
+        (T + "test_idm_envelope.py",),
+    ),
+    Mutant(
+        "the envelope's speed image without the clip's second piece",
+        "rsca_gym/envelopes.py",
+        "hi_next = np.maximum(up(hi), np.where(lo <= vmax, up(np.minimum(hi, vmax)), -np.inf))",
+        "hi_next = up(hi)",
+        (T + "test_envelopes.py",),
+    ),
+    Mutant(
+        "the envelope refreshed without the intersection",
+        "rsca_gym/envelopes.py",
+        "new[:, :common] = np.where(keep, pick(new[:, :common], old), new[:, :common])",
+        "new[:, :common] = new[:, :common]",
+        (T + "test_envelopes.py",),
+    ),
 )
 
 

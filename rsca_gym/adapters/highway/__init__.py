@@ -9,7 +9,8 @@
 - ``fit_racetrack_model``: the racetrack's model fitted minimax, D from held-out episodes.
 
 Shared pieces (the exact steering map, the policy period, the measurement) are in ``common``,
-each env's geometry and model in its own module.
+each env's geometry and model in its own module; ``idm_envelope`` bounds highway-env's IDM cars
+on straight roads (their longitudinal envelopes, for highway-v0's traffic: not used by a shield yet).
 """
 
 from .common import HighwayAdapter, estimate_disturbance_box

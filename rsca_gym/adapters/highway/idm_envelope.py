@@ -1,0 +1,273 @@
+"""The frame limits highway-env's IDM/MOBIL cars obey on a straight road, read from their classes,
+and their longitudinal envelopes (``rsca_gym.envelopes``) on highway-v0 (issue 26, step 4).
+
+**What every frame of an ``IDMVehicle`` obeys** (highway-env 1.12's ``IDMVehicle.act``,
+``ControlledVehicle.steering_control``, ``Vehicle.clip_actions`` and ``Vehicle.step``; the
+premises are checked on each car's class, ``IDMPremiseError`` otherwise):
+
+1. *Acceleration.* ``act`` clips the IDM/MOBIL acceleration to ``±ACC_MAX`` (6 m/s²);
+   ``clip_actions`` then only pulls it towards ``[MIN_SPEED, MAX_SPEED]`` (±40 m/s) outside that
+   range. A crashed car does not act; ``clip_actions`` sets its steering to 0 and its acceleration
+   to ``-speed``. Whatever the car ahead does, the shielded car included: the bound does not
+   depend on IDM's inputs.
+2. *Heading.* On a lane of heading 0 the heading reference is ``clip(arcsin(.), ±pi/4)``, and the
+   heading moves towards it by ``v sin(beta) / (LENGTH / 2) dt``, at most ``KP_HEADING dt |err|``
+   with ``err = ref - heading`` (``sin(beta)`` is ``LENGTH KP_HEADING err / (2 v)`` clipped to
+   ±1 and then by the steering clip, both of which only shrink it, and ``v`` over
+   ``not_zero(v)`` is in [0, 1]). With ``KP_HEADING dt <= 1`` (5/15 at 15 Hz) the heading never
+   passes its reference, so ``|heading| <= max(|heading_0|, pi/4)`` on every later frame, while
+   ``|heading_0| <= 3 pi / 4`` (``wrap_to_pi`` of ``err`` is then ``err`` itself).
+3. *Course* (the velocity's angle, ``heading + beta``). Always ``|beta| <= arctan(tan(MAX_STEERING_ANGLE) / 2)``
+   (0.714 rad). At speeds ``v >= LENGTH KP_HEADING pi / 4`` (19.63 m/s) and ``|heading| <= pi/4``:
+   ``|err| <= pi/2`` and ``sin|beta| <= (2/pi) |err| <= sin|err|``, so ``beta`` has ``err``'s sign and
+   at most its size: the course lies between the heading and the reference, ``|course| <= pi/4``.
+
+With 1-3, ``rsca_gym.envelopes.predict_envelope`` bounds each car's position along x and its speed
+on every frame, and ``along_half_extent`` its footprint along x. What is *not* bounded here: a
+collision between two other cars (highway-env moves both by an impact), which leaves the envelope
+and is reported as a breach; and the lateral position (MOBIL's lane changes): step 4's lane-change
+envelope, not built.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ...envelopes import CourseBound, Envelope, FrameLimits, predict_envelope, refresh_envelope
+
+__all__ = [
+    "EnvelopeAudit",
+    "IDMPremiseError",
+    "along_half_extent",
+    "audit_envelopes",
+    "idm_course_bound",
+    "idm_envelopes",
+    "idm_frame_limits",
+]
+
+ANGLE_MARGIN = 1e-9  # rad added to every angle bound (libm's sin/arcsin/arctan round by ulps)
+
+
+class IDMPremiseError(ValueError):
+    """A car whose class does not obey the frame limits this module derives (another controller)."""
+
+
+def _premises(vehicle) -> None:
+    from highway_env.vehicle.behavior import IDMVehicle
+    from highway_env.vehicle.controller import ControlledVehicle
+    from highway_env.vehicle.kinematics import Vehicle
+
+    cls = type(vehicle)
+    same = {
+        "act": (IDMVehicle, "act"),
+        "steering_control": (ControlledVehicle, "steering_control"),
+        "clip_actions": (Vehicle, "clip_actions"),
+    }
+    for name, (owner, attr) in same.items():
+        if getattr(cls, name, None) is not getattr(owner, attr):
+            raise IDMPremiseError(
+                f"{cls.__name__}.{name} is not {owner.__name__}.{attr}: its frames are not bounded by this envelope"
+            )
+    if (
+        not issubclass(cls, IDMVehicle)
+        or cls.step is not IDMVehicle.step
+        or super(IDMVehicle, vehicle).step.__func__ is not Vehicle.step
+    ):
+        raise IDMPremiseError(f"{cls.__name__} does not step as highway-env's IDMVehicle")
+
+
+def _straight_road(network) -> None:
+    from highway_env.road.lane import StraightLane
+
+    for lanes in (ls for ts in network.graph.values() for ls in ts.values()):
+        for lane in lanes:
+            if not isinstance(lane, StraightLane) or float(lane.heading) != 0.0:
+                raise IDMPremiseError("the IDM envelope needs straight lanes of heading 0 (highway-v0's road)")
+
+
+def idm_frame_limits(vehicles, dt: float) -> FrameLimits:
+    """The limits every frame of ``vehicles`` (highway-env IDM cars) obeys at frame length ``dt`` (s)."""
+    vehicles = list(vehicles)
+    for v in vehicles:
+        _premises(v)
+    if vehicles:
+        _straight_road(vehicles[0].road.network)
+    for v in vehicles:
+        if not float(type(v).KP_HEADING) * dt <= 1.0:
+            raise IDMPremiseError(
+                f"KP_HEADING dt = {type(v).KP_HEADING * dt:.3g} > 1: the heading can pass its reference"
+            )
+    if not vehicles:
+        return FrameLimits(dt, 0.0, 0.0, 0.0)
+    return FrameLimits(
+        dt,
+        max(float(type(v).ACC_MAX) for v in vehicles),
+        min(float(type(v).MIN_SPEED) for v in vehicles),
+        max(float(type(v).MAX_SPEED) for v in vehicles),
+    )
+
+
+def idm_course_bound(vehicles) -> tuple[CourseBound, np.ndarray]:
+    """``(course bound, heading bound (M,) rad)`` of each car from its heading now (lanes of heading 0;
+    module docstring, 2-3): the heading stays within ``max(|heading|, pi/4)``; the course within
+    pi/4 at speeds >= ``LENGTH KP_HEADING pi / 4``, within the heading bound + the largest slip below."""
+    fast, c_fast, c_slow, h_bound = [], [], [], []
+    for v in vehicles:
+        cls = type(v)
+        h = abs(float(v.heading))
+        beta_max = math.atan(math.tan(float(cls.MAX_STEERING_ANGLE)) / 2.0)
+        if h < 0.75 * math.pi:
+            th = max(h, math.pi / 4) + ANGLE_MARGIN
+            slow = math.cos(min(th + beta_max + ANGLE_MARGIN, math.pi))
+            quick = math.cos(math.pi / 4 + ANGLE_MARGIN) if h <= math.pi / 4 else slow
+        else:  # the heading may wrap: nothing is known about the course
+            th, slow, quick = math.inf, -1.0, -1.0
+        fast.append(float(cls.LENGTH) * float(cls.KP_HEADING) * math.pi / 4)
+        c_fast.append(quick)
+        c_slow.append(slow)
+        h_bound.append(th)
+    return CourseBound(np.array(fast), np.array(c_fast), np.array(c_slow)), np.array(h_bound)
+
+
+def along_half_extent(length: float, width: float, heading_bound: float) -> float:
+    """The largest half extent along x (m) of a ``length`` x ``width`` rectangle whose heading is
+    within ``heading_bound`` (rad) of the x axis: ``L/2 |cos h| + W/2 |sin h|``, at most the half diagonal."""
+    diag = 0.5 * math.hypot(length, width)
+    if heading_bound >= math.atan2(width, length):
+        return diag
+    return 0.5 * length * math.cos(heading_bound) + 0.5 * width * math.sin(heading_bound)
+
+
+def idm_envelopes(vehicles, n_frames: int, dt: float, frame0: int = 0) -> Envelope:
+    """The longitudinal envelopes of highway-env IDM cars observed now (their centres' x and speeds),
+    over ``n_frames`` frames of ``dt`` s from absolute frame ``frame0``."""
+    vehicles = list(vehicles)
+    limits = idm_frame_limits(vehicles, dt)
+    course, _ = idm_course_bound(vehicles)
+    x = np.array([float(v.position[0]) for v in vehicles])
+    speed = np.array([float(v.speed) for v in vehicles])
+    crashed = np.array([bool(v.crashed) for v in vehicles])
+    cc = np.array([math.cos(float(v.heading)) for v in vehicles])
+    return predict_envelope(x, speed, n_frames, limits, course, crashed=crashed, course_cos=cc, frame0=frame0)
+
+
+@dataclass
+class EnvelopeAudit:
+    """What ``audit_envelopes`` saw: frames and car-frames checked, car-frames outside their envelope
+        (``outside``; ``outside_crashed`` of them by cars that had crashed), refresh breaches of cars that
+        had not, premise violations (``heading``, ``course``: frames where a car's heading or course
+        cosine broke its bound), the largest |acceleration| and the speeds of cars that had not crashed,
+        the largest course on fast and slow frames (rad), ``overshoot``: the farthest (m) a car's centre
+    was outside the lane centres it had as its lane or target lane in the last ``2 n_frames`` frames (measured, the lateral envelope is
+    not proven), the median envelope width (m) at each policy
+        instant's last frame, and the seconds spent computing envelopes."""
+
+    frames: int = 0
+    car_frames: int = 0
+    outside: int = 0
+    outside_crashed: int = 0
+    refresh_breaches: int = 0
+    heading: int = 0
+    course: int = 0
+    acc_max: float = 0.0
+    speed_range: tuple[float, float] = (math.inf, -math.inf)
+    course_fast: float = 0.0
+    course_slow: float = 0.0
+    widths: list = field(default_factory=list)
+    overshoot: float = 0.0
+    envelope_s: float = 0.0
+    instants: int = 0
+
+
+def audit_envelopes(env, steps: int, n_frames: int, action=1, audit: EnvelopeAudit | None = None) -> EnvelopeAudit:
+    """Drive a reset highway-env ``env`` (straight road, IDM traffic) ``steps`` policy steps with
+    ``action`` and check every other car on every simulation frame against its envelope over
+    ``n_frames`` frames, refreshed at every policy instant, and the premises (module docstring) as
+    each frame is stepped. The measurement behind ``tests/test_idm_envelope.py``."""
+    audit = EnvelopeAudit() if audit is None else audit
+    road, ego = env.unwrapped.road, env.unwrapped.vehicle
+    others = [v for v in road.vehicles if v is not ego]
+    dt = 1.0 / env.unwrapped.config["simulation_frequency"]
+    limits = idm_frame_limits(others, dt)
+    frames: list[tuple] = []
+    frame = [0]
+    recent: list[list[tuple[int, float]]] = [[] for _ in others]  # lane centres (y) targeted lately
+    road_step = road.step
+
+    def recorded(d):  # each car as its frame is stepped (actions chosen), then its state after
+        before = (
+            frame[0],
+            np.array([v.heading for v in others]),
+            np.array([math.atan(0.5 * math.tan(float(v.action["steering"]))) for v in others]),
+            np.array([float(v.action["acceleration"]) for v in others]),
+        )
+        road_step(d)
+        frame[0] += 1
+        after = (frame[0], np.array([v.position[0] for v in others]), np.array([v.speed for v in others]))
+        out = []
+        for i, v in enumerate(others):
+            recent[i] = [c for c in recent[i] if c[0] > frame[0] - 2 * n_frames]
+            recent[i] += [
+                (frame[0], float(road.network.get_lane(k).position(0.0, 0.0)[1]))
+                for k in (v.lane_index, v.target_lane_index)
+            ]
+            if not v.crashed:
+                ys, y = [c[1] for c in recent[i]], float(v.position[1])
+                out.append(max(0.0, y - max(ys), min(ys) - y))
+        frames.append((*before, *after, np.array([v.crashed for v in others]), max(out, default=0.0)))
+
+    road.step = recorded
+    crashed_ever = np.array([v.crashed for v in others], dtype=bool)
+    envelope = None
+    try:
+        for _ in range(steps):
+            t0 = time.perf_counter()
+            course, heading_bound = idm_course_bound(others)
+            x = np.array([float(v.position[0]) for v in others])
+            speed = np.array([float(v.speed) for v in others])
+            crashed = np.array([bool(v.crashed) for v in others])
+            cc = np.cos([float(v.heading) for v in others])
+            if envelope is None:
+                envelope = predict_envelope(
+                    x, speed, n_frames, limits, course, crashed=crashed, course_cos=cc, frame0=frame[0]
+                )
+            else:
+                envelope, breach = refresh_envelope(
+                    envelope, x, speed, frame[0], limits, course, n_frames=n_frames, crashed=crashed, course_cos=cc
+                )
+                audit.refresh_breaches += int((breach & ~crashed_ever).sum())
+            audit.envelope_s += time.perf_counter() - t0
+            audit.instants += 1
+            frames.clear()
+            _, _, term, trunc, _ = env.step(action)
+            for f0, heading, beta, acc, f, x, speed, crashed, overshoot in frames:
+                audit.overshoot = max(audit.overshoot, overshoot)
+                live = ~crashed_ever
+                audit.heading += int((np.abs(heading[live]) > heading_bound[live]).sum())
+                v_lo = envelope.v_lo[:, envelope.column(f0)]
+                c = np.abs(heading + beta)
+                audit.course += int((np.cos(heading + beta)[live] < course.lower(v_lo)[live]).sum())
+                fast = live & (v_lo >= course.fast_speed)
+                audit.course_fast = max(audit.course_fast, float(np.max(c[fast], initial=0.0)))
+                audit.course_slow = max(audit.course_slow, float(np.max(c[live & ~fast], initial=0.0)))
+                audit.acc_max = max(audit.acc_max, float(np.max(np.abs(acc[live]), initial=0.0)))
+                crashed_ever |= crashed
+                live = ~crashed_ever
+                if live.any():
+                    lo, hi = audit.speed_range
+                    audit.speed_range = (min(lo, float(speed[live].min())), max(hi, float(speed[live].max())))
+                bad = ~envelope.contains(x, speed, f)
+                audit.frames += 1
+                audit.car_frames += len(others)
+                audit.outside += int(bad.sum())
+                audit.outside_crashed += int((bad & crashed_ever).sum())
+            audit.widths.append(float(np.median(envelope.x_hi[:, -1] - envelope.x_lo[:, -1])))
+            if term or trunc:
+                break
+    finally:
+        road.step = road_step
+    return audit
