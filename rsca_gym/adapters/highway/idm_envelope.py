@@ -148,23 +148,29 @@ def idm_envelopes(vehicles, n_frames: int, dt: float, frame0: int = 0) -> Envelo
     vehicles = list(vehicles)
     limits = idm_frame_limits(vehicles, dt)
     course, _ = idm_course_bound(vehicles)
+    x, speed, crashed, cc = _observe(vehicles)
+    return predict_envelope(x, speed, n_frames, limits, course, crashed=crashed, course_cos=cc, frame0=frame0)
+
+
+def _observe(vehicles) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Each car's x (m), speed (m/s), crashed flag and the cosine of its heading (a crashed car's course)."""
     x = np.array([float(v.position[0]) for v in vehicles])
     speed = np.array([float(v.speed) for v in vehicles])
-    crashed = np.array([bool(v.crashed) for v in vehicles])
+    crashed = np.array([bool(v.crashed) for v in vehicles], dtype=bool)
     cc = np.array([math.cos(float(v.heading)) for v in vehicles])
-    return predict_envelope(x, speed, n_frames, limits, course, crashed=crashed, course_cos=cc, frame0=frame0)
+    return x, speed, crashed, cc
 
 
 @dataclass
 class EnvelopeAudit:
-    """What ``audit_envelopes`` saw: frames and car-frames checked, car-frames outside their envelope
-        (``outside``; ``outside_crashed`` of them by cars that had crashed), refresh breaches of cars that
-        had not, premise violations (``heading``, ``course``: frames where a car's heading or course
-        cosine broke its bound), the largest |acceleration| and the speeds of cars that had not crashed,
-        the largest course on fast and slow frames (rad), ``overshoot``: the farthest (m) a car's centre
-    was outside the lane centres it had as its lane or target lane in the last ``2 n_frames`` frames (measured, the lateral envelope is
-    not proven), the median envelope width (m) at each policy
-        instant's last frame, and the seconds spent computing envelopes."""
+    """What ``audit_envelopes`` saw: frames and car-frames checked; car-frames outside their
+    envelope (``outside``; ``outside_crashed`` of them by cars that had crashed); refresh breaches
+    of cars that had not; premise violations (``heading``, ``course``: frames where a car's heading
+    or course cosine broke its bound); the largest |acceleration| and the speeds (m/s) of cars that
+    had not crashed; the largest course (rad) on fast and slow frames; ``overshoot``, the farthest
+    (m) a car's centre went outside the centres of the lanes it had as lane or target lane in the
+    last ``2 n_frames`` frames (measured: the lateral envelope is not proven); the median envelope
+    width (m) at each policy instant's last frame; the seconds spent computing envelopes."""
 
     frames: int = 0
     car_frames: int = 0
@@ -227,10 +233,7 @@ def audit_envelopes(env, steps: int, n_frames: int, action=1, audit: EnvelopeAud
         for _ in range(steps):
             t0 = time.perf_counter()
             course, heading_bound = idm_course_bound(others)
-            x = np.array([float(v.position[0]) for v in others])
-            speed = np.array([float(v.speed) for v in others])
-            crashed = np.array([bool(v.crashed) for v in others])
-            cc = np.cos([float(v.heading) for v in others])
+            x, speed, crashed, cc = _observe(others)
             if envelope is None:
                 envelope = predict_envelope(
                     x, speed, n_frames, limits, course, crashed=crashed, course_cos=cc, frame0=frame[0]
