@@ -369,12 +369,20 @@ def test_no_residual_of_highway_envs_step_exceeds_the_proven_D(lk, shipped_only)
 
 
 def test_the_exploration_never_exceeds_the_proven_D(lk, shipped_only):
-    """The sampled estimate (the adapter's exploration driver, fresh seeds, no margin) against the
-    default's proven D: every component below it; printed beside it by ``scripts/prove_boxes.py``."""
+    """The sampled estimates (the adapter's exploration driver and ``CornerExploration``, fresh
+    seeds, no margin) against the default's proven D: every component below it; printed beside it
+    by ``scripts/prove_boxes.py``."""
     from rsca_gym.adapters.highway import estimate_disturbance_box
+    from rsca_gym.adapters.highway.lane_keeping_exploration import CornerExploration
 
     env, ad = lk
     cert = ad.certificate(env, progress=False)
     sampled = estimate_disturbance_box(gym.make("lane-keeping-v0"), ad, episodes=5, seed=4242, margin=1.0)
     assert np.all(sampled.ub <= cert.bound), (sampled.ub, cert.bound)
     assert np.all(sampled.ub >= cert.bound / 2.0)  # and the proof is not loose against it
+    # the attacker's driver: the corners of X where the bound's maxima lie
+    explore = gym.make("lane-keeping-v0")
+    corner = CornerExploration(ad, explore, seed=4343)
+    cornered = estimate_disturbance_box(explore, ad, policy=corner, episodes=10, seed=4343, margin=1.0)
+    assert np.all(cornered.ub <= cert.bound), (cornered.ub, cert.bound)
+    assert np.all(cornered.ub >= cert.bound / 2.0)

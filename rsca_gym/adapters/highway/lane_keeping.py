@@ -55,6 +55,7 @@ from ...schedule import ConstraintSchedule
 from ...sets import Box, EmptySetError
 from ..base import ShieldEpisode
 from .common import HighwayAdapter, wrap_angle
+from .lane_keeping_exploration import ExplorationPolicy
 from .lane_keeping_proof import ProvenBox
 
 __all__ = ["ExplorationPolicy", "HighwayLaneKeepingAdapter", "LaneTable", "highway_vehicle_params"]
@@ -500,50 +501,3 @@ class HighwayLaneKeepingAdapter(HighwayAdapter):
         return np.array(
             [float(lat), vx * math.sin(e_psi) + vy * math.cos(e_psi), e_psi, float(veh.yaw_rate) - vx * kap]
         )
-
-
-class ExplorationPolicy:
-    """A driver that excites the shield's whole X x U, for ``estimate_disturbance_box``.
-
-    Segments of 20-60 steps alternate between two modes: tracking a lateral target (half the
-    time within 5 % of a road edge, where the curvature and the offset path make the mismatch
-    largest) with random steering added, and bang-bang steering at the vertices of U held 2-8
-    steps (large yaw rates against full counter-steer: what a shield's backup does). A
-    centring law takes over as the state nears the edge of X, so the rollouts cover X rather
-    than leave it. SB3 ``predict`` interface; reads the true state through the adapter.
-    """
-
-    def __init__(self, adapter: HighwayLaneKeepingAdapter, env: gym.Env, seed: int = 0) -> None:
-        self.adapter, self.env = adapter, env
-        self.rng = np.random.default_rng(seed)
-        self._u, self._hold, self._target, self._stay, self._bang = 0.0, 0, 0.0, 0, False
-
-    def predict(self, obs, deterministic: bool = True):
-        ad, rng = self.adapter, self.rng
-        x = ad.state(self.env)
-        um = ad.max_steering
-        edge = ad.constraints(self.env).edge_limit
-        if self._stay <= 0:
-            side = rng.choice([-1.0, 1.0])
-            self._target = float(side * (0.95 * edge if rng.random() < 0.5 else rng.uniform(0.0, 0.95 * edge)))
-            self._stay, self._bang = int(rng.integers(20, 61)), bool(rng.random() < 0.4)
-        self._stay -= 1
-        if self._hold <= 0:
-            if self._bang:
-                self._u, self._hold = float(rng.choice([-um, um])), int(rng.integers(2, 9))
-            else:
-                self._u = float(rng.uniform(-um, um) if rng.random() < 0.6 else rng.choice([-um, um]))
-                self._hold = int(rng.integers(1, 6))
-        self._hold -= 1
-        limits = np.array([edge, ad.max_lateral_rate, ad.max_heading_error, ad.max_yaw_rate])
-        e = x - np.array([self._target, 0.0, 0.0, 0.0])
-        track = float(np.clip(-0.32 * e[0] - 0.12 * e[1] - 2.4 * e[2] - 0.2 * e[3], -um, um))
-        if self._bang:
-            centre = float(np.clip(-0.32 * x[0] - 0.12 * x[1] - 2.4 * x[2] - 0.2 * x[3], -um, um))
-            w = float(np.clip(5.0 * (np.max(np.abs(x) / limits) - 0.75), 0.0, 1.0))
-            u = (1.0 - w) * self._u + w * centre
-        else:
-            scale = np.array([1.5, 0.8 * ad.max_lateral_rate, 0.8 * ad.max_heading_error, 0.8 * ad.max_yaw_rate])
-            w = float(np.clip(np.max(np.abs(e) / scale), 0.0, 1.0))  # random steering only near the target
-            u = (1.0 - w) * (0.5 * self._u + 0.5 * track) + w * track
-        return ad.to_action(np.array([u])), None
