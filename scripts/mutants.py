@@ -490,8 +490,8 @@ MUTANTS = (
     Mutant(
         "IDM cars' acceleration bound 10 % below highway-env's ACC_MAX",
         "rsca_gym/adapters/highway/idm_envelope.py",
-        "max(float(type(v).ACC_MAX) for v in vehicles),",
-        "0.9 * max(float(type(v).ACC_MAX) for v in vehicles),",
+        "max(float(v.ACC_MAX) for v in vehicles),",
+        "0.9 * max(float(v.ACC_MAX) for v in vehicles),",
         (T + "test_idm_envelope.py",),
     ),
     Mutant(

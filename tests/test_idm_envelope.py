@@ -63,6 +63,9 @@ def test_other_controllers_and_roads_are_refused():
             idm_frame_limits([car], 1 / 15)
     with pytest.raises(IDMPremiseError, match="IDMVehicle"):
         idm_frame_limits([ego], 1 / 15)  # the ego is not an IDM car
+    car = next(v for v in road.vehicles if v is not ego)
+    car.ACC_MAX = 8.0  # an instance overriding its class, which highway-env's act would read
+    assert idm_frame_limits([car], 1 / 15).acc_max == 8.0
     with pytest.raises(IDMPremiseError, match="KP_HEADING"):
         idm_frame_limits([v for v in road.vehicles if v is not ego], 0.5)  # frames too long for the heading claim
     env.close()

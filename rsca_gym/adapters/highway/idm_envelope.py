@@ -97,17 +97,17 @@ def idm_frame_limits(vehicles, dt: float) -> FrameLimits:
     if vehicles:
         _straight_road(vehicles[0].road.network)
     for v in vehicles:
-        if not float(type(v).KP_HEADING) * dt <= 1.0:
-            raise IDMPremiseError(
-                f"KP_HEADING dt = {type(v).KP_HEADING * dt:.3g} > 1: the heading can pass its reference"
-            )
+        if not float(v.KP_HEADING) * dt <= 1.0:
+            raise IDMPremiseError(f"KP_HEADING dt = {v.KP_HEADING * dt:.3g} > 1: the heading can pass its reference")
     if not vehicles:
         return FrameLimits(dt, 0.0, 0.0, 0.0)
+    # read from each car, as highway-env's methods do (``self.ACC_MAX``: an instance may override
+    # its class); the widest speed range is sound (a car's own clip only pulls harder towards it)
     return FrameLimits(
         dt,
-        max(float(type(v).ACC_MAX) for v in vehicles),
-        min(float(type(v).MIN_SPEED) for v in vehicles),
-        max(float(type(v).MAX_SPEED) for v in vehicles),
+        max(float(v.ACC_MAX) for v in vehicles),
+        min(float(v.MIN_SPEED) for v in vehicles),
+        max(float(v.MAX_SPEED) for v in vehicles),
     )
 
 
@@ -117,16 +117,15 @@ def idm_course_bound(vehicles) -> tuple[CourseBound, np.ndarray]:
     pi/4 at speeds >= ``LENGTH KP_HEADING pi / 4``, within the heading bound + the largest slip below."""
     fast, c_fast, c_slow, h_bound = [], [], [], []
     for v in vehicles:
-        cls = type(v)
         h = abs(float(v.heading))
-        beta_max = math.atan(math.tan(float(cls.MAX_STEERING_ANGLE)) / 2.0)
+        beta_max = math.atan(math.tan(float(v.MAX_STEERING_ANGLE)) / 2.0)
         if h < 0.75 * math.pi:
             th = max(h, math.pi / 4) + ANGLE_MARGIN
             slow = math.cos(min(th + beta_max + ANGLE_MARGIN, math.pi))
             quick = math.cos(math.pi / 4 + ANGLE_MARGIN) if h <= math.pi / 4 else slow
         else:  # the heading may wrap: nothing is known about the course
             th, slow, quick = math.inf, -1.0, -1.0
-        fast.append(float(cls.LENGTH) * float(cls.KP_HEADING) * math.pi / 4)
+        fast.append(float(v.LENGTH) * float(v.KP_HEADING) * math.pi / 4)
         c_fast.append(quick)
         c_slow.append(slow)
         h_bound.append(th)
