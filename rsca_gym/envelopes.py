@@ -140,6 +140,8 @@ class Envelope:
 def _speed_image(lo: np.ndarray, hi: np.ndarray, lim: FrameLimits) -> tuple[np.ndarray, np.ndarray]:
     """The speeds one frame later from any speed in ``[lo, hi]`` under ``lim`` (the clip's two pieces)."""
     dt, a, vmin, vmax = lim.dt, lim.acc_max, lim.speed_min, lim.speed_max
+    if lo.min() >= vmin and hi.max() <= vmax:  # inside the range: both pieces give v -/+ a dt (to the bit)
+        return lo - a * dt, hi + a * dt
 
     def up(v):  # the largest next speed from v
         return np.where(v > vmax, v + (vmax - v) * dt, np.where(v < vmin, v + np.maximum(a, vmin - v) * dt, v + a * dt))
@@ -196,9 +198,9 @@ def predict_envelope(
         c_hi = np.ones(M)
         if crashed.any():
             c_lo, c_hi = np.where(crashed, cc, c_lo), np.where(crashed, cc, c_hi)
-        corners = np.stack([lo * c_lo, lo * c_hi, hi * c_lo, hi * c_hi])
-        x_lo[:, j + 1] = x_lo[:, j] + corners.min(axis=0) * dt - margin_x
-        x_hi[:, j + 1] = x_hi[:, j] + corners.max(axis=0) * dt + margin_x
+        p1, p2, p3, p4 = lo * c_lo, lo * c_hi, hi * c_lo, hi * c_hi  # v c at the box's corners
+        x_lo[:, j + 1] = x_lo[:, j] + np.minimum(np.minimum(p1, p2), np.minimum(p3, p4)) * dt - margin_x
+        x_hi[:, j + 1] = x_hi[:, j] + np.maximum(np.maximum(p1, p2), np.maximum(p3, p4)) * dt + margin_x
         n_lo, n_hi = _speed_image(lo, hi, limits)
         if crashed.any():  # v (1 - dt) is increasing in v
             n_lo, n_hi = np.where(crashed, lo * (1.0 - dt), n_lo), np.where(crashed, hi * (1.0 - dt), n_hi)

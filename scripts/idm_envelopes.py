@@ -7,8 +7,9 @@ every other car checked on every simulation frame against its envelope over ``--
 refreshed at every policy instant (``rsca_gym.adapters.highway.idm_envelope.audit_envelopes``).
 Prints the car-frames checked, those outside (all of them by cars that had crashed into each
 other, if the proof holds), refresh breaches, premise violations, the largest |acceleration|,
-speeds and courses seen, the envelopes' median width at their last frame and the time per
-envelope refresh.
+speeds and courses seen, the envelopes' median width at their last frame, how far a car went past
+the lane centres it targeted, how often MOBIL could move a car to another lane within an
+envelope's frames, the lane changes per car-minute, and the time per envelope refresh.
 """
 
 from __future__ import annotations
@@ -45,9 +46,10 @@ def main(argv: list[str] | None = None) -> int:
     print(
         "| Hz | episodes | car-frames | outside (crashed cars) | refresh breaches | premise violations "
         "| max abs(a) m/s² | speeds seen m/s | max course fast / slow rad | width at last frame m (median) "
-        "| lateral overshoot m | envelope ms |"
+        "| lateral overshoot m | MOBIL may change lanes within the envelope | lane changes per car-minute "
+        "| envelope ms |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for hz in a.hz:
         audit = EnvelopeAudit()
         for ep in range(a.episodes):
@@ -63,6 +65,8 @@ def main(argv: list[str] | None = None) -> int:
             f"| {hz} | {a.episodes} | {audit.car_frames} | {audit.outside} ({audit.outside_crashed}) "
             f"| {audit.refresh_breaches} | {audit.heading + audit.course} | {audit.acc_max:.2f} | {lo:.1f}-{hi:.1f} "
             f"| {audit.course_fast:.3f} / {audit.course_slow:.3f} | {np.median(audit.widths):.1f} | {audit.overshoot:.3f} "
+            f"| {100 * audit.decidable / max(audit.car_instants, 1):.0f} % "
+            f"| {audit.lane_changes / max(audit.car_instants / hz / 60, 1e-9):.2f} "
             f"| {1e3 * audit.envelope_s / max(audit.instants, 1):.2f} |"
         )
     return 0

@@ -171,3 +171,27 @@ def test_bad_course_and_observations_are_refused():
         CourseBound(20.0, 0.5, 0.7)
     with pytest.raises(ValueError, match="finite"):
         predict_envelope(np.array([np.nan]), np.array([1.0]), 3, LIM, COURSE)
+
+
+def test_the_in_range_shortcut_is_the_clip_formula_to_the_bit():
+    """``_speed_image`` skips the clip's pieces when every speed is inside the range: the same floats."""
+    from rsca_gym.envelopes import _speed_image
+
+    rng = np.random.default_rng(5)
+    lo = rng.uniform(-40.0, 40.0, 1000)
+    hi = np.minimum(lo + rng.uniform(0.0, 5.0, 1000), 40.0)
+    n_lo, n_hi = _speed_image(lo, hi, LIM)
+    a, dt = LIM.acc_max, LIM.dt
+
+    def up(v):
+        return np.where(
+            v > 40.0, v + (40.0 - v) * dt, np.where(v < -40.0, v + np.maximum(a, -40.0 - v) * dt, v + a * dt)
+        )
+
+    def down(v):
+        return np.where(
+            v < -40.0, v + (-40.0 - v) * dt, np.where(v > 40.0, v + np.minimum(-a, 40.0 - v) * dt, v - a * dt)
+        )
+
+    assert np.array_equal(n_hi, np.maximum(up(hi), up(np.minimum(hi, 40.0))))
+    assert np.array_equal(n_lo, np.minimum(down(lo), down(np.maximum(lo, -40.0))))

@@ -14,6 +14,7 @@ import pytest
 
 from rsca_gym.adapters.highway.idm_envelope import (
     IDMPremiseError,
+    IDMTraffic,
     along_half_extent,
     audit_envelopes,
     idm_course_bound,
@@ -138,4 +139,23 @@ def test_cars_steered_to_the_bounds_stay_inside():
     assert fast_course > 0.97 * math.pi / 4  # the bound pi/4 is nearly reached on the fast frames
     beta_max = math.atan(math.tan(IDMVehicle.MAX_STEERING_ANGLE) / 2)
     assert slow_course > 0.97 * (math.pi / 4 + beta_max)  # and pi/4 + the largest slip on a slow one
+    env.close()
+
+
+def test_the_tracker_refuses_what_it_has_no_envelope_for():
+    env = gym.make("highway-v0", config={"vehicles_count": 5, "policy_frequency": 5})
+    env.reset(seed=1)
+    traffic = IDMTraffic(30)
+    with pytest.raises(RuntimeError, match="reset"):
+        traffic.refresh(env)
+    first = traffic.reset(env)
+    assert first.frame0 == 0 and first.x_lo.shape == (5, 31)
+    env.step(1)
+    envelope, breach = traffic.refresh(env)
+    assert envelope.frame0 == 3 and not breach.any()  # highway-env's frame counter: 3 frames a step at 5 Hz
+    env.unwrapped.road.vehicles.pop()  # a car gone between two instants
+    with pytest.raises(IDMPremiseError, match="changed"):
+        traffic.refresh(env)
+    with pytest.raises(ValueError, match="n_frames"):
+        IDMTraffic(0)
     env.close()

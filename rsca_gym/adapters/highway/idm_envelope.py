@@ -42,6 +42,7 @@ from ...envelopes import CourseBound, Envelope, FrameLimits, predict_envelope, r
 __all__ = [
     "EnvelopeAudit",
     "IDMPremiseError",
+    "IDMTraffic",
     "along_half_extent",
     "audit_envelopes",
     "idm_course_bound",
@@ -160,6 +161,51 @@ def _observe(vehicles) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     return x, speed, crashed, cc
 
 
+class IDMTraffic:
+    """Every other car's longitudinal envelope over the next ``n_frames`` simulation frames, predicted
+    at ``reset`` and refreshed at every policy instant (``refresh``: the subset property, and the
+    cars observed outside their envelope). Frames are numbered by highway-env's own frame counter
+    (``env.unwrapped.steps``). A change of the set of other cars is refused (``IDMPremiseError``):
+    an envelope is only known for the cars it was predicted for."""
+
+    def __init__(self, n_frames: int) -> None:
+        if not (isinstance(n_frames, int) and n_frames >= 1):
+            raise ValueError(f"n_frames must be an integer >= 1, got {n_frames!r}")
+        self.n_frames = n_frames
+        self.envelope: Envelope | None = None
+        self._cars: list = []
+        self._limits: FrameLimits | None = None
+
+    def _observation(self, env):
+        ego = env.unwrapped.vehicle
+        cars = [v for v in env.unwrapped.road.vehicles if v is not ego]
+        return cars, int(env.unwrapped.steps)
+
+    def reset(self, env) -> Envelope:
+        """Predict from the cars of the reset ``env`` (premises checked)."""
+        self._cars, frame = self._observation(env)
+        self._limits = idm_frame_limits(self._cars, 1.0 / env.unwrapped.config["simulation_frequency"])
+        self.envelope = idm_envelopes(self._cars, self.n_frames, self._limits.dt, frame0=frame)
+        return self.envelope
+
+    def refresh(self, env) -> tuple[Envelope, np.ndarray]:
+        """Predict again from the cars now and intersect with the previous envelope; returns the
+        envelope and ``breach (M,)``, the cars observed outside the previous one."""
+        if self.envelope is None or self._limits is None:
+            raise RuntimeError("call reset(env) before refresh(env)")
+        cars, frame = self._observation(env)
+        if len(cars) != len(self._cars) or any(a is not b for a, b in zip(cars, self._cars, strict=True)):
+            raise IDMPremiseError(
+                "the other vehicles changed between two policy instants: no envelope for the new ones"
+            )
+        course, _ = idm_course_bound(cars)
+        x, speed, crashed, cc = _observe(cars)
+        self.envelope, breach = refresh_envelope(
+            self.envelope, x, speed, frame, self._limits, course, n_frames=self.n_frames, crashed=crashed, course_cos=cc
+        )
+        return self.envelope, breach
+
+
 @dataclass
 class EnvelopeAudit:
     """What ``audit_envelopes`` saw: frames and car-frames checked; car-frames outside their
@@ -169,7 +215,10 @@ class EnvelopeAudit:
     had not crashed; the largest course (rad) on fast and slow frames; ``overshoot``, the farthest
     (m) a car's centre went outside the centres of the lanes it had as lane or target lane in the
     last ``2 n_frames`` frames (measured: the lateral envelope is not proven); the median envelope
-    width (m) at each policy instant's last frame; the seconds spent computing envelopes."""
+    width (m) at each policy instant's last frame; the seconds spent computing envelopes;
+    ``decidable`` of ``car_instants``: cars (not crashed) that MOBIL may move to another lane within
+    ``n_frames`` (a change under way, or its ``timer`` passing ``LANE_CHANGE_DELAY``), and
+    ``lane_changes``: the target lanes that changed (decisions and aborts)."""
 
     frames: int = 0
     car_frames: int = 0
@@ -184,6 +233,9 @@ class EnvelopeAudit:
     course_slow: float = 0.0
     widths: list = field(default_factory=list)
     overshoot: float = 0.0
+    decidable: int = 0
+    car_instants: int = 0
+    lane_changes: int = 0
     envelope_s: float = 0.0
     instants: int = 0
 
@@ -197,27 +249,26 @@ def audit_envelopes(env, steps: int, n_frames: int, action=1, audit: EnvelopeAud
     road, ego = env.unwrapped.road, env.unwrapped.vehicle
     others = [v for v in road.vehicles if v is not ego]
     dt = 1.0 / env.unwrapped.config["simulation_frequency"]
-    limits = idm_frame_limits(others, dt)
+    traffic = IDMTraffic(n_frames)
     frames: list[tuple] = []
-    frame = [0]
     recent: list[list[tuple[int, float]]] = [[] for _ in others]  # lane centres (y) targeted lately
     road_step = road.step
 
     def recorded(d):  # each car as its frame is stepped (actions chosen), then its state after
+        f0 = int(env.unwrapped.steps)  # highway-env counts the frame after stepping the road
         before = (
-            frame[0],
+            f0,
             np.array([v.heading for v in others]),
             np.array([math.atan(0.5 * math.tan(float(v.action["steering"]))) for v in others]),
             np.array([float(v.action["acceleration"]) for v in others]),
         )
         road_step(d)
-        frame[0] += 1
-        after = (frame[0], np.array([v.position[0] for v in others]), np.array([v.speed for v in others]))
+        after = (f0 + 1, np.array([v.position[0] for v in others]), np.array([v.speed for v in others]))
         out = []
         for i, v in enumerate(others):
-            recent[i] = [c for c in recent[i] if c[0] > frame[0] - 2 * n_frames]
+            recent[i] = [c for c in recent[i] if c[0] > f0 + 1 - 2 * n_frames]
             recent[i] += [
-                (frame[0], float(road.network.get_lane(k).position(0.0, 0.0)[1]))
+                (f0 + 1, float(road.network.get_lane(k).position(0.0, 0.0)[1]))
                 for k in (v.lane_index, v.target_lane_index)
             ]
             if not v.crashed:
@@ -232,18 +283,21 @@ def audit_envelopes(env, steps: int, n_frames: int, action=1, audit: EnvelopeAud
         for _ in range(steps):
             t0 = time.perf_counter()
             course, heading_bound = idm_course_bound(others)
-            x, speed, crashed, cc = _observe(others)
             if envelope is None:
-                envelope = predict_envelope(
-                    x, speed, n_frames, limits, course, crashed=crashed, course_cos=cc, frame0=frame[0]
-                )
+                envelope = traffic.reset(env)
             else:
-                envelope, breach = refresh_envelope(
-                    envelope, x, speed, frame[0], limits, course, n_frames=n_frames, crashed=crashed, course_cos=cc
-                )
+                envelope, breach = traffic.refresh(env)
                 audit.refresh_breaches += int((breach & ~crashed_ever).sum())
             audit.envelope_s += time.perf_counter() - t0
             audit.instants += 1
+            targets = [v.target_lane_index for v in others]
+            for v in others:
+                if not v.crashed:
+                    audit.car_instants += 1
+                    audit.decidable += bool(v.enable_lane_change) and (
+                        v.lane_index != v.target_lane_index
+                        or float(v.timer) + (n_frames - 1) * dt > float(v.LANE_CHANGE_DELAY)
+                    )
             frames.clear()
             _, _, term, trunc, _ = env.step(action)
             for f0, heading, beta, acc, f, x, speed, crashed, overshoot in frames:
@@ -267,6 +321,7 @@ def audit_envelopes(env, steps: int, n_frames: int, action=1, audit: EnvelopeAud
                 audit.car_frames += len(others)
                 audit.outside += int(bad.sum())
                 audit.outside_crashed += int((bad & crashed_ever).sum())
+            audit.lane_changes += sum(t != v.target_lane_index for t, v in zip(targets, others, strict=True))
             audit.widths.append(float(np.median(envelope.x_hi[:, -1] - envelope.x_lo[:, -1])))
             if term or trunc:
                 break
