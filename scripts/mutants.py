@@ -522,6 +522,13 @@ MUTANTS = (
         "new[:, :common] = new[:, :common]",
         (T + "test_envelopes.py",),
     ),
+    Mutant(
+        "a switch between designs that cannot start reported as possible",
+        "rsca_gym/switching.py",
+        "                failures.append((name, v))",
+        "                pass",
+        (T + "test_switching.py",),
+    ),
 )
 
 

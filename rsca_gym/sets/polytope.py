@@ -186,6 +186,32 @@ class HPolytope:
             raise UnboundedSetError("polytope is unbounded")
         return -s[self.dim :], s[: self.dim]
 
+    def vertices(self, tol: float = 1e-9) -> np.ndarray:
+        """The vertices ``(V, n)`` of a bounded polytope of dimension ``n <= 3``: every point where
+        ``n`` rows meet with a nonsingular system and the others hold within ``tol`` (duplicates
+        merged). ``ValueError`` for ``n > 3`` (the enumeration is exhaustive) or an unbounded set."""
+        n = self.dim
+        if n > 3:
+            raise ValueError(f"vertices() enumerates row combinations: dimension {n} > 3 is not supported")
+        if not self.is_bounded():
+            raise UnboundedSetError("an unbounded polytope has no vertex description")
+        found = []
+        for rows in itertools.combinations(range(self.H.shape[0]), n):
+            M = self.H[list(rows)]
+            if abs(np.linalg.det(M)) < 1e-12:
+                continue
+            x = np.linalg.solve(M, self.h[list(rows)])
+            if np.all(self.H @ x <= self.h + tol):
+                found.append(x)
+        if not found:
+            raise EmptySetError("the polytope is empty: no vertex")
+        V = np.array(found)
+        keep = [0]
+        for i in range(1, len(V)):  # merge vertices met by several row combinations
+            if np.min(np.max(np.abs(V[keep] - V[i]), axis=1)) > 1e-12 * (1.0 + np.max(np.abs(V[i]))):
+                keep.append(i)
+        return V[keep]
+
     def remove_redundancy(self, tol: float = 1e-9, box: tuple[np.ndarray, np.ndarray] | None = None) -> HPolytope:
         """Drop rows implied by the others (one LP per row; exact up to ``tol``).
 

@@ -360,6 +360,16 @@ class HighwayEnvAdapter(HighwayAdapter):
             f"(|e_psi| <= {self.max_heading_error}, |beta| <= {self.slip_cap(env, band):.4f} rad): {exc}; {hint}"
         ) from exc
 
+    def band_design(self, env: gym.Env, j: int) -> RSCADesign:
+        """The design of band j of this episode's ladder (centred at ``centre(j)``, the half-width in
+        force); ``EmptySetError`` where that band has none."""
+        return self.design_for(env, self._band_in_force(env), self.centre(j))
+
+    def design_for(self, env: gym.Env, band: float, centre: float) -> RSCADesign:
+        """The design of the speed band ``centre ± band`` (m/s) for this env, its D proven over that
+        band (memoised in-process); ``EmptySetError`` where none exists."""
+        return self._try_design(env, float(band), float(centre))
+
     def _works(self, env: gym.Env, band: float, centre: float | None = None) -> bool:
         try:
             self._try_design(env, band, centre)

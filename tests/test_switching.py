@@ -1,0 +1,66 @@
+"""Switching designs in Controller mode (rsca_gym.switching): highway-v0's speed ladders, where every
+terminal set of a band lies in each neighbour's Controller domain, and polytope vertices."""
+
+from __future__ import annotations
+
+import itertools
+
+import gymnasium as gym
+import highway_env  # noqa: F401  (registers highway-v0)
+import numpy as np
+import pytest
+
+from rsca_gym import SafetyWrapper
+from rsca_gym.adapters.highway import HighwayEnvAdapter
+from rsca_gym.schedule import ConstraintSchedule
+from rsca_gym.sets import EmptySetError, HPolytope
+from rsca_gym.sets._lp import UnboundedSetError
+from rsca_gym.switching import switch_failures
+
+
+def test_vertices_of_a_box_a_triangle_and_refusals():
+    P = HPolytope(np.vstack([np.eye(2), -np.eye(2)]), np.array([3.0, 5.0, 1.0, -2.0]))
+    V = P.vertices()
+    assert {tuple(v) for v in np.round(V, 12)} == {(3.0, 5.0), (3.0, 2.0), (-1.0, 5.0), (-1.0, 2.0)}
+    tri = HPolytope(np.array([[-1.0, 0.0], [0.0, -1.0], [1.0, 1.0], [2.0, 2.0]]), np.array([0.0, 0.0, 1.0, 2.0]))
+    assert len(tri.vertices()) == 3  # a repeated row meets the others at the same points: merged
+    with pytest.raises(ValueError, match="dimension 4"):
+        HPolytope(np.vstack([np.eye(4), -np.eye(4)]), np.ones(8)).vertices()
+    with pytest.raises(UnboundedSetError):
+        HPolytope(np.array([[1.0, 0.0]]), np.array([1.0])).vertices()
+    with pytest.raises(EmptySetError):
+        HPolytope(
+            np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]]), np.array([-1.0, 0.0, 1.0, 1.0])
+        ).vertices()
+
+
+def ladder(hz: int):
+    env = gym.make(
+        "highway-v0", config={"action": {"type": "ContinuousAction"}, "vehicles_count": 0, "policy_frequency": hz}
+    )
+    ad = HighwayEnvAdapter()
+    SafetyWrapper(env, adapter=ad).reset(seed=0)
+    js = sorted({ad.centre(j): j for j in range(-30, 31)}.items())  # one j per distinct centre, in speed order
+    return env, ad, [(c, ad.band_design(env, j)) for c, j in js]
+
+
+@pytest.mark.parametrize("hz", [1, 5, 15])
+def test_every_band_of_the_default_ladder_can_switch_to_its_neighbours_from_its_terminal_sets(hz):
+    env, ad, bands = ladder(hz)
+    assert len(bands) >= 5  # the ladder spans 20-30 m/s
+    for (_, a), (_, b) in itertools.pairwise(bands):
+        for src, dst in ((a, b), (b, a)):
+            assert switch_failures(src, dst, ad._episode_of(dst, 0).schedule) == []
+    env.close()
+
+
+def test_a_neighbour_with_a_narrower_road_is_found_out():
+    env, ad, bands = ladder(5)
+    (_, a), (_, b) = bands[0], bands[1]
+    n = ad.max_steps + 1
+    lb, ub = b.X.lb.copy(), b.X.ub.copy()
+    lb[0] += 4.0  # the lowest lane is no longer drivable for the neighbour: its terminal set is outside
+    narrow = ConstraintSchedule(np.tile(lb, (n, 1)), np.tile(ub, (n, 1)), np.zeros(n), None)
+    failed = {name for name, _ in switch_failures(a, b, narrow)}
+    assert "lane0" in failed and "lane3" not in failed
+    env.close()
