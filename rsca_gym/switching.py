@@ -29,16 +29,19 @@ __all__ = ["switch_failures"]
 
 
 def switch_failures(
-    src: RSCADesign, dst: RSCADesign, schedule: ConstraintSchedule, expand: float = 1e-9
+    src: RSCADesign, dst: RSCADesign, schedule: ConstraintSchedule, expand: float = 1e-9, *, tube: bool = False
 ) -> list[tuple[str, np.ndarray]]:
     """The ``(terminal set name, vertex)`` of ``src``'s terminal sets from which a filter of ``dst``
     under ``schedule`` cannot start (``InfeasibleStartError``); empty: every terminal set of ``src``
-    lies in ``dst``'s Controller domain (module docstring). Terminal sets of dimension <= 3."""
+    lies in ``dst``'s Controller domain (module docstring). ``tube=True``: the vertices of each
+    terminal set ⊕ ``src``'s tube Z instead (the states around a plan that ends in it; the sums
+    of their vertices include the vertices of the sum). Sets of dimension <= 3."""
     if src.model.n != dst.model.n:
         raise ValueError(f"the designs have states of different dimension: {src.model.n} and {dst.model.n}")
     failures = []
+    Z = src.Z.vertices() if tube else np.zeros((1, src.model.n))
     for name, T in src.terminal_sets.items():
-        V = T.vertices()
+        V = (T.vertices()[:, None, :] + Z[None, :, :]).reshape(-1, src.model.n)
         c = V.mean(axis=0)
         for v in c + (1.0 + expand) * (V - c):
             try:

@@ -6,7 +6,8 @@ For each policy frequency: every adjacent pair of the default ladder (20-30 m/s)
 the bands a ladder down to 2 m/s would need (the widest half-width with a design at each speed,
 across each change of width), both ways: the vertices of one band's terminal sets from which the
 other band's Controller has no verified plan (``rsca_gym.switching.switch_failures``; 0 means
-every terminal set lies in the neighbour's Controller domain, so a car there can always switch).
+every terminal set lies in the neighbour's Controller domain, so a car there can always switch);
+and, for the default ladder, the same for each terminal set ⊕ the tube Z.
 """
 
 from __future__ import annotations
@@ -50,12 +51,13 @@ def low_pairs(hz: int) -> list[tuple[tuple[float, float], tuple[float, float]]]:
     return pairs
 
 
-def count(ad, a, b) -> tuple[int, int]:
-    """Failures both ways and the vertices tried."""
+def count(ad, a, b, tube: bool = False) -> tuple[int, int]:
+    """Failures both ways and the vertices tried (``tube``: of each terminal set ⊕ the tube Z)."""
     fails = tried = 0
     for src, dst in ((a, b), (b, a)):
-        tried += sum(len(T.vertices()) for T in src.terminal_sets.values())
-        fails += len(switch_failures(src, dst, ad._episode_of(dst, 0).schedule))
+        z = len(src.Z.vertices()) if tube else 1
+        tried += z * sum(len(T.vertices()) for T in src.terminal_sets.values())
+        fails += len(switch_failures(src, dst, ad._episode_of(dst, 0).schedule, tube=tube))
     return fails, tried
 
 
@@ -67,8 +69,11 @@ def main(argv: list[str] | None = None) -> int:
         if hz not in WIDTHS:
             print(f"error: --hz must be one of {sorted(WIDTHS)}, got {hz}", file=sys.stderr)
             return 2
-    print("| Hz | bands | pairs | terminal-set vertices tried | from which the neighbour cannot start |")
-    print("|---|---|---|---|---|")
+    print(
+        "| Hz | bands | pairs | terminal-set vertices tried | from which the neighbour cannot start "
+        "| the same for terminal set ⊕ tube Z |"
+    )
+    print("|---|---|---|---|---|---|")
     for hz in a.hz:
         config = {"action": {"type": "ContinuousAction"}, "vehicles_count": 0, "policy_frequency": hz}
         env = gym.make("highway-v0", config=config)
@@ -76,13 +81,16 @@ def main(argv: list[str] | None = None) -> int:
         SafetyWrapper(env, adapter=ad).reset(seed=0)
         js = sorted({ad.centre(j): j for j in range(-30, 31)}.items())
         designs = [ad.band_design(env, j) for _, j in js]
-        fails = tried = 0
+        fails = tried = tfails = ttried = 0
         for x, y in itertools.pairwise(designs):
             f, t = count(ad, x, y)
             fails, tried = fails + f, tried + t
+            f, t = count(ad, x, y, tube=True)
+            tfails, ttried = tfails + f, ttried + t
         band = ad.speed_range()[1] - ad.centre()
+        centres = f"centres {js[0][0]:g}-{js[-1][0]:g}"
         print(
-            f"| {hz} | default ladder ±{band:g} m/s, centres {js[0][0]:g}-{js[-1][0]:g} | {len(js) - 1} | {tried} | {fails} |"
+            f"| {hz} | default ladder ±{band:g} m/s, {centres} | {len(js) - 1} | {tried} | {fails} | {tfails} of {ttried} |"
         )
         fails = tried = n = 0
         none = []
@@ -95,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
             f, t = count(ad, x, y)
             fails, tried, n = fails + f, tried + t, n + 1
         gaps = f" (no design: {', '.join(none)})" if none else ""
-        print(f"| {hz} | sample pairs below the ladder, from 2 m/s{gaps} | {n} | {tried} | {fails} |")
+        print(f"| {hz} | sample pairs below the ladder, from 2 m/s{gaps} | {n} | {tried} | {fails} | – |")
         env.close()
     return 0
 

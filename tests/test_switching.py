@@ -48,9 +48,12 @@ def ladder(hz: int):
 def test_every_band_of_the_default_ladder_can_switch_to_its_neighbours_from_its_terminal_sets(hz):
     env, ad, bands = ladder(hz)
     assert len(bands) >= 5  # the ladder spans 20-30 m/s
+    around = 0
     for (_, a), (_, b) in itertools.pairwise(bands):
         for src, dst in ((a, b), (b, a)):
             assert switch_failures(src, dst, ad._episode_of(dst, 0).schedule) == []
+            around += len(switch_failures(src, dst, ad._episode_of(dst, 0).schedule, tube=True))
+    assert around > 0  # but not from every state in the tube around them (design note, step 5)
     env.close()
 
 
