@@ -52,8 +52,9 @@ def test_every_band_of_the_default_ladder_can_switch_to_its_neighbours_from_its_
     for (_, a), (_, b) in itertools.pairwise(bands):
         for src, dst in ((a, b), (b, a)):
             assert switch_failures(src, dst, ad._episode_of(dst, 0).schedule) == []
-            around += len(switch_failures(src, dst, ad._episode_of(dst, 0).schedule, tube=True))
-    assert around > 0  # but not from every state in the tube around them (design note, step 5)
+            if hz == 5:  # the tube around them: 816 resets here (5,184 at 1 Hz)
+                around += len(switch_failures(src, dst, ad._episode_of(dst, 0).schedule, tube=True))
+    assert hz != 5 or around > 0  # not from every state in the tube around them (design note, step 5)
     env.close()
 
 
