@@ -8,6 +8,11 @@ linear in ``x`` and the constraints they meet are linear, so a convex combinatio
 two states is a plan from their combination meeting the same (shrunk) bounds. Hence if the reset
 succeeds at every vertex of a convex set S, it succeeds everywhere in S.
 
+``domain_radii`` measures the domain itself: along rays from a point inside, by bisection on the
+reset's success. A domain whose radius is at least another's along every ray contains it there
+(both are convex, so star-shaped from the point); a measurement, not a proof: it samples the
+directions.
+
 ``switch_failures(src, dst, schedule)`` checks this for S = each terminal set of design ``src``:
 the states a ``src`` filter's plans end in, and where its terminal law keeps the state. An empty
 result means that a car whose state is in a terminal set of ``src`` can always switch to ``dst``
@@ -25,7 +30,7 @@ from .design import RSCADesign
 from .rsca import RSCAFilter
 from .schedule import ConstraintSchedule, InfeasibleStartError
 
-__all__ = ["switch_failures"]
+__all__ = ["domain_radii", "starts", "switch_failures"]
 
 
 def switch_failures(
@@ -44,8 +49,39 @@ def switch_failures(
         V = (T.vertices()[:, None, :] + Z[None, :, :]).reshape(-1, src.model.n)
         c = V.mean(axis=0)
         for v in c + (1.0 + expand) * (V - c):
-            try:
-                RSCAFilter(dst).reset(v, schedule)
-            except InfeasibleStartError:
+            if not starts(dst, schedule, v):
                 failures.append((name, v))
     return failures
+
+
+def starts(design: RSCADesign, schedule: ConstraintSchedule, x: np.ndarray) -> bool:
+    """Whether a filter of ``design`` under ``schedule`` can start at ``x`` (a verified Controller plan)."""
+    try:
+        RSCAFilter(design).reset(x, schedule)
+        return True
+    except InfeasibleStartError:
+        return False
+
+
+def domain_radii(
+    design: RSCADesign,
+    schedule: ConstraintSchedule,
+    origin: np.ndarray,
+    directions: np.ndarray,
+    iters: int = 40,
+    r_max: float = 2.0,
+) -> np.ndarray:
+    """``(R,)``: for each of ``directions (R, n)``, the largest r in [0, r_max] (to ``r_max 2^-iters``)
+    with ``origin + r d`` in the Controller domain of ``design`` under ``schedule`` (module docstring);
+    ``ValueError`` if ``origin`` is not in it."""
+    origin = np.asarray(origin, dtype=float)
+    if not starts(design, schedule, origin):
+        raise ValueError(f"the origin {origin} is not in the Controller domain")
+    out = []
+    for d in np.atleast_2d(np.asarray(directions, dtype=float)):
+        lo, hi = 0.0, float(r_max)
+        for _ in range(iters):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if starts(design, schedule, origin + mid * d) else (lo, mid)
+        out.append(lo)
+    return np.array(out)

@@ -7,7 +7,12 @@ the bands a ladder down to 2 m/s would need (the widest half-width with a design
 across each change of width), both ways: the vertices of one band's terminal sets from which the
 other band's Controller has no verified plan (``rsca_gym.switching.switch_failures``; 0 means
 every terminal set lies in the neighbour's Controller domain, so a car there can always switch);
-and, for the default ladder, the same for each terminal set ⊕ the tube Z.
+and, for the default ladder, the same for each terminal set ⊕ the tube Z. Then the Controller
+domains themselves along ``--rays`` rays from a lane centre (``domain_radii``): the least and the
+largest difference, over rays and adjacent bands, of the slower band's radius minus the faster's
+(>= 0 everywhere would say that each slower band's domain contains the faster's along every ray
+measured, so that a Controller-mode switch down the ladder cannot fail from any state the faster
+band's Controller holds).
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ import numpy as np
 from rsca_gym import SafetyWrapper
 from rsca_gym.adapters.highway import HighwayEnvAdapter
 from rsca_gym.sets import EmptySetError
-from rsca_gym.switching import switch_failures
+from rsca_gym.switching import domain_radii, switch_failures
 
 warnings.filterwarnings("ignore", message=".*is out of date.*")
 # the widest half-widths (m/s) with a design below each speed (docs/highway_v0_design.md, measured)
@@ -64,7 +69,12 @@ def count(ad, a, b, tube: bool = False) -> tuple[int, int]:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--hz", type=int, nargs="+", default=[1, 5, 15])
+    p.add_argument("--rays", type=int, default=36, help="rays per band for the domains (default 36)")
     a = p.parse_args(argv)
+    if a.rays < 1:
+        print(f"error: --rays must be >= 1, got {a.rays}", file=sys.stderr)
+        return 2
+    domains = []
     for hz in a.hz:
         if hz not in WIDTHS:
             print(f"error: --hz must be one of {sorted(WIDTHS)}, got {hz}", file=sys.stderr)
@@ -103,9 +113,26 @@ def main(argv: list[str] | None = None) -> int:
             f, t = count(ad, x, y)
             fails, tried, n = fails + f, tried + t, n + 1
         gaps = f" (no design: {', '.join(none)})" if none else ""
+        domains.append((hz, ray_differences(ad, designs, a.rays)))
         print(f"| {hz} | sample pairs below the ladder, from 2 m/s{gaps} | {n} | {tried} | {fails} | – |")
         env.close()
+    print("\n| Hz | rays | slower band's domain radius minus the faster's: least, largest (share of X's half-widths) |")
+    print("|---|---|---|")
+    for hz, (lo, hi) in domains:
+        print(f"| {hz} | {a.rays} | {lo:.2e}, {hi:.2e} |")
     return 0
+
+
+def ray_differences(ad, designs, rays: int) -> tuple[float, float]:
+    """min and max over rays and adjacent bands (in speed order) of the slower's radius minus the faster's."""
+    X = designs[0].X
+    scale = (X.ub - X.lb) / 2
+    theta = np.linspace(0.0, 2 * np.pi, rays, endpoint=False)
+    dirs = np.c_[np.cos(theta), np.sin(theta)] * scale
+    origin = np.array([designs[0].safe_references["lane1"][0], 0.0])
+    radii = [domain_radii(d, ad._episode_of(d, 0).schedule, origin, dirs, iters=30) for d in designs]
+    diffs = np.concatenate([slow - fast for slow, fast in itertools.pairwise(radii)])
+    return float(diffs.min()), float(diffs.max())
 
 
 if __name__ == "__main__":

@@ -15,7 +15,7 @@ from rsca_gym.adapters.highway import HighwayEnvAdapter
 from rsca_gym.schedule import ConstraintSchedule
 from rsca_gym.sets import EmptySetError, HPolytope
 from rsca_gym.sets._lp import UnboundedSetError
-from rsca_gym.switching import switch_failures
+from rsca_gym.switching import domain_radii, switch_failures
 
 
 def test_vertices_of_a_box_a_triangle_and_refusals():
@@ -67,4 +67,25 @@ def test_a_neighbour_with_a_narrower_road_is_found_out():
     narrow = ConstraintSchedule(np.tile(lb, (n, 1)), np.tile(ub, (n, 1)), np.zeros(n), None)
     failed = {name for name, _ in switch_failures(a, b, narrow)}
     assert "lane0" in failed and "lane3" not in failed
+    env.close()
+
+
+def test_slower_bands_controller_domains_contain_the_faster_ones_along_rays():
+    """Measured, not proven (rays sample the directions): at 5 Hz each slower band's Controller
+    domain reaches at least as far as the faster neighbour's along every ray from a lane centre, so
+    a switch down the ladder in Controller mode has a plan wherever the faster band's Controller had
+    one (the basis of braking through the ladder, design note step 5)."""
+    env, ad, bands = ladder(5)
+    designs = [d for _, d in bands]
+    X = designs[0].X
+    theta = np.linspace(0.0, 2 * np.pi, 12, endpoint=False)
+    dirs = np.c_[np.cos(theta), np.sin(theta)] * (X.ub - X.lb) / 2
+    origin = np.array([designs[0].safe_references["lane1"][0], 0.0])
+    radii = [domain_radii(d, ad._episode_of(d, 0).schedule, origin, dirs, iters=25) for d in designs]
+    step = 2.0 * 2.0**-25  # the bisection's resolution
+    for slow, fast in itertools.pairwise(radii):
+        assert np.all(slow >= fast - step), (slow - fast).min()
+    assert all(np.all((r > 0.5) & (r < 2.0)) for r in radii)  # bounded by X, well inside it at the centre
+    with pytest.raises(ValueError, match="not in the Controller domain"):
+        domain_radii(designs[0], ad._episode_of(designs[0], 0).schedule, X.ub + 1.0, dirs)
     env.close()
