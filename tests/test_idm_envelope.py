@@ -153,6 +153,11 @@ def test_the_tracker_refuses_what_it_has_no_envelope_for():
     env.step(1)
     envelope, breach = traffic.refresh(env)
     assert envelope.frame0 == 3 and not breach.any()  # highway-env's frame counter: 3 frames a step at 5 Hz
+    car = next(v for v in env.unwrapped.road.vehicles if v is not env.unwrapped.vehicle)
+    car.KP_HEADING = 30.0  # edited behind the tracker's back: the heading claim no longer holds
+    with pytest.raises(IDMPremiseError, match="KP_HEADING"):
+        traffic.refresh(env)
+    car.KP_HEADING = type(car).KP_HEADING
     env.unwrapped.road.vehicles.pop()  # a car gone between two instants
     with pytest.raises(IDMPremiseError, match="changed"):
         traffic.refresh(env)

@@ -198,6 +198,8 @@ class IDMTraffic:
             raise IDMPremiseError(
                 "the other vehicles changed between two policy instants: no envelope for the new ones"
             )
+        # the premises and limits read again: a car's class or constants edited since are not missed
+        self._limits = idm_frame_limits(cars, self._limits.dt)
         course, _ = idm_course_bound(cars)
         x, speed, crashed, cc = _observe(cars)
         self.envelope, breach = refresh_envelope(
