@@ -13,6 +13,12 @@ reset's success. A domain whose radius is at least another's along every ray con
 (both are convex, so star-shaped from the point); a measurement, not a proof: it samples the
 directions.
 
+``steps_into_terminal_set`` bounds the wait the other way round: a plan that ends in a terminal set
+T = Omega ⊕ x_sr leaves the state in T ⊕ Z, and under the terminal law ``q+ = A_K q + w`` (q = x -
+x_sr, w in D plus the preview's share, as ``design.verify_design`` states it) the state is in T
+itself after j steps for every disturbance once ``A_K^j (Omega ⊕ Z) ⊕ sum_{i<j} A_K^i W ⊆ Omega``
+(support functions, row by row); T is robustly invariant, so it stays there.
+
 ``switch_failures(src, dst, schedule)`` checks this for S = each terminal set of design ``src``:
 the states a ``src`` filter's plans end in, and where its terminal law keeps the state. An empty
 result means that a car whose state is in a terminal set of ``src`` can always switch to ``dst``
@@ -29,8 +35,9 @@ import numpy as np
 from .design import RSCADesign
 from .rsca import RSCAFilter
 from .schedule import ConstraintSchedule, InfeasibleStartError
+from .sets import Zonotope
 
-__all__ = ["domain_radii", "starts", "switch_failures"]
+__all__ = ["domain_radii", "starts", "steps_into_terminal_set", "switch_failures"]
 
 
 def switch_failures(
@@ -85,3 +92,30 @@ def domain_radii(
             lo, hi = (mid, hi) if starts(design, schedule, origin + mid * d) else (lo, mid)
         out.append(lo)
     return np.array(out)
+
+
+def steps_into_terminal_set(design: RSCADesign, name: str, max_steps: int = 500, margin: float = 1e-6) -> int | None:
+    """The least j <= ``max_steps`` after which the terminal law brings every state of terminal set
+    ``name`` ⊕ the tube Z into the terminal set itself, whatever the disturbance (module docstring);
+    ``None`` if none. Each row must hold with ``margin`` to spare (above the LP solver's 1e-7
+    tolerance on the support values)."""
+    m, T = design.model, design.terminal_sets[name]
+    x_sr = design.safe_references[name]
+    Omega = T.translate(-x_sr)
+    A_K = design.A_K
+    E_eff = m.E if design.F is None else m.E + m.B @ design.F
+    lo, hi = (np.asarray(v, dtype=float).reshape(-1) for v in design.psi_bound)
+    W = (
+        Zonotope.from_box(design.D)
+        .minkowski_sum(Zonotope(E_eff @ (0.5 * (lo + hi)), E_eff * (0.5 * (hi - lo))))
+        .translate((m.A - np.eye(m.n)) @ x_sr)
+    )
+    H, h = Omega.H, Omega.h
+    C = H.copy()  # rows of H A_K^j, as directions
+    spread = np.zeros(len(h))  # sum_{i<j} h_W(A_K^i^T H_r)
+    for j in range(max_steps + 1):
+        if np.all(Omega.support(C) + design.Z.support(C) + spread <= h - margin):
+            return j
+        spread += W.support(C)
+        C = C @ A_K
+    return None

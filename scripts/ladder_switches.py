@@ -12,7 +12,8 @@ domains themselves along ``--rays`` rays from a lane centre (``domain_radii``): 
 largest difference, over rays and adjacent bands, of the slower band's radius minus the faster's
 (>= 0 everywhere would say that each slower band's domain contains the faster's along every ray
 measured, so that a Controller-mode switch down the ladder cannot fail from any state the faster
-band's Controller holds).
+band's Controller holds). Last, how many steps the terminal law needs to bring terminal set ⊕ Z
+into the terminal set (``steps_into_terminal_set``): the wait before a switch that is certain.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ import numpy as np
 from rsca_gym import SafetyWrapper
 from rsca_gym.adapters.highway import HighwayEnvAdapter
 from rsca_gym.sets import EmptySetError
-from rsca_gym.switching import domain_radii, switch_failures
+from rsca_gym.switching import domain_radii, steps_into_terminal_set, switch_failures
 
 warnings.filterwarnings("ignore", message=".*is out of date.*")
 # the widest half-widths (m/s) with a design below each speed (docs/highway_v0_design.md, measured)
@@ -75,6 +76,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: --rays must be >= 1, got {a.rays}", file=sys.stderr)
         return 2
     domains = []
+    waits_all = []
     for hz in a.hz:
         if hz not in WIDTHS:
             print(f"error: --hz must be one of {sorted(WIDTHS)}, got {hz}", file=sys.stderr)
@@ -114,12 +116,23 @@ def main(argv: list[str] | None = None) -> int:
             fails, tried, n = fails + f, tried + t, n + 1
         gaps = f" (no design: {', '.join(none)})" if none else ""
         domains.append((hz, ray_differences(ad, designs, a.rays)))
+        waits = [steps_into_terminal_set(d, name) for d in designs for name in d.terminal_sets]
+        waits_all.append((hz, waits, ad.frames(env) * ad._dt(env)))
         print(f"| {hz} | sample pairs below the ladder, from 2 m/s{gaps} | {n} | {tried} | {fails} | – |")
         env.close()
     print("\n| Hz | rays | slower band's domain radius minus the faster's: least, largest (share of X's half-widths) |")
     print("|---|---|---|")
     for hz, (lo, hi) in domains:
         print(f"| {hz} | {a.rays} | {lo:.2e}, {hi:.2e} |")
+    print(
+        "\n| Hz | steps under the terminal law from terminal set ⊕ Z into the set (bands × lanes of the default ladder) | seconds |"
+    )
+    print("|---|---|---|")
+    for hz, waits, T in waits_all:
+        if any(w is None for w in waits):
+            print(f"| {hz} | {sum(w is None for w in waits)} of {len(waits)} never within 500 steps | – |")
+            continue
+        print(f"| {hz} | {min(waits)}-{max(waits)} ({len(waits)}) | {min(waits) * T:.2f}-{max(waits) * T:.2f} |")
     return 0
 
 

@@ -529,6 +529,13 @@ MUTANTS = (
         "                pass",
         (T + "test_switching.py",),
     ),
+    Mutant(
+        "the terminal law's wait computed without the disturbance",
+        "rsca_gym/switching.py",
+        "        spread += W.support(C)",
+        "        spread += 0.0 * W.support(C)",
+        (T + "test_switching.py",),
+    ),
 )
 
 

@@ -15,7 +15,7 @@ from rsca_gym.adapters.highway import HighwayEnvAdapter
 from rsca_gym.schedule import ConstraintSchedule
 from rsca_gym.sets import EmptySetError, HPolytope
 from rsca_gym.sets._lp import UnboundedSetError
-from rsca_gym.switching import domain_radii, switch_failures
+from rsca_gym.switching import domain_radii, steps_into_terminal_set, switch_failures
 
 
 def test_vertices_of_a_box_a_triangle_and_refusals():
@@ -88,4 +88,34 @@ def test_slower_bands_controller_domains_contain_the_faster_ones_along_rays():
     assert all(np.all((r > 0.5) & (r < 2.0)) for r in radii)  # bounded by X, well inside it at the centre
     with pytest.raises(ValueError, match="not in the Controller domain"):
         domain_radii(designs[0], ad._episode_of(designs[0], 0).schedule, X.ub + 1.0, dirs)
+    env.close()
+
+
+@pytest.mark.parametrize("hz", [1, 5])
+def test_the_terminal_law_brings_the_tube_into_the_terminal_set_in_the_steps_computed(hz):
+    """An attacker's check of ``steps_into_terminal_set``, by simulation instead of LPs: for each
+    row of the terminal set, the start among the vertices of terminal set ⊕ Z and the disturbance
+    sequence at D's vertices that push that row furthest. After the computed j steps every row
+    holds; after j - 1 some row fails (the count is not one too many)."""
+    env, ad, bands = ladder(hz)
+    d = bands[0][1]
+    A_K, n = d.A_K, d.model.n
+    for name, T in d.terminal_sets.items():
+        j = steps_into_terminal_set(d, name)
+        assert j is not None and j >= 1
+        x_sr = d.safe_references[name]
+        starts = (T.vertices()[:, None, :] + d.Z.vertices()[None, :, :]).reshape(-1, n) - x_sr
+        worst = {}
+        for steps in (j - 1, j):
+            Ak = np.linalg.matrix_power(A_K, steps)
+            rows = []
+            for H_r, h_r in zip(T.H, T.h - T.H @ x_sr, strict=True):
+                q = Ak @ starts[np.argmax(starts @ Ak.T @ H_r)]  # the start that pushes the row furthest
+                for i in range(steps):  # and the disturbances at D's vertices that do
+                    c = np.linalg.matrix_power(A_K, steps - 1 - i).T @ H_r
+                    q = q + np.linalg.matrix_power(A_K, steps - 1 - i) @ (np.sign(c) * d.D.ub)
+                rows.append(H_r @ q - h_r)
+            worst[steps] = max(rows)
+        assert worst[j] <= 1e-9, (name, worst)
+        assert worst[j - 1] > 0.0, (name, worst)  # one step fewer is not enough
     env.close()
