@@ -159,6 +159,15 @@ class RSCADesign:
     def A_K(self) -> np.ndarray:
         return self.model.A + self.model.B @ self.K
 
+    def terminal_disturbance(self, name: str) -> Zonotope:
+        """``d~ = D ⊕ (E + B F) Psi ⊕ (A - I) x_sr``: what ``q = x - x_sr`` meets per step under the
+        terminal law of terminal set ``name`` (``q+ = A_K q + d~``; ``verify_design``)."""
+        m = self.model
+        lo, hi = self.psi_bound
+        E_eff = m.E if self.F is None else m.E + m.B @ self.F
+        psi = Zonotope(E_eff @ np.full(m.p, 0.5 * (lo + hi)), E_eff * (0.5 * (hi - lo)))
+        return Zonotope.from_box(self.D).minkowski_sum(psi).translate((m.A - np.eye(m.n)) @ self.safe_references[name])
+
     @cached_property
     def Z_box(self) -> Box:
         lb, ub = self.Z.bounding_box()
@@ -277,17 +286,13 @@ def verify_design(design: RSCADesign, tol: float = 1e-12) -> dict[str, float]:
     margins["tube"] = check_rpi(A_K, Z_unit, W_unit)
     lo, hi = design.psi_bound
     psi_mid, psi_half = np.full(m.p, 0.5 * (lo + hi)), 0.5 * (hi - lo)
-    E_eff = m.E if design.F is None else m.E + m.B @ design.F
     Xt, Us = design.X_tight, design.U_supervisor
     n = m.n
     I = np.eye(n)
     for name, T in design.terminal_sets.items():
         x_sr = design.safe_references[name]
         Omega = T.translate(-x_sr)
-        D_tilde = (
-            Zonotope.from_box(D).minkowski_sum(Zonotope(E_eff @ psi_mid, E_eff * psi_half)).translate((m.A - I) @ x_sr)
-        )
-        margins[f"terminal {name}: RPI"] = check_rpi(A_K, Omega, D_tilde)
+        margins[f"terminal {name}: RPI"] = check_rpi(A_K, Omega, design.terminal_disturbance(name))
         s = T.support(np.vstack([I, -I]))
         margins[f"terminal {name}: in X ⊖ Z"] = float(np.max(np.concatenate([s[:n] - Xt.ub, -s[n:] + Xt.lb])))
         KO = Omega.support(np.vstack([design.K, -design.K]))

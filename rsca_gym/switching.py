@@ -15,7 +15,7 @@ directions.
 
 ``steps_into_terminal_set`` bounds the wait the other way round: a plan that ends in a terminal set
 T = Omega ⊕ x_sr leaves the state in T ⊕ Z, and under the terminal law ``q+ = A_K q + w`` (q = x -
-x_sr, w in D plus the preview's share, as ``design.verify_design`` states it) the state is in T
+x_sr, w in ``design.terminal_disturbance(name)``, as ``verify_design`` checks it) the state is in T
 itself after j steps for every disturbance once ``A_K^j (Omega ⊕ Z) ⊕ sum_{i<j} A_K^i W ⊆ Omega``
 (support functions, row by row); T is robustly invariant, so it stays there.
 
@@ -35,7 +35,6 @@ import numpy as np
 from .design import RSCADesign
 from .rsca import RSCAFilter
 from .schedule import ConstraintSchedule, InfeasibleStartError
-from .sets import Zonotope
 
 __all__ = ["domain_radii", "starts", "steps_into_terminal_set", "switch_failures"]
 
@@ -99,17 +98,8 @@ def steps_into_terminal_set(design: RSCADesign, name: str, max_steps: int = 500,
     ``name`` ⊕ the tube Z into the terminal set itself, whatever the disturbance (module docstring);
     ``None`` if none. Each row must hold with ``margin`` to spare (above the LP solver's 1e-7
     tolerance on the support values)."""
-    m, T = design.model, design.terminal_sets[name]
-    x_sr = design.safe_references[name]
-    Omega = T.translate(-x_sr)
-    A_K = design.A_K
-    E_eff = m.E if design.F is None else m.E + m.B @ design.F
-    lo, hi = (np.asarray(v, dtype=float).reshape(-1) for v in design.psi_bound)
-    W = (
-        Zonotope.from_box(design.D)
-        .minkowski_sum(Zonotope(E_eff @ (0.5 * (lo + hi)), E_eff * (0.5 * (hi - lo))))
-        .translate((m.A - np.eye(m.n)) @ x_sr)
-    )
+    Omega = design.terminal_sets[name].translate(-design.safe_references[name])
+    A_K, W = design.A_K, design.terminal_disturbance(name)
     H, h = Omega.H, Omega.h
     C = H.copy()  # rows of H A_K^j, as directions
     spread = np.zeros(len(h))  # sum_{i<j} h_W(A_K^i^T H_r)
