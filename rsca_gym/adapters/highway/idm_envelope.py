@@ -145,20 +145,38 @@ def along_half_extent(length: float, width: float, heading_bound: float) -> floa
 def idm_envelopes(vehicles, n_frames: int, dt: float, frame0: int = 0) -> Envelope:
     """The longitudinal envelopes of highway-env IDM cars observed now (their centres' x and speeds),
     over ``n_frames`` frames of ``dt`` s from absolute frame ``frame0``."""
-    vehicles = list(vehicles)
-    limits = idm_frame_limits(vehicles, dt)
-    course, _ = idm_course_bound(vehicles)
-    x, speed, crashed, cc = _observe(vehicles)
-    return predict_envelope(x, speed, n_frames, limits, course, crashed=crashed, course_cos=cc, frame0=frame0)
+    obs = _Observation.of(list(vehicles), dt)
+    return predict_envelope(
+        obs.x, obs.speed, n_frames, obs.limits, obs.course, crashed=obs.crashed, course_cos=obs.cc, frame0=frame0
+    )
 
 
-def _observe(vehicles) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Each car's x (m), speed (m/s), crashed flag and the cosine of its heading (a crashed car's course)."""
-    x = np.array([float(v.position[0]) for v in vehicles])
-    speed = np.array([float(v.speed) for v in vehicles])
-    crashed = np.array([bool(v.crashed) for v in vehicles], dtype=bool)
-    cc = np.array([math.cos(float(v.heading)) for v in vehicles])
-    return x, speed, crashed, cc
+@dataclass(frozen=True)
+class _Observation:
+    """One reading of the cars: their limits (premises checked), course and heading bounds, x (m),
+    speed (m/s), crashed flag and the cosine of their heading (a crashed car's course)."""
+
+    limits: FrameLimits
+    course: CourseBound
+    heading_bound: np.ndarray
+    x: np.ndarray
+    speed: np.ndarray
+    crashed: np.ndarray
+    cc: np.ndarray
+
+    @classmethod
+    def of(cls, vehicles: list, dt: float) -> _Observation:
+        limits = idm_frame_limits(vehicles, dt)
+        course, heading_bound = idm_course_bound(vehicles)
+        return cls(
+            limits,
+            course,
+            heading_bound,
+            np.array([float(v.position[0]) for v in vehicles]),
+            np.array([float(v.speed) for v in vehicles]),
+            np.array([bool(v.crashed) for v in vehicles], dtype=bool),
+            np.array([math.cos(float(v.heading)) for v in vehicles]),
+        )
 
 
 class IDMTraffic:
@@ -173,37 +191,45 @@ class IDMTraffic:
             raise ValueError(f"n_frames must be an integer >= 1, got {n_frames!r}")
         self.n_frames = n_frames
         self.envelope: Envelope | None = None
+        self.last: _Observation | None = None  # the reading the envelope was last predicted from
         self._cars: list = []
-        self._limits: FrameLimits | None = None
 
-    def _observation(self, env):
+    def _cars_and_frame(self, env):
         ego = env.unwrapped.vehicle
         cars = [v for v in env.unwrapped.road.vehicles if v is not ego]
         return cars, int(env.unwrapped.steps)
 
     def reset(self, env) -> Envelope:
         """Predict from the cars of the reset ``env`` (premises checked)."""
-        self._cars, frame = self._observation(env)
-        self._limits = idm_frame_limits(self._cars, 1.0 / env.unwrapped.config["simulation_frequency"])
-        self.envelope = idm_envelopes(self._cars, self.n_frames, self._limits.dt, frame0=frame)
+        self._cars, frame = self._cars_and_frame(env)
+        o = self.last = _Observation.of(self._cars, 1.0 / env.unwrapped.config["simulation_frequency"])
+        self.envelope = predict_envelope(
+            o.x, o.speed, self.n_frames, o.limits, o.course, crashed=o.crashed, course_cos=o.cc, frame0=frame
+        )
         return self.envelope
 
     def refresh(self, env) -> tuple[Envelope, np.ndarray]:
         """Predict again from the cars now and intersect with the previous envelope; returns the
         envelope and ``breach (M,)``, the cars observed outside the previous one."""
-        if self.envelope is None or self._limits is None:
+        if self.envelope is None or self.last is None:
             raise RuntimeError("call reset(env) before refresh(env)")
-        cars, frame = self._observation(env)
+        cars, frame = self._cars_and_frame(env)
         if len(cars) != len(self._cars) or any(a is not b for a, b in zip(cars, self._cars, strict=True)):
             raise IDMPremiseError(
                 "the other vehicles changed between two policy instants: no envelope for the new ones"
             )
         # the premises and limits read again: a car's class or constants edited since are not missed
-        self._limits = idm_frame_limits(cars, self._limits.dt)
-        course, _ = idm_course_bound(cars)
-        x, speed, crashed, cc = _observe(cars)
+        o = self.last = _Observation.of(cars, self.last.limits.dt)
         self.envelope, breach = refresh_envelope(
-            self.envelope, x, speed, frame, self._limits, course, n_frames=self.n_frames, crashed=crashed, course_cos=cc
+            self.envelope,
+            o.x,
+            o.speed,
+            frame,
+            o.limits,
+            o.course,
+            n_frames=self.n_frames,
+            crashed=o.crashed,
+            course_cos=o.cc,
         )
         return self.envelope, breach
 
@@ -284,13 +310,14 @@ def audit_envelopes(env, steps: int, n_frames: int, action=1, audit: EnvelopeAud
     try:
         for _ in range(steps):
             t0 = time.perf_counter()
-            course, heading_bound = idm_course_bound(others)
             if envelope is None:
                 envelope = traffic.reset(env)
             else:
                 envelope, breach = traffic.refresh(env)
                 audit.refresh_breaches += int((breach & ~crashed_ever).sum())
             audit.envelope_s += time.perf_counter() - t0
+            assert traffic.last is not None
+            course, heading_bound = traffic.last.course, traffic.last.heading_bound
             audit.instants += 1
             targets = [v.target_lane_index for v in others]
             for v in others:
