@@ -182,7 +182,8 @@ def predict_envelope(
     if n_frames < 0:
         raise ValueError(f"n_frames must be >= 0, got {n_frames}")
     crashed = np.zeros(M, dtype=bool) if crashed is None else np.asarray(crashed, dtype=bool)
-    if crashed.any():
+    any_crashed = bool(crashed.any())
+    if any_crashed:
         if course_cos is None or np.shape(course_cos) != (M,):
             raise ValueError("crashed vehicles need course_cos (M,): the cosine of their fixed course")
         cc = np.asarray(course_cos, dtype=float)
@@ -196,13 +197,13 @@ def predict_envelope(
         lo, hi = v_lo[:, j], v_hi[:, j]
         c_lo = course.lower(lo)
         c_hi = np.ones(M)
-        if crashed.any():
+        if any_crashed:
             c_lo, c_hi = np.where(crashed, cc, c_lo), np.where(crashed, cc, c_hi)
         p1, p2, p3, p4 = lo * c_lo, lo * c_hi, hi * c_lo, hi * c_hi  # v c at the box's corners
         x_lo[:, j + 1] = x_lo[:, j] + np.minimum(np.minimum(p1, p2), np.minimum(p3, p4)) * dt - margin_x
         x_hi[:, j + 1] = x_hi[:, j] + np.maximum(np.maximum(p1, p2), np.maximum(p3, p4)) * dt + margin_x
         n_lo, n_hi = _speed_image(lo, hi, limits)
-        if crashed.any():  # v (1 - dt) is increasing in v
+        if any_crashed:  # v (1 - dt) is increasing in v
             n_lo, n_hi = np.where(crashed, lo * (1.0 - dt), n_lo), np.where(crashed, hi * (1.0 - dt), n_hi)
         v_lo[:, j + 1], v_hi[:, j + 1] = n_lo - margin_v, n_hi + margin_v
     return Envelope(x_lo, x_hi, v_lo, v_hi, frame0)

@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
         env = gym.make("highway-v0", config=config)
         ad = HighwayEnvAdapter()
         SafetyWrapper(env, adapter=ad).reset(seed=0)
-        js = sorted({ad.centre(j): j for j in range(-30, 31)}.items())
+        js = [(c, j) for j, c in ad.ladder()]
         designs = [ad.band_design(env, j) for _, j in js]
         fails = tried = tfails = ttried = 0
         for x, y in itertools.pairwise(designs):

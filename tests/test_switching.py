@@ -40,8 +40,22 @@ def ladder(hz: int):
     )
     ad = HighwayEnvAdapter()
     SafetyWrapper(env, adapter=ad).reset(seed=0)
-    js = sorted({ad.centre(j): j for j in range(-30, 31)}.items())  # one j per distinct centre, in speed order
-    return env, ad, [(c, ad.band_design(env, j)) for c, j in js]
+    return env, ad, [(c, ad.band_design(env, j)) for j, c in ad.ladder()]
+
+
+def test_the_ladder_lists_each_band_once_in_speed_order():
+    env, ad, bands = ladder(5)
+    centres = [c for c, _ in bands]
+    assert centres == sorted(set(ad.centre(j) for j in range(-30, 31)))  # every distinct centre
+    assert centres[0] - 2.0 == 20.0 and centres[-1] + 2.0 == 30.0  # the default speeds' ends
+    env.close()
+    env = gym.make(
+        "highway-v0", config={"action": {"type": "ContinuousAction"}, "vehicles_count": 0, "policy_frequency": 5}
+    )
+    one = HighwayEnvAdapter(speeds=None)
+    SafetyWrapper(env, adapter=one).reset(seed=0)
+    assert one.ladder() == [(0, one.centre())]  # no ladder: one band
+    env.close()
 
 
 @pytest.mark.parametrize("hz", [1, 5, 15])

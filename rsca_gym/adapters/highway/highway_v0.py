@@ -360,6 +360,20 @@ class HighwayEnvAdapter(HighwayAdapter):
             f"(|e_psi| <= {self.max_heading_error}, |beta| <= {self.slip_cap(env, band):.4f} rad): {exc}; {hint}"
         ) from exc
 
+    def ladder(self) -> list[tuple[int, float]]:
+        """``(j, centre(j))`` of every band of this episode's ladder, in speed order (``centre``
+        repeats its outermost values past the ends: the ladder stops where it does; one band
+        without ``speeds`` or with a band of width 0)."""
+        out = [(0, self.centre(0))]
+        if self.speeds is None or not self._band:  # one band only
+            return out
+        for step in (1, -1):
+            j = step
+            while self.centre(j) != self.centre(j - step):
+                out.append((j, self.centre(j)))
+                j += step
+        return sorted(out, key=lambda jc: jc[1])
+
     def band_design(self, env: gym.Env, j: int) -> RSCADesign:
         """The design of band j of this episode's ladder (centred at ``centre(j)``, the half-width in
         force); ``EmptySetError`` where that band has none."""
