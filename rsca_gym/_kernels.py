@@ -2,7 +2,9 @@
 
 Each kernel is the compiled twin of a numpy reference named in its docstring, and only where it
 pays (measured by ``benchmarks/``; the pre-check's boxes and the QP answers' verification gained
-1-2 µs and stay numpy). The checks ``step_ok`` and ``plan_ok`` return the reference's boolean
+1-2 µs and stay numpy). ``envelope_frames`` (other cars' envelopes, ``envelopes.predict_envelope``)
+and ``failsafe_frames`` (the ego's fail-safe braking, ``failsafe.failsafe_accelerations``) do their
+references' operations in the same order, so they are bit-identical too. The checks ``step_ok`` and ``plan_ok`` return the reference's boolean
 unless a value lies within a few ulps of its bound (their sums run in index order, BLAS may sum in
 another; every bound they test already holds ``ARITHMETIC_MARGIN``); ``bind_bounds`` does the
 reference's elementwise operations in the same order, so its arrays are bit-identical. No value
@@ -16,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["bind_bounds", "plan_ok", "step_ok"]
+__all__ = ["bind_bounds", "envelope_frames", "failsafe_frames", "plan_ok", "step_ok"]
 
 
 @njit(cache=True, nogil=True)
@@ -133,3 +135,125 @@ def bind_bounds(
                 if first[i] < 0 and t >= start and lo > hi:
                     first[i] = t
     return tl, tu, pre, stage_lb, stage_ub, first
+
+
+@njit(cache=True, nogil=True)
+def envelope_frames(
+    x0: np.ndarray,
+    v0: np.ndarray,
+    n_frames: int,
+    dt: float,
+    acc_max: float,
+    vmin: float,
+    vmax: float,
+    fast_speed: np.ndarray,
+    cos_fast: np.ndarray,
+    cos_slow: np.ndarray,
+    crashed: np.ndarray,
+    cc: np.ndarray,
+    margin_x: float,
+    margin_v: float,
+    speed_floor: np.ndarray,
+):
+    """``(x_lo, x_hi, v_lo, v_hi)`` (M, F + 1): the interval recurrence of
+    ``envelopes.predict_envelope`` (its reference), per vehicle, with the same operations in the
+    same order (elementwise, so bit-identical)."""
+    M = x0.shape[0]
+    x_lo = np.empty((M, n_frames + 1))
+    x_hi = np.empty((M, n_frames + 1))
+    v_lo = np.empty((M, n_frames + 1))
+    v_hi = np.empty((M, n_frames + 1))
+    for i in range(M):
+        x_lo[i, 0] = x0[i] - margin_x
+        x_hi[i, 0] = x0[i] + margin_x
+        v_lo[i, 0] = v0[i] - margin_v
+        v_hi[i, 0] = v0[i] + margin_v
+        for j in range(n_frames):
+            lo, hi = v_lo[i, j], v_hi[i, j]
+            if crashed[i]:
+                c_lo, c_hi = cc[i], cc[i]
+            else:
+                c_lo = cos_fast[i] if lo >= fast_speed[i] else cos_slow[i]
+                c_hi = 1.0
+            p1, p2, p3, p4 = lo * c_lo, lo * c_hi, hi * c_lo, hi * c_hi
+            x_lo[i, j + 1] = x_lo[i, j] + min(min(p1, p2), min(p3, p4)) * dt - margin_x
+            x_hi[i, j + 1] = x_hi[i, j] + max(max(p1, p2), max(p3, p4)) * dt + margin_x
+            if crashed[i]:
+                n_lo, n_hi = lo * (1.0 - dt), hi * (1.0 - dt)
+            else:
+                n_hi = _up(hi, dt, acc_max, vmin, vmax)
+                if lo <= vmax:
+                    n_hi = max(n_hi, _up(min(hi, vmax), dt, acc_max, vmin, vmax))
+                n_lo = _down(lo, dt, acc_max, vmin, vmax)
+                if hi >= vmin:
+                    n_lo = min(n_lo, _down(max(lo, vmin), dt, acc_max, vmin, vmax))
+            v_lo[i, j + 1] = max(n_lo, speed_floor[i]) - margin_v
+            v_hi[i, j + 1] = n_hi + margin_v
+    return x_lo, x_hi, v_lo, v_hi
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _up(v: float, dt: float, a: float, vmin: float, vmax: float) -> float:
+    if v > vmax:
+        return v + (vmax - v) * dt
+    if v < vmin:
+        return v + max(a, vmin - v) * dt
+    return v + a * dt
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _down(v: float, dt: float, a: float, vmin: float, vmax: float) -> float:
+    if v < vmin:
+        return v + (vmin - v) * dt
+    if v > vmax:
+        return v + min(-a, vmax - v) * dt
+    return v - a * dt
+
+
+@njit(cache=True, nogil=True)
+def failsafe_frames(
+    x: float,
+    v: float,
+    first: float,
+    b: float,
+    T: float,
+    acc_lo: float,
+    acc_hi: float,
+    mapped: bool,
+    frames: int,
+    dt: float,
+    smin: float,
+    smax: float,
+    max_frames: int,
+    standstill: float,
+):
+    """``(x_hi, v, accelerations, stopped)``: a step of ``first`` then the stopping brake
+    ``max(-b, -v / T)`` (through the action map ``[acc_lo, acc_hi]`` when ``mapped``) until
+    standstill; reference: ``failsafe.failsafe_accelerations`` with a ``StoppingBrake`` (the same
+    scalar operations in the same order, so bit-identical)."""
+    cap = max_frames + frames + 1
+    xs = np.empty(cap)
+    vs = np.empty(cap)
+    accs = np.empty(cap // frames + 2)
+    xs[0], vs[0] = x, v
+    n, k = 0, 0
+    a = first
+    while True:
+        accs[k] = a
+        k += 1
+        for _ in range(frames):
+            if v > smax:
+                a = min(a, 1.0 * (smax - v))
+            elif v < smin:
+                a = max(a, 1.0 * (smin - v))
+            x = x + abs(v) * dt
+            v = v + a * dt
+            n += 1
+            xs[n], vs[n] = x, v
+        if not (abs(v) > standstill and n + frames <= max_frames):
+            break
+        a = max(-b, -v / T)
+        if mapped:
+            e = min(max((a - acc_lo) * 2.0 / (acc_hi - acc_lo) - 1.0, -1.0), 1.0)
+            a = acc_lo + (e - (-1)) * (acc_hi - acc_lo) / (1 - (-1))
+    return xs[: n + 1].copy(), vs[: n + 1].copy(), accs[:k].copy(), abs(v) <= standstill

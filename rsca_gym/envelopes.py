@@ -49,6 +49,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .fast import Kernels
+
 __all__ = ["CourseBound", "Envelope", "FrameLimits", "predict_envelope", "refresh_envelope"]
 
 MARGIN_X = 1e-7  # m per frame, far above the rounding of positions of 1e4 m (~2e-12 a frame)
@@ -170,10 +172,16 @@ def predict_envelope(
     frame0: int = 0,
     margin_x: float = MARGIN_X,
     margin_v: float = MARGIN_V,
+    speed_floor: float = -math.inf,
+    kernels: Kernels | None = None,
 ) -> Envelope:
     """The envelope of vehicles observed at ``x (M,)`` m, ``v (M,)`` m/s at absolute frame ``frame0``,
     over ``n_frames`` frames (module docstring). ``crashed (M,)``: cars already crashed, which brake
-    with ``a = -v`` on the fixed course whose cosine is ``course_cos (M,)``."""
+    with ``a = -v`` on the fixed course whose cosine is ``course_cos (M,)``. ``speed_floor`` (m/s):
+    a rule the cars are assumed to keep beyond the limits (0: they do not reverse); the lower speed
+    bound never goes below it, so a car seen slower is outside the envelope (a breach). A car
+    observed below it has broken the rule already: its envelope is the limits' alone.
+    ``kernels`` (``fast.kernels()``): the recurrence compiled, bit-identical (``_kernels.envelope_frames``)."""
     x = np.atleast_1d(np.asarray(x, dtype=float))
     v = np.atleast_1d(np.asarray(v, dtype=float))
     M = x.shape[0]
@@ -188,6 +196,17 @@ def predict_envelope(
             raise ValueError("crashed vehicles need course_cos (M,): the cosine of their fixed course")
         cc = np.asarray(course_cos, dtype=float)
     F = n_frames
+    floor = np.where(v >= speed_floor, speed_floor, -np.inf)  # (M,): the rule, where it still holds
+    if kernels is not None:
+        shape = (M,)
+        x_lo, x_hi, v_lo, v_hi = kernels.envelope_frames(
+            x, v, int(F), float(limits.dt), float(limits.acc_max), float(limits.speed_min), float(limits.speed_max),
+            np.ascontiguousarray(np.broadcast_to(course.fast_speed, shape), dtype=float),
+            np.ascontiguousarray(np.broadcast_to(course.cos_fast, shape), dtype=float),
+            np.ascontiguousarray(np.broadcast_to(course.cos_slow, shape), dtype=float),
+            crashed, cc if any_crashed else np.zeros(M), float(margin_x), float(margin_v), floor,
+        )  # fmt: skip
+        return Envelope(x_lo, x_hi, v_lo, v_hi, frame0)
     x_lo, x_hi = np.empty((M, F + 1)), np.empty((M, F + 1))
     v_lo, v_hi = np.empty((M, F + 1)), np.empty((M, F + 1))
     x_lo[:, 0], x_hi[:, 0] = x - margin_x, x + margin_x
@@ -205,7 +224,7 @@ def predict_envelope(
         n_lo, n_hi = _speed_image(lo, hi, limits)
         if any_crashed:  # v (1 - dt) is increasing in v
             n_lo, n_hi = np.where(crashed, lo * (1.0 - dt), n_lo), np.where(crashed, hi * (1.0 - dt), n_hi)
-        v_lo[:, j + 1], v_hi[:, j + 1] = n_lo - margin_v, n_hi + margin_v
+        v_lo[:, j + 1], v_hi[:, j + 1] = np.maximum(n_lo, floor) - margin_v, n_hi + margin_v
     return Envelope(x_lo, x_hi, v_lo, v_hi, frame0)
 
 
@@ -220,15 +239,21 @@ def refresh_envelope(
     n_frames: int | None = None,
     crashed: np.ndarray | None = None,
     course_cos: np.ndarray | None = None,
+    speed_floor: float = -math.inf,
+    kernels: Kernels | None = None,
 ) -> tuple[Envelope, np.ndarray]:
     """The envelope predicted again from the observation at absolute ``frame`` (inside ``previous``'s
     frames), over ``n_frames`` (default: to ``previous``'s last frame). Returns ``(envelope,
     breach)``: ``breach (M,)`` marks vehicles observed outside ``previous``; elsewhere the result is
     the fresh envelope intersected with ``previous`` on their common frames (a subset of it: module
-    docstring), and a breaching vehicle restarts from its observation."""
+    docstring), and a breaching vehicle restarts from its observation. ``speed_floor``: as in
+    ``predict_envelope`` (the same floor as ``previous``'s)."""
     k = previous.column(frame)
     F = previous.n_frames - k if n_frames is None else n_frames
-    fresh = predict_envelope(x, v, F, limits, course, crashed=crashed, course_cos=course_cos, frame0=frame)
+    fresh = predict_envelope(
+        x, v, F, limits, course, crashed=crashed, course_cos=course_cos, frame0=frame, speed_floor=speed_floor,
+        kernels=kernels,
+    )  # fmt: skip
     breach = ~previous.contains(x, v, frame)
     common = min(F, previous.n_frames - k) + 1
     keep = ~breach[:, None]

@@ -31,6 +31,8 @@ class Kernels:
     bind_bounds: Callable[..., tuple]
     step_ok: Callable[..., bool]
     plan_ok: Callable[..., bool]
+    envelope_frames: Callable[..., tuple]
+    failsafe_frames: Callable[..., tuple]
 
     def __init__(self, module: ModuleType) -> None:
         for name in module.__all__:

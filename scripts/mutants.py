@@ -536,6 +536,49 @@ MUTANTS = (
         "        spread += 0.0 * W.support(C)",
         (T + "test_switching.py",),
     ),
+    # fail-safe following (issue 26, step 5)
+    Mutant(
+        "the fail-safe's gap without the collision test's speed term",
+        "rsca_gym/failsafe.py",
+        "np.maximum(np.abs(vs[1:]), s_abs) * ego.dt",
+        "np.maximum(np.abs(vs[1:]), s_abs) * 0.0",
+        (T + "test_failsafe.py",),
+    ),
+    Mutant(
+        "the ego's progress bound 2 % short",
+        "rsca_gym/failsafe.py",
+        "        x = x + abs(v) * dt\n",
+        "        x = x + abs(v) * dt * 0.98\n",
+        (T + "test_failsafe.py", T + "test_fast_path.py", "-k", "replay or follower or ego_frames"),
+    ),
+    Mutant(
+        "largest_clear returns the bisection's unchecked end",
+        "rsca_gym/failsafe.py",
+        "    return lo, c_lo",
+        "    return hi, c_lo",
+        (T + "test_failsafe.py",),
+    ),
+    Mutant(
+        "the fail-safe's turning steps not checked against the lane",
+        "rsca_gym/adapters/highway/following.py",
+        "            if not self._lane_ok(turn[1:, 1], turn[1:, 2], margin):",
+        "            if False:",
+        (T + "test_following.py",),
+    ),
+    Mutant(
+        "the agent's step not checked against the lane frame by frame (only where it ends)",
+        "rsca_gym/adapters/highway/following.py",
+        "        if not self._lane_ok(step[1:, 1], step[1:, 2], margin):",
+        "        if not self._lane_ok(step[-1:, 1], step[-1:, 2], margin):",
+        (T + "test_following.py",),
+    ),
+    Mutant(
+        "a car straddling the lane's edge not a leader",
+        "rsca_gym/adapters/highway/following.py",
+        "ys.max() > y_lo and ys.min() < y_hi",
+        "ys.min() > y_lo and ys.max() < y_hi",
+        (T + "test_following.py",),
+    ),
 )
 
 

@@ -195,3 +195,28 @@ def test_the_in_range_shortcut_is_the_clip_formula_to_the_bit():
 
     assert np.array_equal(n_hi, np.maximum(up(hi), up(np.minimum(hi, 40.0))))
     assert np.array_equal(n_lo, np.minimum(down(lo), down(np.maximum(lo, -40.0))))
+
+
+def test_speed_floor_a_car_that_reverses_is_a_breach():
+    """With the no-reversing floor, braking to a stop stays inside, the lower speed bound never
+    goes below 0 (less the margins), a car seen reversing is a breach, and one observed reversing
+    gets the limits' envelope (non-empty, as without the floor)."""
+    x, v = simulate(0.0, 3.0, np.full(60, -6.0), lambda j, v: 0.0)  # reverses after 0.5 s
+    env = predict_envelope([0.0], [3.0], 60, LIM, COURSE, speed_floor=0.0)
+    assert env.v_lo.min() >= -60 * 1e-12 - 1e-12
+    stop = int(np.argmax(v < 0))
+    assert inside_upto(env, x, v, stop)
+    _, breach = refresh_envelope(env, [x[stop]], [v[stop]], stop, LIM, COURSE, speed_floor=0.0)
+    assert breach.all()
+    rev = predict_envelope([0.0], [-2.0], 30, LIM, COURSE, speed_floor=0.0)
+    plain = predict_envelope([0.0], [-2.0], 30, LIM, COURSE)
+    assert np.array_equal(rev.v_lo, plain.v_lo) and np.all(rev.v_lo <= rev.v_hi)
+
+
+def inside_upto(env, xs, vs, n):
+    return (
+        np.all(env.x_lo[0, :n] <= xs[:n])
+        and np.all(xs[:n] <= env.x_hi[0, :n])
+        and np.all(env.v_lo[0, :n] <= vs[:n])
+        and np.all(vs[:n] <= env.v_hi[0, :n])
+    )

@@ -486,3 +486,43 @@ def test_wrappers_keep_the_path_they_were_built_on():
             assert obs_q.tobytes() == obs_p.tobytes()
             done, steps = term or trunc, steps + 1
     assert steps > 200
+
+
+def test_compiled_envelopes_and_fail_safe_replay_are_bit_identical():
+    """``_kernels.envelope_frames`` and ``failsafe_frames`` against their numpy references on speeds
+    across both ends of the clip, crashed cars, the no-reversing floor, headings at both course
+    bounds, and stops of every length; and the shield built on each path sends the same entries."""
+    from rsca_gym.envelopes import CourseBound, FrameLimits, predict_envelope, refresh_envelope
+    from rsca_gym.failsafe import EgoFrames, clear, failsafe_accelerations, stopping_brake
+
+    k = _kernels()
+    rng = np.random.default_rng(29)
+    for trial in range(40):
+        M = int(rng.integers(1, 30))
+        lim = FrameLimits(float(rng.choice([1 / 15, 0.2])), float(rng.uniform(0, 8)), -40.0, 40.0)
+        course = CourseBound(
+            np.full(M, 19.63), np.full(M, math.cos(math.pi / 4)), rng.uniform(-1, math.cos(math.pi / 4), M)
+        )
+        x, v = rng.uniform(-1e4, 1e4, M), rng.choice([-45.0, -40.0, 0.0, 19.63, 40.0, 45.0], M) + rng.normal(0, 1, M)
+        crashed, cc = rng.random(M) < 0.3, rng.uniform(-1, 1, M)
+        floor = float(rng.choice([-math.inf, 0.0]))
+        a = predict_envelope(x, v, 60, lim, course, crashed=crashed, course_cos=cc, speed_floor=floor)
+        b = predict_envelope(x, v, 60, lim, course, crashed=crashed, course_cos=cc, speed_floor=floor, kernels=k)
+        for name in ("x_lo", "x_hi", "v_lo", "v_hi"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), (trial, name)
+        x2, v2 = a.x_lo[:, 7], a.v_hi[:, 7]  # a refresh from the envelope's very edge
+        ra, ba = refresh_envelope(a, x2, v2, 7, lim, course, crashed=crashed, course_cos=cc, speed_floor=floor)
+        rb, bb = refresh_envelope(
+            b, x2, v2, 7, lim, course, crashed=crashed, course_cos=cc, speed_floor=floor, kernels=k
+        )
+        assert np.array_equal(ba, bb) and all(np.array_equal(getattr(ra, n), getattr(rb, n)) for n in ("x_lo", "v_hi"))
+        ego = EgoFrames(lim.dt, int(rng.choice([1, 3, 15])))
+        for mapped in (None, (-5.0, 5.0)):
+            brake = stopping_brake(float(rng.uniform(0.5, 5.0)), ego, mapped)
+            v0, first = float(rng.uniform(-1, 45)), float(rng.uniform(-5, 5))
+            r1 = failsafe_accelerations(3.0, v0, first, brake, ego, 400)
+            r2 = failsafe_accelerations(3.0, v0, first, brake, ego, 400, k)
+            assert np.array_equal(r1[0], r2[0]) and np.array_equal(r1[1], r2[1]) and r1[2:] == r2[2:]
+            c1 = clear(3.0, v0, first, brake, ego, a, 5.385, 0)
+            c2 = clear(3.0, v0, first, brake, ego, a, 5.385, 0, k)
+            assert c1 == c2

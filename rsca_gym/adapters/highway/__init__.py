@@ -5,15 +5,19 @@
   IDM traffic predicted as moving obstacles);
 - ``HighwayEnvAdapter``: ``highway-v0`` with ``ContinuousAction`` (steering certified, the speed
   kept in a band by clipping the acceleration, D proven; no traffic yet);
+- ``FollowingWrapper`` / ``FollowingShield``: ``highway-v0`` *with* its traffic, a fail-safe shield
+  of its own (not the RSCA): the ego keeps its lane and can always brake to a stop behind the IDM
+  cars ahead, certified by replaying the ego exactly and the cars as envelopes (``following``);
 - ``estimate_disturbance_box``: D measured from one-step residuals of an exploration driver;
 - ``fit_racetrack_model``: the racetrack's model fitted minimax, D from held-out episodes.
 
 Shared pieces (the exact steering map, the policy period, the measurement) are in ``common``,
 each env's geometry and model in its own module; ``idm_envelope`` bounds highway-env's IDM cars
-on straight roads (their longitudinal envelopes, for highway-v0's traffic: not used by a shield yet).
+on straight roads (their longitudinal envelopes, which ``following`` uses).
 """
 
 from .common import HighwayAdapter, estimate_disturbance_box
+from .following import FollowingShield, FollowingWrapper
 from .highway_v0 import HighwayEnvAdapter, HighwayEnvExploration
 from .lane_keeping import ExplorationPolicy, HighwayLaneKeepingAdapter, LaneTable, highway_vehicle_params
 from .racetrack import DEFAULT_RACETRACK_D, HighwayRacetrackAdapter
@@ -23,6 +27,8 @@ from .track import Track
 __all__ = [
     "DEFAULT_RACETRACK_D",
     "ExplorationPolicy",
+    "FollowingShield",
+    "FollowingWrapper",
     "HighwayAdapter",
     "HighwayEnvAdapter",
     "HighwayEnvExploration",

@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ... import fast
 from ...envelopes import CourseBound, Envelope, FrameLimits, predict_envelope, refresh_envelope
 
 __all__ = [
@@ -68,6 +69,11 @@ def _premises(vehicle) -> None:
         "steering_control": (ControlledVehicle, "steering_control"),
         "clip_actions": (Vehicle, "clip_actions"),
     }
+    for name in (*same, "step", "act", "acceleration", "change_lane_policy", "follow_road", "clip_actions"):
+        if name in getattr(vehicle, "__dict__", {}):  # an instance's own method would not be its class's
+            raise IDMPremiseError(
+                f"this {cls.__name__} has its own {name}: its frames are not bounded by this envelope"
+            )
     for name, (owner, attr) in same.items():
         if getattr(cls, name, None) is not getattr(owner, attr):
             raise IDMPremiseError(
@@ -184,15 +190,24 @@ class IDMTraffic:
     at ``reset`` and refreshed at every policy instant (``refresh``: the subset property, and the
     cars observed outside their envelope). Frames are numbered by highway-env's own frame counter
     (``env.unwrapped.steps``). A change of the set of other cars is refused (``IDMPremiseError``):
-    an envelope is only known for the cars it was predicted for."""
+    an envelope is only known for the cars it was predicted for. ``no_reversing``: assume the traffic
+    rule that cars do not reverse (speeds >= 0; not implied by IDM, which reverses a car that stands
+    within its jam distance of the car ahead): a car seen reversing is then a breach."""
 
-    def __init__(self, n_frames: int) -> None:
+    def __init__(self, n_frames: int, *, no_reversing: bool = False) -> None:
         if not (isinstance(n_frames, int) and n_frames >= 1):
             raise ValueError(f"n_frames must be an integer >= 1, got {n_frames!r}")
         self.n_frames = n_frames
+        self.speed_floor = 0.0 if no_reversing else -math.inf
+        self._kernels = fast.kernels()  # the compiled recurrence, or None: the numpy reference
         self.envelope: Envelope | None = None
         self.last: _Observation | None = None  # the reading the envelope was last predicted from
         self._cars: list = []
+
+    @property
+    def cars(self) -> list:
+        """The other cars, in the order of the envelope's rows."""
+        return self._cars
 
     def _cars_and_frame(self, env):
         ego = env.unwrapped.vehicle
@@ -204,7 +219,16 @@ class IDMTraffic:
         self._cars, frame = self._cars_and_frame(env)
         o = self.last = _Observation.of(self._cars, 1.0 / env.unwrapped.config["simulation_frequency"])
         self.envelope = predict_envelope(
-            o.x, o.speed, self.n_frames, o.limits, o.course, crashed=o.crashed, course_cos=o.cc, frame0=frame
+            o.x,
+            o.speed,
+            self.n_frames,
+            o.limits,
+            o.course,
+            crashed=o.crashed,
+            course_cos=o.cc,
+            frame0=frame,
+            speed_floor=self.speed_floor,
+            kernels=self._kernels,
         )
         return self.envelope
 
@@ -230,6 +254,8 @@ class IDMTraffic:
             n_frames=self.n_frames,
             crashed=o.crashed,
             course_cos=o.cc,
+            speed_floor=self.speed_floor,
+            kernels=self._kernels,
         )
         return self.envelope, breach
 

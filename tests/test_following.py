@@ -1,0 +1,334 @@
+"""Fail-safe following on highway-v0 (adapters/highway/following.py): against highway-env's own IDM
+cars, the shielded ego never comes within the collision test's reach of a leader while it moves,
+and the same driver unshielded crashes."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+highway_env = pytest.importorskip("highway_env")
+
+from rsca_gym.adapters.highway.following import FollowingShield  # noqa: E402
+from rsca_gym.failsafe import STANDSTILL  # noqa: E402
+
+
+def _duel(seed: int, hz: int, gap: float, v_lead: float):
+    """highway-v0 on one lane with one IDM leader ``gap`` m ahead whose target speed an attacker
+    flips between 0 and 40 m/s at random: IDM then brakes and accelerates at up to its clip."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    env = gym.make(
+        "highway-v0",
+        config={
+            "action": {"type": "ContinuousAction"},
+            "lanes_count": 1,
+            "vehicles_count": 0,
+            "policy_frequency": hz,
+            "duration": 1000,
+        },
+    )
+    env.reset(seed=seed)
+    u = env.unwrapped
+    ego = u.vehicle
+    lane = u.road.network.get_lane(ego.lane_index)
+    car = IDMVehicle(
+        u.road, lane.position(float(ego.position[0]) + gap, 0.0), 0.0, v_lead, target_lane_index=ego.lane_index
+    )
+    car.enable_lane_change = False
+    u.road.vehicles.append(car)
+    return env, car
+
+
+@pytest.mark.parametrize("hz", [15, 5])
+def test_full_throttle_behind_an_adversarial_idm_leader(hz):
+    rng = np.random.default_rng(hz)
+    least, crashed_unshielded = np.inf, 0
+    for seed in range(2):
+        while True:  # a start from which braking is clear (the guarantee's premise)
+            gap, v_lead = float(rng.uniform(40, 90)), float(rng.uniform(15, 30))
+            env, car = _duel(seed, hz, gap, v_lead)
+            if FollowingShield().reset(env).clear:
+                break
+        for shielded in (True, False):
+            env, car = _duel(seed, hz, gap, v_lead)
+            ego = env.unwrapped.vehicle
+            flips = np.random.default_rng(seed)
+            shield = FollowingShield()
+            shield.reset(env)
+            for _ in range(150 * hz // 15):
+                car.target_speed = float(flips.choice([0.0, 40.0]))
+                r = shield.certify(env, [1.0, 0.0])
+                if shielded:
+                    assert r.clear and not r.breaches and not r.ego_breach, r
+                action = r.action if shielded else (1.0, 0.0)
+                env.step(np.array(action))
+                collisions = shield.account(env)
+                if shielded:
+                    assert not ego.crashed, collisions
+                    if hz == 15 and abs(ego.speed) > STANDSTILL:  # every frame is an instant at 15 Hz
+                        reach = 0.5 * (ego.diagonal + car.diagonal) + max(abs(ego.speed), abs(car.speed)) / 15
+                        least = min(least, float(np.linalg.norm(car.position - ego.position)) - reach)
+                elif ego.crashed:
+                    crashed_unshielded += 1
+                    assert [c.ego_at_fault for c in collisions] == [True]
+                    break
+            env.close()
+    assert crashed_unshielded >= 2  # the same driver without the shield drives into the leader
+    if hz == 15:
+        # near highway-env's test: the envelope's worst case (below 19.63 m/s a leader may in
+        # principle move at 86 degrees to the road, so its progress is nearly 0) is not what IDM
+        # does, so the real gap keeps ~10 m; tests/test_failsafe.py rides the bound itself
+        assert 0 < least < 15.0
+
+
+def test_highway_v0_traffic_no_collision_at_fault():
+    """highway-v0's own traffic (20 IDM/MOBIL cars, 5 Hz), full throttle in the ego's lane."""
+    env = gym.make(
+        "highway-v0", config={"action": {"type": "ContinuousAction"}, "policy_frequency": 5, "vehicles_count": 20}
+    )
+    at_fault, steps = 0, 0
+    for seed in range(2):
+        env.reset(seed=seed)
+        shield = FollowingShield()
+        shield.reset(env)
+        for _ in range(60):
+            r = shield.certify(env, [1.0, 0.0])
+            _, _, term, trunc, _ = env.step(np.array(r.action))
+            at_fault += sum(c.ego_at_fault for c in shield.account(env))
+            steps += 1
+            if term or trunc:
+                break
+    env.close()
+    assert at_fault == 0 and steps >= 100
+
+
+def test_classification_of_a_rear_end_and_a_standstill():
+    """A car that drives into the stopped or braking ego is at fault, not the ego."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    env = gym.make(
+        "highway-v0",
+        config={"action": {"type": "ContinuousAction"}, "lanes_count": 1, "vehicles_count": 0, "duration": 1000},
+    )
+    env.reset(seed=0)
+    u = env.unwrapped
+    ego = u.vehicle
+    lane = u.road.network.get_lane(ego.lane_index)
+    behind = IDMVehicle(u.road, lane.position(float(ego.position[0]) - 12.0, 0.0), 0.0, 30.0)
+    behind.ACC_MAX, behind.COMFORT_ACC_MIN = 6.0, 0.0  # it does not brake in time
+    behind.act = lambda action=None: behind.__setattr__("action", {"acceleration": 0.0, "steering": 0.0})
+    u.road.vehicles.append(behind)
+    shield = FollowingShield()
+    with pytest.raises(Exception, match="act"):  # a car that is not highway-env's IDM is refused
+        shield.reset(env)
+    del behind.act  # back to IDMVehicle.act; it is simply too close and too fast to stop
+    shield.reset(env)
+    for _ in range(10):
+        r = shield.certify(env, [-1.0, 0.0])
+        env.step(np.array(r.action))
+        collisions = shield.account(env)
+        if collisions:
+            assert all(not c.ego_at_fault and c.reason in ("rear", "standstill") for c in collisions)
+            break
+    else:
+        pytest.fail("the car behind did not hit the ego")
+
+
+@pytest.mark.parametrize("hz", [1, 15])
+def test_full_lock_keeps_its_lane_shielded_and_leaves_it_unshielded(hz):
+    """Full throttle with full lock, alternating sides, and random steering: shielded, the ego's
+    footprint stays inside its lane strip on every frame (replayed exactly, every frame checked at
+    15 Hz) and no collision is its fault; unshielded it leaves the lane within a few steps."""
+    env = gym.make(
+        "highway-v0", config={"action": {"type": "ContinuousAction"}, "policy_frequency": hz, "vehicles_count": 10}
+    )
+    rng = np.random.default_rng(hz)
+    for shielded in (True, False):
+        env.reset(seed=3)
+        u = env.unwrapped
+        shield = FollowingShield()
+        shield.reset(env)
+        y_lo, y_hi = shield.lane
+        left = False
+        for k in range(45 * hz if shielded else 10 * hz):
+            want = [1.0, (1.0 if k % 4 < 2 else -1.0) if k < 20 * hz else float(rng.uniform(-1, 1))]
+            r = shield.certify(env, want)
+            _, _, term, trunc, _ = env.step(np.array(r.action if shielded else want))
+            ego = u.vehicle
+            ys = ego.polygon()[:, 1]
+            inside = ys.min() >= y_lo and ys.max() <= y_hi
+            if shielded:
+                assert inside, (k, ys, shield.lane)
+                assert not any(c.ego_at_fault for c in shield.account(env))
+            elif not inside:
+                left = True
+                break
+            if term or trunc:
+                break
+        if not shielded:
+            assert left
+    env.close()
+
+
+def test_wrapper_reports_and_is_deterministic():
+    """``FollowingWrapper``: ``info["shield"]`` carries the report and the collisions; the same seed
+    and actions give the same trajectory; a NaN action gets the fail-safe's."""
+    from rsca_gym.adapters.highway import FollowingWrapper
+
+    def run():
+        env = FollowingWrapper(
+            gym.make(
+                "highway-v0",
+                config={"action": {"type": "ContinuousAction"}, "policy_frequency": 5, "vehicles_count": 8},
+            )
+        )
+        obs, info = env.reset(seed=4)
+        keys = {"action", "requested", "clipped", "clear", "leaders", "unsafe_cut_ins", "breaches", "least_gap"}
+        assert keys | {"ego_breach", "collisions", "passive"} == set(info["shield"])
+        rng = np.random.default_rng(0)
+        trace = []
+        for k in range(15):
+            act = np.array([np.nan, 0.0]) if k == 3 else rng.uniform(-1, 1, 2)
+            expected = env.shield.failsafe_action(env.shield._state(env.env))
+            obs, r, term, trunc, info = env.step(act)
+            if k == 3:
+                assert info["shield"]["action"] == expected and info["shield"]["clipped"]
+            assert not info["shield"]["ego_breach"]
+            trace.append(np.concatenate([env.unwrapped.vehicle.position, [env.unwrapped.vehicle.speed]]))
+        env.close()
+        return np.array(trace)
+
+    assert np.array_equal(run(), run())
+
+
+def test_leaders_are_the_cars_overlapping_the_lane_ahead():
+    """A car straddling the lane's edge ahead is a leader; one beside, behind or in the next lane is not."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    env = gym.make(
+        "highway-v0",
+        config={"action": {"type": "ContinuousAction"}, "lanes_count": 3, "vehicles_count": 0, "initial_lane_id": 1},
+    )
+    env.reset(seed=0)
+    u = env.unwrapped
+    ego = u.vehicle
+    x, y = float(ego.position[0]), float(ego.position[1])
+    spots = {"straddling": (40.0, 2.9), "ahead": (60.0, 0.0), "next lane": (30.0, 4.0), "behind": (-30.0, 0.0)}
+    for dx, dy in spots.values():
+        u.road.vehicles.append(IDMVehicle(u.road, [x + dx, y + dy], 0.0, 20.0))
+    shield = FollowingShield()
+    shield.reset(env)
+    assert shield.lane == (y - 2.0, y + 2.0)
+    assert shield.leaders(env) == [
+        0,
+        1,
+    ]  # the straddling car (its footprint reaches 2.9 - 1 = 1.9 < 2) and the one ahead
+
+
+def test_refuses_an_ego_it_cannot_replay():
+    """The dynamical bicycle (``ContinuousAction(dynamical=True)``) does not move as the replay does."""
+    from rsca_gym.adapters.highway.idm_envelope import IDMPremiseError
+
+    env = gym.make(
+        "highway-v0", config={"action": {"type": "ContinuousAction", "dynamical": True}, "vehicles_count": 0}
+    )
+    env.reset(seed=0)
+    with pytest.raises(IDMPremiseError, match="step"):
+        FollowingShield().reset(env)
+
+
+def test_passive_wrapper_sends_the_agents_actions_and_still_accounts():
+    from rsca_gym.adapters.highway import FollowingWrapper
+
+    env = FollowingWrapper(
+        gym.make(
+            "highway-v0", config={"action": {"type": "ContinuousAction"}, "policy_frequency": 5, "vehicles_count": 5}
+        ),
+        passive=True,
+    )
+    env.reset(seed=1)
+    for _ in range(10):
+        act = np.array([1.0, 0.3])
+        before = env.unwrapped.vehicle.heading
+        _, _, term, trunc, info = env.step(act)
+        assert not info["shield"]["ego_breach"] and info["shield"]["passive"]
+        assert (
+            info["shield"]["clipped"] and env.unwrapped.vehicle.heading != before
+        )  # the agent's steering, not the shield's
+        if term or trunc:
+            break
+
+
+@pytest.mark.parametrize("hz", [1, 5])
+def test_every_frame_stays_in_the_lane_against_an_edge_seeker(hz):
+    """Every simulation frame (recorded inside highway-env's road step, not only the policy
+    instants): a driver steering full lock towards the nearer lane edge at full throttle, then
+    away from it, and every third step a NaN action that makes the shield send its fail-safe (the
+    turning manoeuvre); the first seed without the step away."""
+    env = gym.make(
+        "highway-v0", config={"action": {"type": "ContinuousAction"}, "policy_frequency": hz, "vehicles_count": 3}
+    )
+    u = env.unwrapped
+    worst = np.inf
+    for seed in range(3):
+        env.reset(seed=seed)
+        shield = FollowingShield()
+        shield.reset(env)
+        y_lo, y_hi = shield.lane
+        frames: list[np.ndarray] = []
+        step = u.road.step
+
+        def recorded(dt, step=step, frames=frames):
+            step(dt)
+            frames.append(u.vehicle.polygon()[:, 1].copy())
+
+        u.road.step = recorded
+        for k in range(25 * hz):
+            y = float(u.vehicle.position[1])
+            towards = 1.0 if y > 0.5 * (y_lo + y_hi) else -1.0
+            # towards the edge, then away from it (the lateral motion turns inside the step: its
+            # extreme is between two instants), then the fail-safe
+            want = [[1.0, towards], [1.0, -towards], [np.nan, 0.0]][k % 3 if seed else min(k % 3, 2) * (k % 3 != 1)]
+            r = shield.certify(env, want)
+            _, _, term, trunc, _ = env.step(np.array(r.action))
+            if term or trunc:
+                break
+        for ys in frames:
+            worst = min(worst, ys.min() - y_lo, y_hi - ys.max())
+    env.close()
+    assert worst >= 0, worst  # inside the lane on every frame
+    assert worst < 0.05  # and the driver pressed the footprint against the lane's edge
+
+
+def test_a_step_whose_middle_leaves_the_lane_is_refused():
+    """Heading towards the lane's edge and steering away at full lock, 1 s held: the footprint
+    passes the edge inside the step and is back in the lane at its end. Such a step is refused
+    (every frame is checked, not only where the step ends)."""
+    from rsca_gym.failsafe import bicycle_frames
+
+    env = gym.make(
+        "highway-v0", config={"action": {"type": "ContinuousAction"}, "policy_frequency": 1, "vehicles_count": 0}
+    )
+    env.reset(seed=0)
+    u = env.unwrapped
+    ego = u.vehicle
+    shield = FollowingShield()
+    shield.reset(env)
+    y_lo, y_hi = shield.lane
+    L, W = ego.LENGTH, ego.WIDTH
+    found = 0
+    for h in np.linspace(0.02, 0.3, 15):
+        for speed in (5.0, 10.0, 20.0):
+            for room in np.linspace(0.0, 1.0, 21):  # the footprint's distance to the edge at the start
+                y = y_hi - (0.5 * L * np.sin(h) + 0.5 * W * np.cos(h)) - room
+                for d in (-np.pi / 4, -0.3, -0.1):
+                    fr = bicycle_frames(float(ego.position[0]), y, h, speed, 0.0, d, shield.frames, L)
+                    top = fr[:, 1] + 0.5 * L * np.abs(np.sin(fr[:, 2])) + 0.5 * W * np.abs(np.cos(fr[:, 2]))
+                    if top[1:].max() > y_hi + 1e-6 and top[-1] < y_hi - 0.01:
+                        ego.position[1], ego.heading, ego.speed = y, h, speed
+                        c = shield.check(env, 0.0, [], d)
+                        assert not c.ok and c.reason == "lane", (h, speed, room, d, c)
+                        found += 1
+    assert found >= 3  # the attack exists at highway-v0's 1 Hz
