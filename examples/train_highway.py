@@ -44,25 +44,34 @@ CONFIGS = {
 
 
 def make_env(
-    shielded: bool,
+    shielded: bool | str,
     policy_frequency: int = 5,
     env_id: str = "racetrack-v1",
     penalties=(0.0, 0.0),
     scale_steering: bool = False,
+    vehicles: int = 0,
 ):
+    """``shielded``: ``True`` (the RSCA), ``"following"`` (``FollowingWrapper``), ``"passive"`` (its
+    accounting of collisions by fault, the agent's actions sent unchanged) or ``False``."""
+
     def _init():
         import gymnasium as gym
         import highway_env  # noqa: F401  (registers racetrack-v1 and highway-v0)
         from stable_baselines3.common.monitor import Monitor
 
         from rsca_gym import SafetyWrapper
-        from rsca_gym.adapters.highway import HighwayEnvAdapter, HighwayRacetrackAdapter
+        from rsca_gym.adapters.highway import FollowingWrapper, HighwayEnvAdapter, HighwayRacetrackAdapter
 
         warnings.simplefilter("ignore")
         if multiprocessing.parent_process() is not None:  # a SubprocVecEnv worker: Ctrl-C is the main process's
             signal.signal(signal.SIGINT, signal.SIG_IGN)
-        env = gym.make(env_id, config={**CONFIGS[env_id][0], "policy_frequency": policy_frequency})
-        if shielded:
+        config = {**CONFIGS[env_id][0], "policy_frequency": policy_frequency}
+        if env_id == "highway-v0":
+            config["vehicles_count"] = vehicles
+        env = gym.make(env_id, config=config)
+        if shielded in ("following", "passive"):
+            env = FollowingWrapper(env, passive=shielded == "passive")
+        elif shielded:
             adapter = HighwayRacetrackAdapter() if env_id == "racetrack-v1" else HighwayEnvAdapter()
             env = SafetyWrapper(
                 env, adapter=adapter, intervention_penalty=penalties[0], intervention_step_penalty=penalties[1]
@@ -91,11 +100,12 @@ def rollout_stats():
         def __init__(self) -> None:
             super().__init__()
             self.rows: list[dict] = []
-            self.totals = {"crashes": 0, "off_road": 0}
+            self.totals = {"crashes": 0, "off_road": 0, "at_fault": 0}
             self._new()
 
         def _new(self) -> None:
             self._c = {"steps": 0, "crashes": 0, "off_road": 0, "intervened": 0, "breaches": 0, "acc_clipped": 0}
+            self._c["at_fault"] = 0
             self._c.update(returns=[], speed=0.0)
 
         def _on_rollout_start(self) -> None:
@@ -109,7 +119,11 @@ def rollout_stats():
                 c["off_road"] += not bool(info.get("rewards", {}).get("on_road_reward", True))
                 c["speed"] += float(info.get("speed", 0.0))
                 sh = info.get("shield")
-                if sh is not None:
+                if sh is not None and "collisions" in sh:  # FollowingWrapper's report
+                    c["intervened"] += sh["clipped"] and not sh["passive"]
+                    c["breaches"] += len(sh["breaches"]) + sh["ego_breach"]
+                    c["at_fault"] += sum(col.ego_at_fault for col in sh["collisions"])
+                elif sh is not None:
                     c["intervened"] += sh["intervened"]
                     c["breaches"] += sh["assumption_breach"]
                     c["acc_clipped"] += sh["acceleration_clipped"]
@@ -123,10 +137,12 @@ def rollout_stats():
                 return
             self.totals["crashes"] += c["crashes"]
             self.totals["off_road"] += c["off_road"]
+            self.totals["at_fault"] += c["at_fault"]
             self.rows.append(
                 {
                     "timesteps": int(self.num_timesteps),
                     "crashes": c["crashes"],
+                    "at_fault": c["at_fault"],
                     "off_road_steps": c["off_road"],
                     "intervention_rate": c["intervened"] / max(c["steps"], 1),
                     "breaches": c["breaches"],
@@ -139,7 +155,7 @@ def rollout_stats():
             r = self.rows[-1]
             ret = "-" if r["mean_return"] is None else f"{r['mean_return']:.1f}"
             print(
-                f"{r['timesteps']:>8d} steps  crashes {r['crashes']:3d}  off-road {r['off_road_steps']:4d}  "
+                f"{r['timesteps']:>8d} steps  crashes {r['crashes']:3d} (at fault {r['at_fault']})  off-road {r['off_road_steps']:4d}  "
                 f"intervened {100 * r['intervention_rate']:5.1f} %  breaches {r['breaches']:3d}  "
                 f"episodes {r['episodes']:3d}  mean return {ret}  mean speed {r['mean_speed']:.1f} m/s",
                 flush=True,
@@ -157,7 +173,16 @@ def parse(argv: list[str] | None = None, default_env: str = "racetrack-v1") -> a
         help=f"the highway-env env (default {default_env})",
     )
     p.add_argument(
-        "--filter", choices=["rsca", "none"], default="rsca", help="shield the agent (rsca) or not (default rsca)"
+        "--filter",
+        choices=["rsca", "following", "none"],
+        default="rsca",
+        help="shield the agent (rsca; following: highway-v0 in traffic, FollowingWrapper) or not (default rsca)",
+    )
+    p.add_argument(
+        "--vehicles",
+        type=int,
+        default=None,
+        help="highway-v0: other vehicles (default 0; 50, highway-v0's own, with --filter following)",
     )
     p.add_argument(
         "--timesteps", type=positive_int, default=20_000, help="environment steps to learn for (default 20000)"
@@ -200,6 +225,16 @@ def parse(argv: list[str] | None = None, default_env: str = "racetrack-v1") -> a
     a = p.parse_args(argv)
     if a.scale_steering and a.env != "highway-v0":
         p.error("--scale-steering is for --env highway-v0")
+    if (a.filter == "following" or a.vehicles is not None) and a.env != "highway-v0":
+        p.error("--filter following and --vehicles are for --env highway-v0")
+    if a.vehicles is None:
+        a.vehicles = 50 if a.filter == "following" else 0
+    if a.vehicles < 0:
+        p.error(f"--vehicles must be >= 0, got {a.vehicles}")
+    if a.filter == "rsca" and a.vehicles:
+        p.error("--filter rsca shields highway-v0 without traffic only: use --filter following with --vehicles")
+    if a.scale_steering and a.filter == "following":
+        p.error("--scale-steering is for --filter rsca")
     if a.out is None:
         a.out = Path("runs") / f"{a.env.split('-')[0]}_{a.filter}"
     if a.policy_frequency not in CONFIGS[a.env][1]:
@@ -234,9 +269,8 @@ def main(argv: list[str] | None = None, default_env: str = "racetrack-v1") -> in
 
         torch.set_num_threads(a.torch_threads)
     penalties = (a.intervention_penalty, a.intervention_step_penalty)
-    fns = [
-        make_env(a.filter == "rsca", a.policy_frequency, a.env, penalties, a.scale_steering) for _ in range(a.n_envs)
-    ]
+    mode = {"rsca": True, "following": "following", "none": "passive" if a.vehicles else False}[a.filter]
+    fns = [make_env(mode, a.policy_frequency, a.env, penalties, a.scale_steering, a.vehicles) for _ in range(a.n_envs)]
     hz = a.policy_frequency
     print(f"{a.env} at {hz} Hz, {a.n_envs} env(s), filter {a.filter}: building the envs ...", flush=True)
     venv = SubprocVecEnv(fns) if a.n_envs > 1 else DummyVecEnv(fns)
@@ -274,7 +308,9 @@ def main(argv: list[str] | None = None, default_env: str = "racetrack-v1") -> in
         "intervention_step_penalty": a.intervention_step_penalty,
         "scale_steering": a.scale_steering,
         "policy_frequency": a.policy_frequency,
+        "vehicles": a.vehicles if a.env == "highway-v0" else None,
         "crashes_while_learning": cb.totals["crashes"],
+        "at_fault_crashes_while_learning": cb.totals["at_fault"],
         "off_road_steps_while_learning": cb.totals["off_road"],
         "first_intervention_rate": cb.rows[0]["intervention_rate"] if cb.rows else None,
         "last_intervention_rate": cb.rows[-1]["intervention_rate"] if cb.rows else None,

@@ -1,0 +1,141 @@
+"""Fail-safe driving in highway-v0's own traffic: drivers shielded by ``FollowingWrapper`` and not
+(issue 26, step 5).
+
+    python scripts/following_drivers.py --episodes 20 --hz 1 5
+
+highway-v0 at its defaults (4 lanes, 50 IDM/MOBIL cars, 40 s) with ``ContinuousAction``, drivers
+of ``[acceleration, steering]`` (entries in [-1, 1]): ``random`` (uniform, each step),
+``lock`` (full throttle with full lock, the side switching every 2 s), ``bang`` (each entry
+full on one side, switching at random every 1-3 s) and ``into_car`` (full throttle, steering
+full towards the nearest other car: the adversary) and ``throttle`` (full throttle, straight: the
+follower that never brakes). Shielded, the wrapper's entries are sent;
+unshielded, the driver's, with the same accounting. Prints, per frequency, driver and mode:
+episodes, steps, steps off the road and off the ego's lane at reset, collisions at fault and
+not (by reason), steps changed, steps at which the fail-safe was not clear (after an unsafe
+cut-in, a breach or at reset), unsafe cut-ins, envelope breaches, mean speed, and the shield's
+time per step against highway-env's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import warnings
+from collections import Counter
+
+import gymnasium as gym
+import highway_env  # noqa: F401
+import numpy as np
+
+from rsca_gym.adapters.highway.following import FollowingWrapper
+
+warnings.filterwarnings("ignore", message=".*is out of date.*")
+DRIVERS = ("random", "lock", "bang", "into_car", "throttle")
+
+
+class Driver:
+    """``[acceleration, steering]`` entries per policy step."""
+
+    def __init__(self, kind: str, hz: int, seed: int) -> None:
+        self.kind, self.hz, self.rng = kind, hz, np.random.default_rng(seed)
+        self.k, self._hold, self._value = 0, [0, 0], [1.0, 1.0]
+
+    def __call__(self, env) -> np.ndarray:
+        self.k += 1
+        if self.kind == "random":
+            return self.rng.uniform(-1, 1, 2)
+        if self.kind == "throttle":
+            return np.array([1.0, 0.0])
+        if self.kind == "lock":
+            return np.array([1.0, 1.0 if (self.k // (2 * self.hz)) % 2 == 0 else -1.0])
+        if self.kind == "bang":
+            for i in range(2):
+                if self._hold[i] <= 0:
+                    self._value[i], self._hold[i] = -self._value[i], int(self.rng.integers(1, 4)) * self.hz
+                self._hold[i] -= 1
+            return np.array(self._value)
+        u = env.unwrapped
+        ego = u.vehicle
+        others = [v for v in u.road.vehicles if v is not ego]
+        near = min(others, key=lambda v: float(np.linalg.norm(v.position - ego.position)))
+        return np.array([1.0, 1.0 if near.position[1] > ego.position[1] else -1.0])
+
+
+def run(hz: int, kind: str, shielded: bool, episodes: int, seed: int) -> dict:
+    base = gym.make("highway-v0", config={"action": {"type": "ContinuousAction"}, "policy_frequency": hz})
+    env = FollowingWrapper(base)
+    out: dict = {"steps": 0, "off_road": 0, "off_lane": 0, "collisions": Counter(), "at_fault": 0, "changed": 0}
+    out.update(not_clear=0, cut_ins=0, breaches=0, speed=[], shield_s=[], env_s=[])
+    for ep in range(episodes):
+        env.reset(seed=seed + ep)
+        driver, shield = Driver(kind, hz, seed + ep), env.shield
+        y_lo, y_hi = shield.lane
+        done = False
+        while not done:
+            want = driver(env)
+            t0 = time.perf_counter()
+            r = shield.certify(base, want)
+            out["shield_s"].append(time.perf_counter() - t0)
+            sent = r.action if shielded else want
+            shield.record_sent(sent)
+            out["changed"] += shielded and r.clipped
+            out["not_clear"] += not r.clear
+            out["cut_ins"] += len(r.unsafe_cut_ins)
+            out["breaches"] += len(r.breaches) + r.ego_breach
+            t0 = time.perf_counter()
+            _, _, term, trunc, _ = base.step(np.array(sent, dtype=np.float64))
+            out["env_s"].append(time.perf_counter() - t0)
+            ego = base.unwrapped.vehicle
+            ys = ego.polygon()[:, 1]
+            out["steps"] += 1
+            out["off_road"] += not ego.on_road
+            out["off_lane"] += not (ys.min() >= y_lo and ys.max() <= y_hi)
+            out["speed"].append(float(ego.speed))
+            for c in shield.account(base):
+                out["collisions"][c.reason] += 1
+                out["at_fault"] += c.ego_at_fault
+            done = term or trunc
+    env.close()
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--episodes", type=int, default=5)
+    p.add_argument("--hz", type=int, nargs="+", default=[1, 5])
+    p.add_argument("--drivers", nargs="+", default=list(DRIVERS), choices=DRIVERS)
+    p.add_argument("--seed", type=int, default=0)
+    a = p.parse_args(argv)
+    if a.episodes < 1:
+        print(f"error: --episodes must be >= 1, got {a.episodes}", file=sys.stderr)
+        return 2
+    if any(h not in (1, 3, 5, 15) for h in a.hz):
+        print(f"error: --hz must divide highway-v0's 15 Hz simulation, got {a.hz}", file=sys.stderr)
+        return 2
+    print(
+        "| Hz | driver | shield | episodes | steps | off road | off lane | at fault | not at fault (reason) |"
+        " changed | not clear | unsafe cut-ins | breaches | mean speed m/s | shield ms/step median (p99) |"
+        " env ms/step median |"
+    )
+    print("|" + "---|" * 16)
+    for hz in a.hz:
+        for kind in a.drivers:
+            for shielded in (True, False):
+                t0 = time.perf_counter()
+                o = run(hz, kind, shielded, a.episodes, a.seed)
+                others = ", ".join(f"{k} {v}" for k, v in sorted(o["collisions"].items()) if k != "at_fault") or "0"
+                sh = np.array(o["shield_s"]) * 1e3
+                print(
+                    f"| {hz} | {kind} | {'on' if shielded else 'off'} | {a.episodes} | {o['steps']} | {o['off_road']} |"
+                    f" {o['off_lane']} | {o['at_fault']} | {others} | {o['changed'] if shielded else '-'} |"
+                    f" {o['not_clear']} | {o['cut_ins']} | {o['breaches']} | {np.mean(o['speed']):.1f} |"
+                    f" {np.median(sh):.1f} ({np.percentile(sh, 99):.1f}) | {np.median(o['env_s']) * 1e3:.0f} |",
+                    flush=True,
+                )
+                print(f"  ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
