@@ -332,3 +332,46 @@ def test_a_step_whose_middle_leaves_the_lane_is_refused():
                         assert not c.ok and c.reason == "lane", (h, speed, room, d, c)
                         found += 1
     assert found >= 3  # the attack exists at highway-v0's 1 Hz
+
+
+def test_a_car_cutting_in_too_close_is_reported_and_braked_for():
+    """A car in the next lane, a few metres ahead, is sent into the ego's lane (MOBIL's lane change
+    forced): it becomes a leader braking cannot clear, is reported as an unsafe cut-in, the
+    fail-safe's braking is sent, and a collision with it is the other car's fault."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    env = gym.make(
+        "highway-v0",
+        config={
+            "action": {"type": "ContinuousAction"},
+            "lanes_count": 2,
+            "vehicles_count": 0,
+            "initial_lane_id": 0,
+            "policy_frequency": 5,
+        },
+    )
+    env.reset(seed=0)
+    u = env.unwrapped
+    ego = u.vehicle
+    other = u.road.network.get_lane(("0", "1", 1))
+    car = IDMVehicle(
+        u.road, other.position(float(ego.position[0]) + 12.0, 0.0), 0.0, 25.0, target_lane_index=("0", "1", 1)
+    )
+    car.enable_lane_change = False
+    u.road.vehicles.append(car)
+    shield = FollowingShield()
+    assert shield.reset(env).leaders == ()
+    car.target_lane_index = ego.lane_index  # the cut-in
+    reported = False
+    for _ in range(30):
+        r = shield.certify(env, [1.0, 0.0])
+        if r.unsafe_cut_ins:
+            reported = True
+            assert r.unsafe_cut_ins == (0,) and not r.clear
+            assert r.action == shield.failsafe_action(shield._state(env))  # braking, not the agent's throttle
+        env.step(np.array(r.action))
+        for c in shield.account(env):
+            assert not c.ego_at_fault and c.reason in ("unsafe_cut_in", "rear", "side")
+        if ego.crashed:
+            break
+    assert reported
