@@ -14,21 +14,17 @@ from rsca_gym.adapters.highway.following import FollowingShield  # noqa: E402
 from rsca_gym.failsafe import STANDSTILL  # noqa: E402
 
 
+def _highway(**config) -> gym.Env:
+    """highway-v0 with ``ContinuousAction`` and ``config`` over its defaults."""
+    return gym.make("highway-v0", config={"action": {"type": "ContinuousAction"}, **config})
+
+
 def _duel(seed: int, hz: int, gap: float, v_lead: float):
     """highway-v0 on one lane with one IDM leader ``gap`` m ahead whose target speed an attacker
     flips between 0 and 40 m/s at random: IDM then brakes and accelerates at up to its clip."""
     from highway_env.vehicle.behavior import IDMVehicle
 
-    env = gym.make(
-        "highway-v0",
-        config={
-            "action": {"type": "ContinuousAction"},
-            "lanes_count": 1,
-            "vehicles_count": 0,
-            "policy_frequency": hz,
-            "duration": 1000,
-        },
-    )
+    env = _highway(lanes_count=1, vehicles_count=0, policy_frequency=hz, duration=1000)
     env.reset(seed=seed)
     u = env.unwrapped
     ego = u.vehicle
@@ -85,9 +81,7 @@ def test_full_throttle_behind_an_adversarial_idm_leader(hz):
 
 def test_highway_v0_traffic_no_collision_at_fault():
     """highway-v0's own traffic (20 IDM/MOBIL cars, 5 Hz), full throttle in the ego's lane."""
-    env = gym.make(
-        "highway-v0", config={"action": {"type": "ContinuousAction"}, "policy_frequency": 5, "vehicles_count": 20}
-    )
+    env = _highway(policy_frequency=5, vehicles_count=20)
     at_fault, steps = 0, 0
     for seed in range(2):
         env.reset(seed=seed)
@@ -108,10 +102,7 @@ def test_classification_of_a_rear_end_and_a_standstill():
     """A car that drives into the stopped or braking ego is at fault, not the ego."""
     from highway_env.vehicle.behavior import IDMVehicle
 
-    env = gym.make(
-        "highway-v0",
-        config={"action": {"type": "ContinuousAction"}, "lanes_count": 1, "vehicles_count": 0, "duration": 1000},
-    )
+    env = _highway(lanes_count=1, vehicles_count=0, duration=1000)
     env.reset(seed=0)
     u = env.unwrapped
     ego = u.vehicle
@@ -141,9 +132,7 @@ def test_full_lock_keeps_its_lane_shielded_and_leaves_it_unshielded(hz):
     """Full throttle with full lock, alternating sides, and random steering: shielded, the ego's
     footprint stays inside its lane strip on every frame (replayed exactly, every frame checked at
     15 Hz) and no collision is its fault; unshielded it leaves the lane within a few steps."""
-    env = gym.make(
-        "highway-v0", config={"action": {"type": "ContinuousAction"}, "policy_frequency": hz, "vehicles_count": 10}
-    )
+    env = _highway(policy_frequency=hz, vehicles_count=10)
     rng = np.random.default_rng(hz)
     for shielded in (True, False):
         env.reset(seed=3)
@@ -178,12 +167,7 @@ def test_wrapper_reports_and_is_deterministic():
     from rsca_gym.adapters.highway import FollowingWrapper
 
     def run():
-        env = FollowingWrapper(
-            gym.make(
-                "highway-v0",
-                config={"action": {"type": "ContinuousAction"}, "policy_frequency": 5, "vehicles_count": 8},
-            )
-        )
+        env = FollowingWrapper(_highway(policy_frequency=5, vehicles_count=8))
         obs, info = env.reset(seed=4)
         keys = {"action", "requested", "clipped", "clear", "leaders", "unsafe_cut_ins", "breaches", "least_gap"}
         assert keys | {"ego_breach", "collisions", "passive"} == set(info["shield"])
@@ -207,10 +191,7 @@ def test_leaders_are_the_cars_overlapping_the_lane_ahead():
     """A car straddling the lane's edge ahead is a leader; one beside, behind or in the next lane is not."""
     from highway_env.vehicle.behavior import IDMVehicle
 
-    env = gym.make(
-        "highway-v0",
-        config={"action": {"type": "ContinuousAction"}, "lanes_count": 3, "vehicles_count": 0, "initial_lane_id": 1},
-    )
+    env = _highway(lanes_count=3, vehicles_count=0, initial_lane_id=1)
     env.reset(seed=0)
     u = env.unwrapped
     ego = u.vehicle
@@ -243,9 +224,7 @@ def test_passive_wrapper_sends_the_agents_actions_and_still_accounts():
     from rsca_gym.adapters.highway import FollowingWrapper
 
     env = FollowingWrapper(
-        gym.make(
-            "highway-v0", config={"action": {"type": "ContinuousAction"}, "policy_frequency": 5, "vehicles_count": 5}
-        ),
+        _highway(policy_frequency=5, vehicles_count=5),
         passive=True,
     )
     env.reset(seed=1)
@@ -267,9 +246,7 @@ def test_every_frame_stays_in_the_lane_against_an_edge_seeker(hz):
     instants): a driver steering full lock towards the nearer lane edge at full throttle, then
     away from it, and every third step a NaN action that makes the shield send its fail-safe (the
     turning manoeuvre); the first seed without the step away."""
-    env = gym.make(
-        "highway-v0", config={"action": {"type": "ContinuousAction"}, "policy_frequency": hz, "vehicles_count": 3}
-    )
+    env = _highway(policy_frequency=hz, vehicles_count=3)
     u = env.unwrapped
     worst = np.inf
     for seed in range(3):
@@ -308,9 +285,7 @@ def test_a_step_whose_middle_leaves_the_lane_is_refused():
     (every frame is checked, not only where the step ends)."""
     from rsca_gym.failsafe import bicycle_frames
 
-    env = gym.make(
-        "highway-v0", config={"action": {"type": "ContinuousAction"}, "policy_frequency": 1, "vehicles_count": 0}
-    )
+    env = _highway(policy_frequency=1, vehicles_count=0)
     env.reset(seed=0)
     u = env.unwrapped
     ego = u.vehicle
@@ -340,16 +315,7 @@ def test_a_car_cutting_in_too_close_is_reported_and_braked_for():
     fail-safe's braking is sent, and a collision with it is the other car's fault."""
     from highway_env.vehicle.behavior import IDMVehicle
 
-    env = gym.make(
-        "highway-v0",
-        config={
-            "action": {"type": "ContinuousAction"},
-            "lanes_count": 2,
-            "vehicles_count": 0,
-            "initial_lane_id": 0,
-            "policy_frequency": 5,
-        },
-    )
+    env = _highway(lanes_count=2, vehicles_count=0, initial_lane_id=0, policy_frequency=5)
     env.reset(seed=0)
     u = env.unwrapped
     ego = u.vehicle
