@@ -62,8 +62,10 @@ __all__ = [
     "bicycle_frames",
     "clear",
     "ego_frames",
+    "entry_for",
     "failsafe_accelerations",
     "largest_clear",
+    "lmap_entry",
     "stopping_brake",
     "straight_stop_band",
 ]
@@ -91,6 +93,28 @@ class EgoFrames:
             raise ValueError(f"EgoFrames needs speed_min < 0 < speed_max, got [{self.speed_min}, {self.speed_max}]")
 
 
+def lmap_entry(entry: float, lo: float, hi: float) -> float:
+    """The value highway-env applies for an action entry: clipped to [-1, 1] and mapped onto
+    ``[lo, hi]`` by ``utils.lmap``, the same float operations in the same order."""
+    entry = min(max(float(entry), -1.0), 1.0)
+    return lo + (entry - (-1)) * (hi - lo) / (1 - (-1))
+
+
+def entry_for(value: float, lo: float, hi: float) -> float:
+    """The action entry in [-1, 1] whose ``lmap_entry`` is ``value``, up to the map's rounding."""
+    return min(max((value - lo) * 2.0 / (hi - lo) - 1.0, -1.0), 1.0)
+
+
+def _clipped(a: float, v: float, ego: EgoFrames) -> float:
+    """``Vehicle.clip_actions``' acceleration at speed ``v``, the same operations (it rewrites the
+    held action, so the caller keeps the result for the step's later frames)."""
+    if v > ego.speed_max:
+        return min(a, 1.0 * (ego.speed_max - v))
+    if v < ego.speed_min:
+        return max(a, 1.0 * (ego.speed_min - v))
+    return a
+
+
 @dataclass(frozen=True)
 class StoppingBrake:
     """The fail-safe acceleration at a policy instant of speed v: ``max(-b, -v / T)`` (m/s², T the
@@ -111,15 +135,12 @@ class StoppingBrake:
     def entry(self, v: float) -> float:
         """The action entry in [-1, 1] for speed ``v`` (m/s), clipped (needs ``action_range``)."""
         assert self.action_range is not None
-        lo, hi = self.action_range
-        return min(max((max(-self.b, -v / self.T) - lo) * 2.0 / (hi - lo) - 1.0, -1.0), 1.0)
+        return entry_for(max(-self.b, -v / self.T), *self.action_range)
 
     def applied(self, entry: float) -> float:
-        """The acceleration (m/s²) the env applies for an action entry (clipped, ``utils.lmap``)."""
+        """The acceleration (m/s²) the env applies for an action entry (``lmap_entry``)."""
         assert self.action_range is not None
-        lo, hi = self.action_range
-        entry = min(max(float(entry), -1.0), 1.0)
-        return lo + (entry - (-1)) * (hi - lo) / (1 - (-1))
+        return lmap_entry(entry, *self.action_range)
 
     def __call__(self, v: float) -> float:
         if self.action_range is None:
@@ -134,14 +155,9 @@ def stopping_brake(b: float, ego: EgoFrames, action_range: tuple[float, float] |
 
 def _frames(x: float, v: float, a: float, ego: EgoFrames, xs: list[float], vs: list[float]) -> tuple[float, float]:
     """One policy step of held ``a`` from (x, v): appends each frame's position bound and speed."""
-    dt, lo, hi = ego.dt, ego.speed_min, ego.speed_max
+    dt = ego.dt
     for _ in range(ego.frames):
-        # Vehicle.clip_actions, the same operations; it rewrites the held action, so a clipped
-        # acceleration stays clipped for the step's later frames
-        if v > hi:
-            a = min(a, 1.0 * (hi - v))
-        elif v < lo:
-            a = max(a, 1.0 * (lo - v))
+        a = _clipped(a, v, ego)  # and stays clipped for the step's later frames
         x = x + abs(v) * dt
         v = v + a * dt
         xs.append(x)
@@ -197,17 +213,14 @@ def bicycle_frames(
     ``Vehicle.step`` (kinematic bicycle, slip ``beta = arctan(tan(delta) / 2)``, explicit Euler,
     position first) with the same numpy operations, so the frames are the env's to the bit (tested
     against it; the speed clip as in ``ego_frames``)."""
-    dt, lo, hi = ego.dt, ego.speed_min, ego.speed_max
+    dt = ego.dt
     beta = np.arctan(1 / 2 * np.tan(delta))
     pos = np.array([x, y], dtype=float)
     h, spd, acc = heading, v, a
     out = np.empty((ego.frames + 1, 4))
     out[0] = (x, y, h, spd)
     for j in range(ego.frames):
-        if spd > hi:
-            acc = min(acc, 1.0 * (hi - spd))
-        elif spd < lo:
-            acc = max(acc, 1.0 * (lo - spd))
+        acc = _clipped(acc, spd, ego)
         vel = spd * np.array([np.cos(h + beta), np.sin(h + beta)])
         pos += vel * dt
         h += spd * np.sin(beta) / (length / 2) * dt

@@ -67,7 +67,9 @@ from ...failsafe import (
     EgoFrames,
     bicycle_frames,
     clear,
+    entry_for,
     largest_clear,
+    lmap_entry,
     stopping_brake,
     straight_stop_band,
 )
@@ -160,8 +162,10 @@ class FollowingShield:
         (those not clear of braking now are unsafe from the start: reported)."""
         u = env.unwrapped
         at = u.action_type
-        if type(at).__name__ != "ContinuousAction" or not at.longitudinal:
-            raise ValueError("FollowingShield needs ContinuousAction with acceleration (longitudinal=True)")
+        if type(at).__name__ != "ContinuousAction" or not at.longitudinal or not at.lateral:
+            raise ValueError(
+                "FollowingShield needs ContinuousAction with acceleration and steering (longitudinal and lateral)"
+            )
         _ego_premises(u.vehicle)
         _straight_road(u.road.network)
         lo_a, hi_a = (float(a) for a in at.acceleration_range)
@@ -183,16 +187,14 @@ class FollowingShield:
             self.lane = (float(self._lane_arg[0]), float(self._lane_arg[1]))
         self._books = _Books()
         self._brake = stopping_brake(self.b, self.frames, self._acc)
-        if not at.lateral:
-            raise ValueError("FollowingShield needs ContinuousAction with steering (lateral=True)")
         self._steering = tuple(float(d) for d in at.steering_range)
         lo_d, hi_d = self._steering
-        self._straight = min(max((0.0 - lo_d) * 2.0 / (hi_d - lo_d) - 1.0, -1.0), 1.0)
+        self._straight = entry_for(0.0, lo_d, hi_d)
         if self._steer(self._straight) != 0.0:
             raise ValueError(f"no action entry steers exactly straight in the steering range {self._steering}")
         self._ego_size = (float(ego.LENGTH), float(ego.WIDTH))
-        self._sin_beta_max = math.sin(math.atan(0.5 * math.tan(max(abs(lo_d), abs(hi_d)))))
-        self._sin_beta_max = min(self._sin_beta_max, math.sin(math.atan(0.5 * math.tan(min(abs(lo_d), abs(hi_d))))))
+        # the largest slip the turning may use on either side: that of the smaller steering bound
+        self._sin_beta_max = math.sin(math.atan(0.5 * math.tan(min(abs(lo_d), abs(hi_d)))))
         return self._certify(env, (0.0, self._straight), np.zeros(len(self.traffic.cars), dtype=bool), at_reset=True)
 
     def applied(self, entry: float) -> float:
@@ -218,10 +220,8 @@ class FollowingShield:
         return out
 
     def _steer(self, entry: float) -> float:
-        """The steering angle (rad) highway-env applies for the action entry (clipped, ``utils.lmap``)."""
-        lo, hi = self._steering
-        entry = min(max(float(entry), -1.0), 1.0)
-        return lo + (entry - (-1)) * (hi - lo) / (1 - (-1))
+        """The steering angle (rad) highway-env applies for the action entry (``lmap_entry``)."""
+        return lmap_entry(entry, *self._steering)
 
     @staticmethod
     def _state(env: gym.Env) -> np.ndarray:
@@ -246,8 +246,7 @@ class FollowingShield:
             return a_entry, self._straight
         sin_b = max(-self._sin_beta_max, min(self._sin_beta_max, -h * (0.5 * self._ego_size[0]) / ground))
         delta = math.atan(2.0 * math.tan(math.asin(sin_b)))
-        lo, hi = self._steering
-        return a_entry, min(max((delta - lo) * 2.0 / (hi - lo) - 1.0, -1.0), 1.0)
+        return a_entry, entry_for(delta, *self._steering)
 
     def check(
         self,
@@ -263,7 +262,7 @@ class FollowingShield:
         replayed exactly (``bicycle_frames``), the straight rest's drift bounded (``straight_stop_band``)."""
         assert self.traffic is not None and self.traffic.envelope is not None
         e, ego = self.traffic.envelope, env.unwrapped.vehicle
-        state = np.array([float(ego.position[0]), float(ego.position[1]), float(ego.heading), float(ego.speed)])
+        state = self._state(env)
         L = self._ego_size[0]
         step = bicycle_frames(*state, acceleration, steering, self.frames, L)
         if not self._lane_ok(step[1:, 1], step[1:, 2], margin):
@@ -307,12 +306,12 @@ class FollowingShield:
         return self._certify(env, requested, breach)
 
     def _search(
-        self, env: gym.Env, want: tuple[float, float], cars: list[int], v: float
+        self, env: gym.Env, want: tuple[float, float], cars: list[int], fs: tuple[float, float]
     ) -> tuple[tuple[float, float], Clearance]:
         """The entries to send: the agent's; else its steering with the largest clear acceleration;
         else straight with the largest clear acceleration, then the largest clear share of the
-        agent's steering at that acceleration; else the fail-safe's (straight, braking)."""
-        back, acc = self.backup(v), self.applied
+        agent's steering at that acceleration; else the fail-safe's entries ``fs``."""
+        back, acc = fs[0], self.applied
 
         def with_steering(d_entry: float):
             d = self._steer(d_entry)
@@ -323,7 +322,6 @@ class FollowingShield:
             return (a_entry, want[1]), c
         a_entry, c = with_steering(self._straight)
         if not c.ok:  # the fail-safe's step, re-checked at the margin its certificate one step ago left
-            fs = self.failsafe_action(self._state(env))
             return fs, self.check(env, acc(fs[0]), cars, self._steer(fs[1]), margin=CLEAR_MARGIN)
         lo, hi = 0.0, 1.0  # the share of the agent's steering entry (from straight), by bisection
         for _ in range(20):
@@ -333,10 +331,12 @@ class FollowingShield:
         return (a_entry, self._straight + lo * (want[1] - self._straight) if lo else self._straight), c
 
     def _certify(self, env: gym.Env, requested, breach: np.ndarray, at_reset: bool = False) -> FollowingReport:
+        req = np.asarray(requested, dtype=np.float64).reshape(-1)
+        if req.shape != (2,):  # refused before anything is booked
+            raise ValueError(f"the action must be [acceleration, steering] entries, got shape {req.shape}")
         books = self._books
         now = self.leaders(env)
-        ego = env.unwrapped.vehicle
-        state = np.array([float(ego.position[0]), float(ego.position[1]), float(ego.heading), float(ego.speed)])
+        state = self._state(env)
         ego_breach = books.expect is not None and not (
             np.all(np.abs(state[:3] - books.expect[:3]) <= 1e-9) and state[3] == books.expect[3]
         )
@@ -360,12 +360,9 @@ class FollowingShield:
             if not too_close(i):  # the gap is restored: a leader like any other
                 del books.unsafe[i]
         books.leaders, books.seen = frozenset(now), books.seen | set(now)
-        req = np.asarray(requested, dtype=np.float64).reshape(-1)
-        if req.shape != (2,):
-            raise ValueError(f"the action must be [acceleration, steering] entries, got shape {req.shape}")
         if np.all(np.isfinite(req)):
             want = (min(max(float(req[0]), -1.0), 1.0), min(max(float(req[1]), -1.0), 1.0))
-            sent, c = self._search(env, want, now, float(state[3]))
+            sent, c = self._search(env, want, now, fs)
         else:  # a NaN or infinite action: the fail-safe's
             sent, c = fs, self.check(env, brake, now, fs_steer, margin=CLEAR_MARGIN)
         books.state = state

@@ -46,6 +46,7 @@ import gymnasium as gym
 import numpy as np
 
 from ...design import DesignEnvelopeError, RSCADesign, design_tube_mpc
+from ...failsafe import entry_for, lmap_entry
 from ...model import LinearModel
 from ...schedule import ConstraintSchedule
 from ...sets import Box, EmptySetError
@@ -479,9 +480,7 @@ class HighwayEnvAdapter(HighwayAdapter):
     def acceleration(self, a0: float) -> float:
         """The acceleration (m/s²) highway-env applies for the action entry ``a0``: clipped to [-1, 1]
         and mapped by ``utils.lmap`` onto the acceleration range, the same float operations."""
-        lo_a, hi_a = self._acc_range
-        a0 = min(max(float(a0), -1.0), 1.0)
-        return lo_a + (a0 - (-1)) * (hi_a - lo_a) / (1 - (-1))
+        return lmap_entry(a0, *self._acc_range)
 
     def input_of(self, delta: np.ndarray) -> np.ndarray:
         """``beta = atan(tan(delta) / 2)`` (rad), as highway-env's ``Vehicle.step`` computes it."""
@@ -523,7 +522,7 @@ class HighwayEnvAdapter(HighwayAdapter):
         a0 = want
         if not keeps(a0):  # the nearest acceleration that reaches the band's edge at the step's end
             target = min(max(acc(want), (v_lo - v) / (F * dt)), (v_hi - v) / (F * dt))
-            a0 = float(np.clip((target - lo_a) * 2.0 / (hi_a - lo_a) - 1.0, -1.0, 1.0))
+            a0 = entry_for(target, lo_a, hi_a)
             for i in range(53):  # its rounding: towards 0 by 2^(i - 52) of itself, the last step to exactly 0
                 if keeps(a0):
                     break

@@ -69,7 +69,7 @@ def _premises(vehicle) -> None:
         "steering_control": (ControlledVehicle, "steering_control"),
         "clip_actions": (Vehicle, "clip_actions"),
     }
-    for name in (*same, "step", "act", "acceleration", "change_lane_policy", "follow_road", "clip_actions"):
+    for name in (*same, "step", "acceleration", "change_lane_policy", "follow_road"):
         if name in getattr(vehicle, "__dict__", {}):  # an instance's own method would not be its class's
             raise IDMPremiseError(
                 f"this {cls.__name__} has its own {name}: its frames are not bounded by this envelope"
