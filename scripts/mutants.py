@@ -448,15 +448,15 @@ MUTANTS = (
     Mutant(
         "a design switch committed whether or not the new band's Supervisor certified the agent",
         "rsca_gym/wrappers.py",
-        '        if dec.mode != "operating":\n            return None\n        self.adapter.accept_episode(ep)',
-        "        if False:\n            return None\n        self.adapter.accept_episode(ep)",
+        '        if dec.mode != "operating":\n            # the reset',
+        "        if False:\n            # the reset",
         (T + "test_highway_v0.py",),
     ),
     Mutant(
         "the next band proposed though the speed is not in it",
         "rsca_gym/adapters/highway/highway_v0.py",
-        "c + band <= self.speeds[1] and c - band <= v <= c + band):",
-        "c + band <= self.speeds[1]):",
+        "c + band <= self.speeds[1] and c - band <= v <= c + band\n",
+        "c + band <= self.speeds[1]\n",
         (T + "test_highway_v0.py",),
     ),
     Mutant(

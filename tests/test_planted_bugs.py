@@ -218,3 +218,19 @@ def test_the_envs_sample_check_agrees_with_an_independent_rectangle_oracle():
         hits += expected
         misses += not expected
     assert hits >= 50 and misses >= 50, (hits, misses)
+
+
+def test_every_mutant_still_applies():
+    """Each of ``scripts/mutants.py``'s planted bugs matches exactly once in its file: a refactor that
+    moves the line it targets must move the mutant too (57 and 58 once rotted unnoticed)."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("mutants", root / "scripts" / "mutants.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("mutants", mod)  # its dataclasses look their module up there
+    spec.loader.exec_module(mod)
+    stale = [f"{i + 1}: {m.name}" for i, m in enumerate(mod.MUTANTS) if (root / m.path).read_text().count(m.old) != 1]
+    assert stale == []
