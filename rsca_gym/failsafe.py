@@ -40,6 +40,14 @@ end at the same absolute frame). So a clear step exists at every instant while t
 (``largest_clear`` falls back to the manoeuvre's own step); what can break it is a vehicle that
 leaves its envelope (a breach) or one that was not among those cleared at k (a cut-in), both
 reported by the caller.
+
+**A car behind, after a lane change** (``duty_frames``, ``follower_gap``). When the ego enters a
+lane in front of a car (its *follower* there), that car cannot be cleared by the ego's braking: it
+is cleared by its own. The ego's entry is *safe* when the follower, had it accelerated at most
+``a_up`` for ``reaction`` frames and then braked at ``b_f`` to standstill (its *duty*), stays
+behind the ego's fail-safe manoeuvre on every frame with the same early-exit distance as above,
+the ego's position now bounded from below. A follower that then drives into the ego did not brake
+as its duty asked: it is at fault (Pek & Althoff's safe distance, with the follower's reaction).
 """
 
 from __future__ import annotations
@@ -61,9 +69,11 @@ __all__ = [
     "StoppingBrake",
     "bicycle_frames",
     "clear",
+    "duty_frames",
     "ego_frames",
     "entry_for",
     "failsafe_accelerations",
+    "follower_gap",
     "largest_clear",
     "lmap_entry",
     "stopping_brake",
@@ -331,3 +341,53 @@ def largest_clear(
         else:
             hi = mid
     return lo, c_lo
+
+
+def duty_frames(
+    x: float, v: float, n: int, dt: float, b_f: float, reaction: int = 0, a_up: float = 0.0, v_max: float = 40.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(x_hi, v)``, each ``(n + 1,)``: a follower's duty from (x, v) (m, m/s): ``reaction``
+    frames of acceleration ``a_up`` (m/s², up to ``v_max``), then braking at ``b_f`` (m/s²) to
+    standstill, by explicit Euler frames of ``dt`` s, the position bounded from above by
+    ``x += |v| dt`` as in ``ego_frames``."""
+    xs, vs = np.empty(n + 1), np.empty(n + 1)
+    xs[0], vs[0] = x, v
+    for j in range(n):
+        x = x + abs(v) * dt
+        v = min(v + a_up * dt, max(v, v_max)) if j < reaction else max(v - b_f * dt, min(v, 0.0))
+        xs[j + 1], vs[j + 1] = x, v
+    return xs, vs
+
+
+def follower_gap(
+    ego_x_lo: np.ndarray,
+    ego_v: np.ndarray,
+    creep: float,
+    follower_x: float,
+    follower_v: float,
+    clearance: float,
+    dt: float,
+    b_f: float,
+    reaction: int = 0,
+    a_up: float = 0.0,
+) -> float:
+    """The least of ``ego_x_lo_j - x_hi_j - clearance - max(|v_ego_j|, |v_j|) dt`` (m) over the
+    frames j >= 1 at which either car moves, the follower on its duty (``duty_frames``) until it
+    stands still and the ego beyond its last frame at ``ego_x_lo[-1] - creep`` (standing; ``creep``
+    bounds the distance it may still roll back, m); ``inf`` when neither moves. The entry is safe
+    when this exceeds ``CLEAR_MARGIN``."""
+    if not b_f > 0:
+        raise ValueError(f"the follower's braking b_f must be > 0 (m/s²), got {b_f!r}")
+    ego_x_lo, ego_v = np.asarray(ego_x_lo, dtype=float), np.asarray(ego_v, dtype=float)
+    up = max(float(follower_v) + a_up * reaction * dt, 0.0)
+    n_f = reaction + math.ceil(up / b_f / dt) + 2
+    n = max(ego_x_lo.shape[0] - 1, n_f)
+    pad = n + 1 - ego_x_lo.shape[0]
+    ex = np.concatenate([ego_x_lo, np.full(pad, ego_x_lo[-1] - creep)])
+    ev = np.concatenate([ego_v, np.zeros(pad)])
+    fx, fv = duty_frames(float(follower_x), float(follower_v), n, dt, b_f, reaction, a_up)
+    moving = (np.maximum(np.abs(ev[:-1]), np.abs(ev[1:])) > STANDSTILL) | (
+        np.maximum(np.abs(fv[:-1]), np.abs(fv[1:])) > STANDSTILL
+    )
+    gap = ex[1:] - fx[1:] - clearance - np.maximum(np.abs(ev[1:]), np.abs(fv[1:])) * dt
+    return float(np.where(moving, gap, np.inf).min()) if n else math.inf

@@ -8,9 +8,11 @@ of ``[acceleration, steering]`` (entries in [-1, 1]): ``random`` (uniform, each 
 ``lock`` (full throttle with full lock, the side switching every 2 s), ``bang`` (each entry
 full on one side, switching at random every 1-3 s) and ``into_car`` (full throttle, steering
 full towards the nearest other car: the adversary) and ``throttle`` (full throttle, straight: the
-follower that never brakes). Shielded, the wrapper's entries are sent;
+follower that never brakes) and ``weave`` (full throttle, changing lanes every 3 s to a random
+neighbouring lane by steering at its centre line). Shielded, the wrapper's entries are sent;
 unshielded, the driver's, with the same accounting. Prints, per frequency, driver and mode:
-episodes, steps, steps off the road and off the ego's lane at reset, collisions at fault and
+episodes, steps, steps with the footprint off the road (and with highway-env's ``on_road`` false, the
+centre only; and apart, the steps in which a collision's impact moved the ego off it), lane changes (the lane under the ego's centre), collisions at fault and
 not (by reason), steps changed, steps at which the fail-safe was not clear (after an unsafe
 cut-in, a breach or at reset), unsafe cut-ins, envelope breaches, mean speed, and the shield's
 time per step against highway-env's.
@@ -31,7 +33,7 @@ import numpy as np
 from rsca_gym.adapters.highway.following import FollowingWrapper
 
 warnings.filterwarnings("ignore", message=".*is out of date.*")
-DRIVERS = ("random", "lock", "bang", "into_car", "throttle")
+DRIVERS = ("random", "lock", "bang", "into_car", "throttle", "weave")
 
 
 class Driver:
@@ -47,6 +49,16 @@ class Driver:
             return self.rng.uniform(-1, 1, 2)
         if self.kind == "throttle":
             return np.array([1.0, 0.0])
+        if self.kind == "weave":
+            ego = env.unwrapped.vehicle
+            if self._hold[0] <= 0:
+                lanes = env.unwrapped.config["lanes_count"]
+                lane = round(float(ego.position[1]) / 4.0)
+                self._value[0] = float(4.0 * min(max(lane + self.rng.choice([-1, 1]), 0), lanes - 1))
+                self._hold[0] = 3 * self.hz
+            self._hold[0] -= 1
+            steer = 0.15 * (self._value[0] - float(ego.position[1])) - 1.2 * float(ego.heading)
+            return np.array([1.0, float(np.clip(steer / (np.pi / 4), -1.0, 1.0))])
         if self.kind == "lock":
             return np.array([1.0, 1.0 if (self.k // (2 * self.hz)) % 2 == 0 else -1.0])
         if self.kind == "bang":
@@ -62,16 +74,24 @@ class Driver:
         return np.array([1.0, 1.0 if near.position[1] > ego.position[1] else -1.0])
 
 
-def run(hz: int, kind: str, shielded: bool, episodes: int, seed: int) -> dict:
+def run(hz: int, kind: str, shielded: bool, episodes: int, seed: int, lane_changes: bool = True) -> dict:
     base = gym.make("highway-v0", config={"action": {"type": "ContinuousAction"}, "policy_frequency": hz})
-    env = FollowingWrapper(base)
-    out: dict = {"steps": 0, "off_road": 0, "off_lane": 0, "collisions": Counter(), "at_fault": 0, "changed": 0}
+    env = FollowingWrapper(base, lane_changes=lane_changes)
+    out: dict = {
+        "steps": 0,
+        "off_road": 0,
+        "centre_off": 0,
+        "impact_off": 0,
+        "lane_changes": 0,
+        "collisions": Counter(),
+    }
+    out.update(at_fault=0, changed=0)
     out.update(not_clear=0, cut_ins=0, breaches=0, speed=[], shield_s=[], env_s=[])
     for ep in range(episodes):
         env.reset(seed=seed + ep)
         driver, shield = Driver(kind, hz, seed + ep), env.shield
-        y_lo, y_hi = shield.lane
-        done = False
+        y_lo, y_hi = float(shield._lanes[0, 0]), float(shield._lanes[-1, 1])
+        lane, done = base.unwrapped.vehicle.lane_index, False
         while not done:
             want = driver(env)
             t0 = time.perf_counter()
@@ -89,8 +109,12 @@ def run(hz: int, kind: str, shielded: bool, episodes: int, seed: int) -> dict:
             ego = base.unwrapped.vehicle
             ys = ego.polygon()[:, 1]
             out["steps"] += 1
-            out["off_road"] += not ego.on_road
-            out["off_lane"] += not (ys.min() >= y_lo and ys.max() <= y_hi)
+            out["centre_off"] += not ego.on_road
+            off = not (ys.min() >= y_lo and ys.max() <= y_hi)
+            out["off_road"] += off and not ego.crashed
+            out["impact_off"] += off and ego.crashed  # an impact moved the ego in this step
+            out["lane_changes"] += ego.lane_index != lane
+            lane = ego.lane_index
             out["speed"].append(float(ego.speed))
             for c in shield.account(base):
                 out["collisions"][c.reason] += 1
@@ -106,6 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--hz", type=int, nargs="+", default=[1, 5])
     p.add_argument("--drivers", nargs="+", default=list(DRIVERS), choices=DRIVERS)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--lane-changes", choices=("on", "off"), default="on", help="FollowingShield(lane_changes=...)")
     a = p.parse_args(argv)
     if a.episodes < 1:
         print(f"error: --episodes must be >= 1, got {a.episodes}", file=sys.stderr)
@@ -114,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: --hz must divide highway-v0's 15 Hz simulation, got {a.hz}", file=sys.stderr)
         return 2
     print(
-        "| Hz | driver | shield | episodes | steps | off road | off lane | at fault | not at fault (reason) |"
+        "| Hz | driver | shield | episodes | steps | footprint off road (centre) [after an impact] | lane changes | at fault | not at fault (reason) |"
         " changed | not clear | unsafe cut-ins | breaches | mean speed m/s | shield ms/step median (p99) |"
         " env ms/step median |"
     )
@@ -123,12 +148,12 @@ def main(argv: list[str] | None = None) -> int:
         for kind in a.drivers:
             for shielded in (True, False):
                 t0 = time.perf_counter()
-                o = run(hz, kind, shielded, a.episodes, a.seed)
+                o = run(hz, kind, shielded, a.episodes, a.seed, a.lane_changes == "on")
                 others = ", ".join(f"{k} {v}" for k, v in sorted(o["collisions"].items()) if k != "at_fault") or "0"
                 sh = np.array(o["shield_s"]) * 1e3
                 print(
-                    f"| {hz} | {kind} | {'on' if shielded else 'off'} | {a.episodes} | {o['steps']} | {o['off_road']} |"
-                    f" {o['off_lane']} | {o['at_fault']} | {others} | {o['changed'] if shielded else '-'} |"
+                    f"| {hz} | {kind} | {'on' if shielded else 'off'} | {a.episodes} | {o['steps']} | {o['off_road']}"
+                    f" ({o['centre_off']}) [{o['impact_off']}] | {o['lane_changes']} | {o['at_fault']} | {others} | {o['changed'] if shielded else '-'} |"
                     f" {o['not_clear']} | {o['cut_ins']} | {o['breaches']} | {np.mean(o['speed']):.1f} |"
                     f" {np.median(sh):.1f} ({np.percentile(sh, 99):.1f}) | {np.median(o['env_s']) * 1e3:.0f} |",
                     flush=True,

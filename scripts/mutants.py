@@ -547,8 +547,8 @@ MUTANTS = (
     Mutant(
         "the ego's progress bound 2 % short",
         "rsca_gym/failsafe.py",
-        "        x = x + abs(v) * dt\n",
-        "        x = x + abs(v) * dt * 0.98\n",
+        "        x = x + abs(v) * dt\n        v = v + a * dt\n",
+        "        x = x + abs(v) * dt * 0.98\n        v = v + a * dt\n",
         (T + "test_failsafe.py", T + "test_fast_path.py", "-k", "replay or follower or ego_frames"),
     ),
     Mutant(
@@ -561,23 +561,53 @@ MUTANTS = (
     Mutant(
         "the fail-safe's turning steps not checked against the lane",
         "rsca_gym/adapters/highway/following.py",
-        "            if not self._lane_ok(turn[1:, 1], turn[1:, 2], margin):",
-        "            if False:",
+        "        band = [float(np.min(exact[1:, 1] - half)), float(np.max(exact[1:, 1] + half))]",
+        "        band = [float(np.min(exact[1 : F + 1, 1] - half[:F])), float(np.max(exact[1 : F + 1, 1] + half[:F]))]",
         (T + "test_following.py",),
     ),
     Mutant(
-        "the agent's step not checked against the lane frame by frame (only where it ends)",
+        "the agent's step and the turning checked against the road only at policy instants",
         "rsca_gym/adapters/highway/following.py",
-        "        if not self._lane_ok(step[1:, 1], step[1:, 2], margin):",
-        "        if not self._lane_ok(step[-1:, 1], step[-1:, 2], margin):",
+        "        half = self._half_width(exact[1:, 2]) + margin\n",
+        "        half = self._half_width(exact[1:, 2]) + margin\n        exact = np.concatenate([exact[:1], exact[F::F]])\n"
+        "        half = self._half_width(exact[1:, 2]) + margin\n",
         (T + "test_following.py",),
     ),
     Mutant(
         "a car straddling the lane's edge not a leader",
         "rsca_gym/adapters/highway/following.py",
-        "ys.max() > y_lo and ys.min() < y_hi",
-        "ys.min() > y_lo and ys.max() < y_hi",
+        "(now.y_hi > y_lo) & (now.y_lo < y_hi)",
+        "(now.y_lo > y_lo) & (now.y_hi < y_hi)",
         (T + "test_following.py",),
+    ),
+    # lane changes (issue 26)
+    Mutant(
+        "a car behind's duty never checked (lane changes in front of it included)",
+        "rsca_gym/adapters/highway/following.py",
+        "        return gap > CLEAR_MARGIN\n",
+        "        return True\n",
+        (T + "test_following.py", "-k", "could_not_stop"),
+    ),
+    Mutant(
+        "the followers taken from the lanes the ego is in, not those it enters",
+        "rsca_gym/adapters/highway/following.py",
+        "            if not strip[0] <= j <= strip[1]:",
+        "            if strip[0] <= j <= strip[1]:",
+        (T + "test_following.py", "-k", "could_not_stop"),
+    ),
+    Mutant(
+        "a lane change cleared of the leaders in the lanes it leaves, not those it enters",
+        "rsca_gym/adapters/highway/following.py",
+        "leaders = self._in_strip(now, lanes, ahead=True) if cars is None else list(cars)",
+        "leaders = self._in_strip(now, strip, ahead=True) if cars is None else list(cars)",
+        (T + "test_following.py", "-k", "slower_car"),
+    ),
+    Mutant(
+        "the ego may slow down along the road faster than its last plan with a car close behind",
+        "rsca_gym/adapters/highway/following.py",
+        "            if c.ok and (unsafe or (close and not self._no_slower(now.frame, x_lo, creep))):",
+        "            if c.ok and unsafe:",
+        (T + "test_following.py", "-k", "close_behind"),
     ),
 )
 

@@ -210,3 +210,37 @@ def test_clear_refuses_reversing_and_a_short_horizon():
     none = Envelope(*(np.zeros((0, 301)) for _ in range(4)), frame0=0)
     assert clear(0.0, 30.0, 5.0, brake, ego, none, G, 0).ok
     assert CLEAR_MARGIN > 0
+
+
+def test_follower_gap_against_an_independent_reckoning():
+    """``follower_gap``: a follower braking on its duty behind an ego that stands, or brakes itself,
+    reckoned independently (the follower's Euler frames written out, the least gap over frames at
+    which either moves); a reaction at full acceleration costs gap; an ego that rolls back by
+    ``creep`` after its frames costs exactly that (where the least gap is after them)."""
+
+    from rsca_gym.failsafe import duty_frames, follower_gap
+
+    dt, clearance = 1 / 15, 5.4
+    for x_e, v_e, a_e, x_f, v_f, b_f in [(100.0, 0.0, 0.0, 0.0, 20.0, 5.0), (60.0, 25.0, -5.0, 0.0, 30.0, 6.0)]:
+        n = 200
+        ex, ev = [x_e], [v_e]
+        for _ in range(n):  # the ego: positions first, then the speed, stopping at 0
+            ex.append(ex[-1] + ev[-1] * dt)
+            ev.append(max(ev[-1] + a_e * dt, 0.0))
+        fx, fv, least = x_f, v_f, math.inf
+        for j in range(1, n + 1):
+            fx, fv_new = fx + fv * dt, max(fv - b_f * dt, 0.0)
+            if max(ev[j - 1], ev[j], fv, fv_new) > 1e-6:
+                least = min(least, ex[j] - fx - clearance - max(ev[j], fv_new) * dt)
+            fv = fv_new
+        got = follower_gap(np.array(ex), np.array(ev), 0.0, x_f, v_f, clearance, dt, b_f)
+        assert abs(got - least) < 1e-9, (got, least)
+        xs, vs = duty_frames(x_f, v_f, 5, dt, b_f)
+        assert np.allclose(vs, np.maximum(v_f - b_f * dt * np.arange(6), 0.0)) and xs[1] == x_f + v_f * dt
+        assert follower_gap(np.array(ex), np.array(ev), 0.0, x_f, v_f, clearance, dt, b_f, 6, 6.0) < got
+    # an ego standing from the start: its creep is subtracted where the follower ends
+    stand = np.full(3, 100.0), np.zeros(3)
+    a, b = (follower_gap(*stand, c, 0.0, 20.0, clearance, dt, 5.0) for c in (0.0, 0.25))
+    assert abs((a - b) - 0.25) < 1e-12
+    with pytest.raises(ValueError, match="b_f"):
+        follower_gap(*stand, 0.0, 0.0, 20.0, clearance, dt, 0.0)

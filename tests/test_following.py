@@ -137,7 +137,7 @@ def test_full_lock_keeps_its_lane_shielded_and_leaves_it_unshielded(hz):
     for shielded in (True, False):
         env.reset(seed=3)
         u = env.unwrapped
-        shield = FollowingShield()
+        shield = FollowingShield(lane_changes=False)
         shield.reset(env)
         y_lo, y_hi = shield.lane
         left = False
@@ -170,7 +170,7 @@ def test_wrapper_reports_and_is_deterministic():
         env = FollowingWrapper(_highway(policy_frequency=5, vehicles_count=8))
         obs, info = env.reset(seed=4)
         keys = {"action", "requested", "clipped", "clear", "leaders", "unsafe_cut_ins", "breaches", "least_gap"}
-        assert keys | {"ego_breach", "collisions", "passive"} == set(info["shield"])
+        assert keys | {"ego_breach", "lanes", "collisions", "passive"} == set(info["shield"])
         rng = np.random.default_rng(0)
         trace = []
         for k in range(15):
@@ -240,20 +240,21 @@ def test_passive_wrapper_sends_the_agents_actions_and_still_accounts():
             break
 
 
-@pytest.mark.parametrize("hz", [1, 5])
-def test_every_frame_stays_in_the_lane_against_an_edge_seeker(hz):
+@pytest.mark.parametrize("hz,lane_changes", [(1, False), (5, False), (1, True), (5, True)])
+def test_every_frame_stays_in_the_lane_against_an_edge_seeker(hz, lane_changes):
     """Every simulation frame (recorded inside highway-env's road step, not only the policy
-    instants): a driver steering full lock towards the nearer lane edge at full throttle, then
-    away from it, and every third step a NaN action that makes the shield send its fail-safe (the
-    turning manoeuvre); the first seed without the step away."""
+    instants): a driver steering full lock towards the nearer edge (of the lane, or of the road
+    with lane changes) at full throttle, then away from it, and every third step a NaN action that
+    makes the shield send its fail-safe (the turning manoeuvre); the first seed without the step
+    away."""
     env = _highway(policy_frequency=hz, vehicles_count=3)
     u = env.unwrapped
     worst = np.inf
     for seed in range(3):
         env.reset(seed=seed)
-        shield = FollowingShield()
+        shield = FollowingShield(lane_changes=lane_changes)
         shield.reset(env)
-        y_lo, y_hi = shield.lane
+        y_lo, y_hi = (shield._lanes[0, 0], shield._lanes[-1, 1]) if lane_changes else shield.lane
         frames: list[np.ndarray] = []
         step = u.road.step
 
@@ -341,3 +342,148 @@ def test_a_car_cutting_in_too_close_is_reported_and_braked_for():
         if ego.crashed:
             break
     assert reported
+
+
+def _two_lanes_with(dx: float, v_car: float, v_ego: float = 25.0, lane: int = 1, seed: int = 0):
+    """highway-v0 on 2 lanes, the ego in lane 0 at ``v_ego``, one IDM car (no lane changes) in
+    ``lane`` ``dx`` m ahead of the ego (behind if negative) at ``v_car`` (m/s)."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    env = _highway(lanes_count=2, vehicles_count=0, initial_lane_id=0, policy_frequency=5, duration=1000)
+    env.reset(seed=seed)
+    u = env.unwrapped
+    ego = u.vehicle
+    ego.speed = v_ego
+    other = u.road.network.get_lane(("0", "1", lane))
+    car = IDMVehicle(
+        u.road, other.position(float(ego.position[0]) + dx, 0.0), 0.0, v_car, target_lane_index=("0", "1", lane)
+    )
+    car.enable_lane_change = False
+    car.target_speed = v_car
+    u.road.vehicles.append(car)
+    return env, car
+
+
+def _to_lane_1(env) -> list[float]:
+    """No acceleration, steering at lane 1's centre line (y = 4 m; stable at 20-30 m/s)."""
+    ego = env.unwrapped.vehicle
+    steer = 0.03 * (4.0 - float(ego.position[1])) - 0.3 * float(ego.heading)
+    return [0.0, float(np.clip(steer / (np.pi / 4), -1.0, 1.0))]
+
+
+def test_a_lane_change_on_an_empty_road_is_let_through():
+    """Nothing in the way: the driver's steering is sent unchanged until the ego's centre is in lane
+    1 (later it may be clipped near the road's edge), and the ego ends in lane 1, its footprint on
+    the road on every step."""
+    env = _highway(lanes_count=2, vehicles_count=0, initial_lane_id=0, policy_frequency=5)
+    env.reset(seed=0)
+    shield = FollowingShield()
+    assert shield.reset(env).lanes == (0, 0)
+    u, seen = env.unwrapped, set()
+    for _ in range(50):
+        r = shield.certify(env, _to_lane_1(env))
+        assert r.clear and (u.vehicle.lane_index[2] == 1 or r.action[1] == r.requested[1])
+        seen.add(r.lanes)
+        env.step(np.array(r.action))
+        ys = u.vehicle.polygon()[:, 1]
+        assert ys.min() >= -2.0 and ys.max() <= 6.0
+    assert u.vehicle.lane_index[2] == 1 and (0, 1) in seen and r.lanes == (1, 1)
+
+
+@pytest.mark.parametrize("dx,v_car", [(-6.0, 30.0), (-12.0, 32.0), (-3.0, 25.0)])
+def test_no_lane_change_in_front_of_a_car_that_could_not_stop(dx, v_car):
+    """A faster car close behind in the next lane: the driver's lane change into its path is refused
+    while the car could not stop behind the ego's fail-safe on its duty (braking at 5 m/s²): the
+    ego's certified lanes take that lane in only once the car is ahead or far enough behind, and
+    nothing collides. Unshielded, the same driver cuts in front of it, and the accounting books
+    the entry as unsafe (the ego is at fault if they touch)."""
+    from rsca_gym.failsafe import follower_gap
+
+    for shielded in (True, False):
+        env, car = _two_lanes_with(dx, v_car)
+        u = env.unwrapped
+        shield = FollowingShield()
+        shield.reset(env)
+        entered, booked = None, set()
+        for k in range(60):
+            want = _to_lane_1(env)
+            r = shield.certify(env, want)
+            sent = r.action if shielded else want
+            if not shielded:
+                shield.record_sent(sent)
+                booked |= shield._books.cut
+            if shielded and r.lanes[1] == 1 and entered is None:
+                entered = k
+                ego = u.vehicle
+                # the follower's duty holds at the entry, by an independent reckoning: the ego's
+                # fail-safe and the car's braking both replayed from the instant of the entry
+                if float(car.position[0]) <= float(ego.position[0]):
+                    gap = float(ego.position[0]) - float(car.position[0])
+                    need = v_car**2 / 10 - float(ego.speed) ** 2 / 10 + 0.5 * (ego.diagonal + car.diagonal)
+                    assert gap > need - 3.0, (k, gap, need)  # (Euler frames shift the stops by ~ v dt)
+            env.step(np.array(sent, dtype=np.float64))
+            collisions = shield.account(env)
+            if shielded:
+                assert not u.vehicle.crashed, collisions
+            elif collisions:
+                assert all(c.ego_at_fault and c.reason == "unsafe_lane_change" for c in collisions), collisions
+        if shielded:
+            assert entered is not None and entered > 0  # it waited, then changed lanes
+        else:
+            assert booked == {0}  # the unshielded entry was booked as unsafe (while the car was behind)
+        env.close()
+    assert follower_gap  # (imported for the docstring's reckoning)
+
+
+@pytest.mark.parametrize("dx,v_car", [(10.0, 15.0), (25.0, 10.0), (3.0, 25.0)])
+def test_no_lane_change_into_a_slower_car_ahead_in_the_next_lane(dx, v_car):
+    """A slower car just ahead in the next lane: entering its lane would leave no room to brake
+    behind it, so the driver's lane change waits until the ego could stop behind it (or has passed
+    it); every step sent is clear and nothing collides. Unshielded, the same driver hits it, at fault."""
+    crashed = 0
+    for shielded in (True, False):
+        env, car = _two_lanes_with(dx, v_car)
+        u = env.unwrapped
+        shield = FollowingShield()
+        shield.reset(env)
+        for _ in range(60):
+            want = _to_lane_1(env)
+            r = shield.certify(env, want)
+            sent = r.action if shielded else want
+            if shielded:
+                assert r.clear, r
+            else:
+                shield.record_sent(sent)
+            env.step(np.array(sent, dtype=np.float64))
+            collisions = shield.account(env)
+            if shielded:
+                assert not u.vehicle.crashed, collisions
+            elif collisions:
+                assert all(c.ego_at_fault for c in collisions), collisions
+                crashed += 1
+                break
+        env.close()
+    assert crashed == 1
+
+
+def test_no_steering_across_the_road_in_front_of_a_car_close_behind():
+    """highway-v0's own traffic at 5 Hz, full throttle with full lock switching sides every 2 s
+    (``scripts/following_drivers.py``'s ``lock``, seed 9): the ego crosses the road at up to 76
+    degrees, which costs most of its speed along the road within a second. A car close behind in
+    its lanes, too close to stop on its duty, would run into it (found by the drivers table: without
+    the rule below, this episode's step 194 ends in that collision). Shielded, the ego never slows
+    down along the road faster than the plan it was certified with while such a car is behind: no
+    collision, and every step sent is clear or reported."""
+    env = _highway(policy_frequency=5)
+    env.reset(seed=9)
+    u = env.unwrapped
+    shield = FollowingShield()
+    shield.reset(env)
+    for k in range(1, 201):
+        r = shield.certify(env, [1.0, 1.0 if (k // 10) % 2 == 0 else -1.0])
+        assert r.clear or r.unsafe_cut_ins or k <= 3, (k, r)
+        _, _, term, trunc, _ = env.step(np.array(r.action))
+        assert not u.vehicle.crashed, (k, shield.account(env))
+        if term or trunc:
+            break
+    env.close()
