@@ -410,8 +410,11 @@ def test_no_lane_change_in_front_of_a_car_that_could_not_stop(dx, v_car):
             r = shield.certify(env, want)
             sent = r.action if shielded else want
             if not shielded:
+                before = shield._books.strip
                 shield.record_sent(sent)
                 booked |= shield._books.cut
+                if before[1] == 0 and shield._books.strip[1] == 1:  # the step that enters lane 1 is booked
+                    assert shield._books.cut == {0}, k
             if shielded and r.lanes[1] == 1 and entered is None:
                 entered = k
                 ego = u.vehicle
