@@ -131,6 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--drivers", nargs="+", default=list(DRIVERS), choices=DRIVERS)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--lane-changes", choices=("on", "off"), default="on", help="FollowingShield(lane_changes=...)")
+    p.add_argument("--shield", choices=("on", "off", "both"), default="both", help="the rows to run (default both)")
     a = p.parse_args(argv)
     if a.episodes < 1:
         print(f"error: --episodes must be >= 1, got {a.episodes}", file=sys.stderr)
@@ -146,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
     print("|" + "---|" * 16)
     for hz in a.hz:
         for kind in a.drivers:
-            for shielded in (True, False):
+            for shielded in {"on": (True,), "off": (False,), "both": (True, False)}[a.shield]:
                 t0 = time.perf_counter()
                 o = run(hz, kind, shielded, a.episodes, a.seed, a.lane_changes == "on")
                 others = ", ".join(f"{k} {v}" for k, v in sorted(o["collisions"].items()) if k != "at_fault") or "0"

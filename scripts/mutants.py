@@ -561,23 +561,23 @@ MUTANTS = (
     Mutant(
         "the fail-safe's turning steps not checked against the lane",
         "rsca_gym/adapters/highway/following.py",
-        "        band = [float(np.min(exact[1:, 1] - half)), float(np.max(exact[1:, 1] + half))]",
-        "        band = [float(np.min(exact[1 : F + 1, 1] - half[:F])), float(np.max(exact[1 : F + 1, 1] + half[:F]))]",
+        "        band = [float(np.min(foot_lo[1:])), float(np.max(foot_hi[1:]))]",
+        "        band = [float(np.min(foot_lo[1 : F + 1])), float(np.max(foot_hi[1 : F + 1]))]",
         (T + "test_following.py",),
     ),
     Mutant(
         "the agent's step and the turning checked against the road only at policy instants",
         "rsca_gym/adapters/highway/following.py",
-        "        half = self._half_width(exact[1:, 2]) + margin\n",
-        "        half = self._half_width(exact[1:, 2]) + margin\n        exact = np.concatenate([exact[:1], exact[F::F]])\n"
-        "        half = self._half_width(exact[1:, 2]) + margin\n",
+        "        foot_lo, foot_hi = exact[:, 1] - half, exact[:, 1] + half  # frames 0..m\n",
+        "        foot_lo, foot_hi = exact[:, 1] - half, exact[:, 1] + half  # frames 0..m\n"
+        "        foot_lo, foot_hi = (np.concatenate([f[:1], f[F::F]]) for f in (foot_lo, foot_hi))\n",
         (T + "test_following.py",),
     ),
     Mutant(
         "a car straddling the lane's edge not a leader",
         "rsca_gym/adapters/highway/following.py",
-        "(now.y_hi > y_lo) & (now.y_lo < y_hi)",
-        "(now.y_lo > y_lo) & (now.y_hi < y_hi)",
+        "(now.path_hi > y_lo) & (now.path_lo < y_hi)",
+        "(now.path_lo > y_lo) & (now.path_hi < y_hi)",
         (T + "test_following.py",),
     ),
     # lane changes (issue 26)
@@ -591,8 +591,8 @@ MUTANTS = (
     Mutant(
         "the followers taken from the lanes the ego is in, not those it enters",
         "rsca_gym/adapters/highway/following.py",
-        "            if not strip[0] <= j <= strip[1]:",
-        "            if strip[0] <= j <= strip[1]:",
+        "        entered = np.array([not strip[0] <= j <= strip[1] for j in range(lanes[0], lanes[1] + 1)])",
+        "        entered = np.array([strip[0] <= j <= strip[1] for j in range(lanes[0], lanes[1] + 1)])",
         (T + "test_following.py", "-k", "could_not_stop"),
     ),
     Mutant(
@@ -605,9 +605,23 @@ MUTANTS = (
     Mutant(
         "the ego may slow down along the road faster than its last plan with a car close behind",
         "rsca_gym/adapters/highway/following.py",
-        "            if c.ok and (unsafe or (close and not self._no_slower(now.frame, x_lo, creep))):",
-        "            if c.ok and unsafe:",
-        (T + "test_following.py", "-k", "close_behind"),
+        "        return not bool(np.any(new & ~(old & ahead)))",
+        "        return not bool(np.any(new & ~old))",
+        (T + "test_following.py", "-k", "slowing_down or close_behind"),
+    ),
+    Mutant(
+        "the ego may move sideways into the path of a car close behind",
+        "rsca_gym/adapters/highway/following.py",
+        "        return not bool(np.any(new & ~(old & ahead)))",
+        "        return not bool(np.any(new & ~ahead))",
+        (T + "test_following.py", "-k", "sideways"),
+    ),
+    Mutant(
+        "a car's committed lane change ignored: not a leader until its footprint enters",
+        "rsca_gym/adapters/highway/following.py",
+        "            np.minimum(y_lo, y_lo + shift),\n            np.maximum(y_hi, y_hi + shift),\n",
+        "            y_lo,\n            y_hi,\n",
+        (T + "test_following.py", "-k", "committed"),
     ),
 )
 

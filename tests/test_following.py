@@ -344,9 +344,9 @@ def test_a_car_cutting_in_too_close_is_reported_and_braked_for():
     assert reported
 
 
-def _two_lanes_with(dx: float, v_car: float, v_ego: float = 25.0, lane: int = 1, seed: int = 0):
-    """highway-v0 on 2 lanes, the ego in lane 0 at ``v_ego``, one IDM car (no lane changes) in
-    ``lane`` ``dx`` m ahead of the ego (behind if negative) at ``v_car`` (m/s)."""
+def _two_lanes_with(dx: float, v_car: float, v_ego: float = 25.0, lane: int = 1, seed: int = 0, y_ego: float = 0.0):
+    """highway-v0 on 2 lanes, the ego in lane 0 at ``v_ego`` (its centre at ``y_ego``), one IDM car
+    (no lane changes) in ``lane`` ``dx`` m ahead of the ego (behind if negative) at ``v_car`` (m/s)."""
     from highway_env.vehicle.behavior import IDMVehicle
 
     env = _highway(lanes_count=2, vehicles_count=0, initial_lane_id=0, policy_frequency=5, duration=1000)
@@ -354,6 +354,7 @@ def _two_lanes_with(dx: float, v_car: float, v_ego: float = 25.0, lane: int = 1,
     u = env.unwrapped
     ego = u.vehicle
     ego.speed = v_ego
+    ego.position[1] = y_ego
     other = u.road.network.get_lane(("0", "1", lane))
     car = IDMVehicle(
         u.road, other.position(float(ego.position[0]) + dx, 0.0), 0.0, v_car, target_lane_index=("0", "1", lane)
@@ -364,11 +365,12 @@ def _two_lanes_with(dx: float, v_car: float, v_ego: float = 25.0, lane: int = 1,
     return env, car
 
 
-def _to_lane_1(env) -> list[float]:
-    """No acceleration, steering at lane 1's centre line (y = 4 m; stable at 20-30 m/s)."""
+def _to_lane_1(env, acceleration: float = 0.0) -> list[float]:
+    """The acceleration entry ``acceleration`` (none by default), steering at lane 1's centre line
+    (y = 4 m; stable at 20-30 m/s)."""
     ego = env.unwrapped.vehicle
     steer = 0.03 * (4.0 - float(ego.position[1])) - 0.3 * float(ego.heading)
-    return [0.0, float(np.clip(steer / (np.pi / 4), -1.0, 1.0))]
+    return [acceleration, float(np.clip(steer / (np.pi / 4), -1.0, 1.0))]
 
 
 def test_a_lane_change_on_an_empty_road_is_let_through():
@@ -390,9 +392,10 @@ def test_a_lane_change_on_an_empty_road_is_let_through():
     assert u.vehicle.lane_index[2] == 1 and (0, 1) in seen and r.lanes == (1, 1)
 
 
-@pytest.mark.parametrize("dx,v_car", [(-6.0, 30.0), (-12.0, 32.0), (-3.0, 25.0)])
-def test_no_lane_change_in_front_of_a_car_that_could_not_stop(dx, v_car):
-    """A faster car close behind in the next lane: the driver's lane change into its path is refused
+@pytest.mark.parametrize("dx,v_car,a", [(-6.0, 30.0, 0.0), (-12.0, 32.0, 0.0), (-3.0, 25.0, -0.1)])
+def test_no_lane_change_in_front_of_a_car_that_could_not_stop(dx, v_car, a):
+    """A faster car close behind in the next lane (or one beside the ego at its speed, which the
+    driver lets pass by easing off, ``a``): the driver's lane change into its path is refused
     while the car could not stop behind the ego's fail-safe on its duty (braking at 5 m/s²): the
     ego's certified lanes take that lane in only once the car is ahead or far enough behind, and
     nothing collides. Unshielded, the same driver cuts in front of it, and the accounting books
@@ -406,7 +409,7 @@ def test_no_lane_change_in_front_of_a_car_that_could_not_stop(dx, v_car):
         shield.reset(env)
         entered, booked = None, set()
         for k in range(60):
-            want = _to_lane_1(env)
+            want = _to_lane_1(env, a)
             r = shield.certify(env, want)
             sent = r.action if shielded else want
             if not shielded:
@@ -469,24 +472,135 @@ def test_no_lane_change_into_a_slower_car_ahead_in_the_next_lane(dx, v_car):
     assert crashed == 1
 
 
-def test_no_steering_across_the_road_in_front_of_a_car_close_behind():
-    """highway-v0's own traffic at 5 Hz, full throttle with full lock switching sides every 2 s
-    (``scripts/following_drivers.py``'s ``lock``, seed 9): the ego crosses the road at up to 76
-    degrees, which costs most of its speed along the road within a second. A car close behind in
-    its lanes, too close to stop on its duty, would run into it (found by the drivers table: without
-    the rule below, this episode's step 194 ends in that collision). Shielded, the ego never slows
-    down along the road faster than the plan it was certified with while such a car is behind: no
-    collision, and every step sent is clear or reported."""
-    env = _highway(policy_frequency=5)
-    env.reset(seed=9)
+@pytest.mark.parametrize("dx", [90.0, 120.0])
+def test_a_car_committed_to_a_lane_change_into_the_egos_lane_leads_at_once(dx):
+    """A slower car ahead in lane 1 turns to lane 0, the ego's (its ``target_lane_index`` set, as
+    MOBIL does): from the first instant after, it is a leader of the ego's lane (its path is its
+    footprint and where its target lane takes it), before its footprint enters, so the ego brakes
+    for it in time: never an unsafe cut-in, no collision."""
+    env, car = _two_lanes_with(dx, 20.0)
+    u = env.unwrapped
+    shield = FollowingShield(lane_changes=False)
+    shield.reset(env)
+    for k in range(60):
+        if k == 3:
+            car.target_lane_index = ("0", "1", 0)
+        r = shield.certify(env, [1.0, 0.0])
+        if k == 3:  # the footprint is still in lane 1; the path is not
+            assert float(car.polygon()[:, 1].min()) > 2.0 and 0 in r.leaders, r
+        assert not r.unsafe_cut_ins and r.clear, (k, r)
+        env.step(np.array(r.action))
+        assert not u.vehicle.crashed, shield.account(env)
+    assert u.vehicle.lane_index[2] == 0 and car.lane_index[2] == 0
+    env.close()
+
+
+@pytest.mark.parametrize("dx,v_car", [(-25.0, 32.0), (-15.0, 30.0), (-40.0, 36.0)])
+def test_no_moving_sideways_into_the_path_of_a_car_close_behind(dx, v_car):
+    """The ego straddles lanes 0 and 1 (its footprint 0.2 m into lane 1: both are its lanes from
+    reset), a faster car close behind in lane 1, and the driver steers into lane 1 at full
+    throttle. Speeding up does not help a car that cannot stop: while it could not stop behind the
+    ego on its duty (an independent reckoning, with 3 m to spare), the ego's footprint stays out of
+    its path (below its footprint's lower edge); once it could, the ego changes lanes, and nothing
+    collides. Unshielded, the same driver moves into its path while it is that close."""
+    entered = {}
+    for shielded in (True, False):
+        env, car = _two_lanes_with(dx, v_car, v_ego=20.0, y_ego=1.2)
+        u = env.unwrapped
+        shield = FollowingShield()
+        assert shield.reset(env).lanes == (0, 1)
+        path_lo = float(car.polygon()[:, 1].min())
+        T = 1.0 / 5
+        for k in range(40):
+            ego = u.vehicle
+            steer = 0.03 * (4.0 - float(ego.position[1])) - 0.3 * float(ego.heading)
+            want = [1.0, float(np.clip(steer / (np.pi / 4), -1.0, 1.0))]
+            r = shield.certify(env, want)
+            sent = r.action if shielded else want
+            if not shielded:
+                shield.record_sent(sent)
+            # the car's stop by braking at 5 m/s² from now, against the ego's after its step
+            v0, v1 = float(ego.speed), min(float(ego.speed) + 5.0 * sent[0] * T, 40.0)
+            ego_stop = float(ego.position[0]) + 0.5 * (v0 + v1) * T + v1**2 / 10
+            car_stop = float(car.position[0]) + float(car.speed) ** 2 / 10
+            close = (
+                car.position[0] < ego.position[0] and car_stop > ego_stop - 0.5 * (ego.diagonal + car.diagonal) + 3.0
+            )
+            env.step(np.array(sent, dtype=np.float64))
+            into = float(u.vehicle.polygon()[:, 1].max()) > path_lo
+            if close and into:
+                entered.setdefault(shielded, k)
+            if shielded:
+                assert not u.vehicle.crashed, shield.account(env)
+        if shielded:
+            assert u.vehicle.lane_index[2] == 1  # it changed lanes once it could
+        env.close()
+    assert True not in entered and False in entered, entered
+
+
+@pytest.mark.parametrize("dx,per", [(-12.0, 3), (-16.0, 5)])
+def test_no_slowing_down_along_the_road_in_front_of_a_car_close_behind(dx, per):
+    """A faster car close behind in lane 1 turning into lane 0, the ego's: its path (lane 1 to
+    lane 0) covers nearly the whole road, so the ego cannot get out of it, and full throttle with
+    full lock switching sides (every ``per`` steps) would turn the ego across the road and cost it
+    speed along the road. While the car could not stop on its duty (an independent reckoning, 3 m
+    to spare) and the ego's footprint after a step overlaps the car's path, the ego ends the step
+    at least as far along the road as the fail-safe's step would have taken it (highway-env's own
+    step on a copy of the env): it never slows down faster than its last plan; nothing collides."""
+    import copy
+
+    env, car = _two_lanes_with(dx, 30.0, v_ego=20.0)
+    car.target_lane_index = ("0", "1", 0)
     u = env.unwrapped
     shield = FollowingShield()
     shield.reset(env)
+    checked, T = 0, 1.0 / 5
+    for k in range(40):
+        ego = u.vehicle
+        ys = car.polygon()[:, 1]
+        path = (
+            min(float(ys.min()), float(ys.min()) - float(car.position[1])),
+            max(float(ys.max()), float(ys.max()) - float(car.position[1])),
+        )
+        r = shield.certify(env, [1.0, 1.0 if (k // per) % 2 == 0 else -1.0])
+        v0, v1 = float(ego.speed), min(float(ego.speed) + 5.0 * r.action[0] * T, 40.0)
+        ego_stop = float(ego.position[0]) + 0.5 * (v0 + v1) * T + v1**2 / 10
+        car_stop = float(car.position[0]) + float(car.speed) ** 2 / 10
+        close = car.position[0] < ego.position[0] and car_stop > ego_stop - 0.5 * (ego.diagonal + car.diagonal) + 3.0
+        twin = copy.deepcopy(u)
+        twin.step(np.array(shield.failsafe_action(FollowingShield._state(env)), dtype=np.float64))
+        env.step(np.array(r.action, dtype=np.float64))
+        e_ys = u.vehicle.polygon()[:, 1]
+        if close and float(e_ys.max()) > path[0] and float(e_ys.min()) < path[1]:
+            checked += 1
+            assert float(u.vehicle.position[0]) >= float(twin.vehicle.position[0]) - 1e-6, k
+        assert not u.vehicle.crashed, shield.account(env)
+    assert checked >= 3
+    env.close()
+
+
+def test_no_steering_across_the_road_in_front_of_a_car_close_behind():
+    """highway-v0's own traffic at 5 Hz, full throttle with full lock switching sides every 2 s
+    (``scripts/following_drivers.py``'s ``lock``, seed 9): the episode where the drivers table found
+    the rule against slowing down in front of a car close behind (the ego crossed the road at 76
+    degrees and a car close behind ran into it, at step 194). Every step sent is clear, or the
+    fail-safe's after a car cut in too close (reported); the episode now ends at step 24, where a
+    car changing lanes (MOBIL) from lane 2 into lane 1 cuts in 9 m ahead of the ego at 12 m/s
+    slower: unsafe, reported as it commits (its path), and its collision is not the ego's fault.
+    No collision with a car behind, none at fault."""
+    env = _highway(policy_frequency=5)
+    env.reset(seed=9)
+    shield = FollowingShield()
+    shield.reset(env)
+    cut_in: set[int] = set()
     for k in range(1, 201):
         r = shield.certify(env, [1.0, 1.0 if (k // 10) % 2 == 0 else -1.0])
-        assert r.clear or r.unsafe_cut_ins or k <= 3, (k, r)
+        cut_in |= set(r.unsafe_cut_ins)  # not clear only while a car that cut in unsafely leads
+        assert r.clear or cut_in & set(r.leaders) or k <= 3, (k, r)
         _, _, term, trunc, _ = env.step(np.array(r.action))
-        assert not u.vehicle.crashed, (k, shield.account(env))
+        collisions = shield.account(env)
+        assert all(not c.ego_at_fault and c.reason not in ("rear", "side") for c in collisions), (k, collisions)
+        assert all(c.other in cut_in for c in collisions), (k, collisions, cut_in)
         if term or trunc:
             break
     env.close()

@@ -23,8 +23,12 @@ frame; its straight rest is bounded.
 **What is certified** (``FollowingShield.certify``). A *plan* is a step and the fail-safe
 manoeuvre after it; its *lanes* are those its footprints touch on any frame (the step's and the
 turning steps' frames replayed, the straight rest's band bounded). The ego's *strip* is the lanes
-of the plan sent last. At each policy instant the envelopes are refreshed; the *leaders* of a set
-of lanes are the cars whose footprint overlaps them now and whose centre is ahead of the ego's.
+of the plan sent last. At each policy instant the envelopes are refreshed; a car's *path* is the
+lateral extent of its footprint now and of the same footprint centred on its target lane (the lane
+change it has committed to: highway-env steers it there); the *leaders* of a set of lanes are the
+cars whose path overlaps them and whose centre is ahead of the ego's. (A lane change a car has not
+committed to yet is not predicted: highway-env's MOBIL may decide one at any frame. A car that
+then cuts in where braking cannot clear it is unsafe, below, and at fault.)
 An action is sent if its plan's footprints stay on the road (``margin`` m inside its edges), the
 manoeuvre keeps every frame's centre distance to every leader of the plan's lanes above
 highway-env's own collision test's early exit (the two half diagonals plus the speed times dt),
@@ -32,12 +36,14 @@ and every car behind the ego in a lane the plan *enters* (not in the strip) can 
 manoeuvre on its duty (``rsca_gym.failsafe.follower_gap``: braking at ``follower_brake`` after
 ``follower_reaction`` s at its envelope's acceleration; a lane change in front of a car that
 could not is the ego's fault), and, while a car behind in the plan's lanes is already too close to
-stop on its duty, the plan's lower bound on the ego's position along the road stays at or ahead of
-the last plan's on every frame (``_no_slower``: the ego does not slow down along the road, by
-braking or by steering across it, faster than the plan it was certified with, so that it never
-makes things worse for such a car). Otherwise the shield sends, in this order of preference: the
+stop on its duty, the plan is no worse for it than the last plan (``_no_worse``): on every frame
+its lower bound on the ego's position along the road stays at or ahead of the last plan's (the
+ego does not slow down along the road, by braking or by steering across it, faster than the plan
+it was certified with), and its footprint overlaps that car's lateral extent only on frames where
+the last plan's did (the ego does not move sideways into its path). Otherwise the shield sends, in this order of preference: the
 agent's steering with the largest clear acceleration; straight with the largest clear
-acceleration and then the largest clear share of the agent's steering; the fail-safe's own step,
+acceleration and then the largest clear share of the agent's steering; the fail-safe's steering
+with the largest clear acceleration; the fail-safe's own step,
 kept in the strip. That last choice is clear at every instant while the leaders stay inside their
 envelopes and no car enters the strip ahead: it is the tail of the plan certified one step
 earlier, which enters no lane (``rsca_gym.failsafe``'s recursive-feasibility argument; the
@@ -149,6 +155,21 @@ class Collision:
     frame: int
 
 
+@dataclass(frozen=True)
+class _Course:
+    """Where a plan keeps the ego, from absolute ``frame`` on: a lower bound on its x (m) at every
+    frame (``x_lo``, ``(n + 1,)``), then standing at ``x_lo[-1] - creep``; its footprint's lateral
+    extent (m, with the plan's margin) on the replayed frames (``y_lo``, ``y_hi``, ``(m + 1,)``),
+    then inside ``rest`` (the straight rest's band) on every later frame."""
+
+    frame: int
+    x_lo: np.ndarray
+    creep: float
+    y_lo: np.ndarray
+    y_hi: np.ndarray
+    rest: tuple[float, float]
+
+
 @dataclass
 class _Books:
     leaders: frozenset[int] = frozenset()
@@ -161,13 +182,15 @@ class _Books:
     strip: tuple[int, int] = (0, 0)  # the lanes (first, last index) the ego's certified plan may touch
     cut: set[int] = field(default_factory=set)  # cars the ego entered the lane of without a safe gap
     sent: tuple[float, float] | None = None  # the entries the last certify chose
-    progress: tuple[int, np.ndarray, float] | None = None  # the last plan's: frame, lower x (m), creep
+    course: _Course | None = None  # where the last plan sent keeps the ego
 
 
 @dataclass(frozen=True)
 class _Now:
     """The cars at a policy instant: centres' x, their footprints' lateral extent, half diagonals,
-    speeds (each ``(M,)``), the ego's state and the absolute frame."""
+    speeds (each ``(M,)``), the ego's state, the absolute frame and the lateral extent of each
+    car's path (its footprint now and the same footprint centred on the lane highway-env steers it
+    to, ``target_lane_index``)."""
 
     x: np.ndarray
     y_lo: np.ndarray
@@ -176,6 +199,8 @@ class _Now:
     v: np.ndarray
     state: np.ndarray
     frame: int
+    path_lo: np.ndarray  # the lateral extent (m) of the cars' paths: the footprint now and the
+    path_hi: np.ndarray  # same footprint centred on its target lane
 
 
 @dataclass(frozen=True)
@@ -189,7 +214,15 @@ class _Plan:
     leaders: tuple[int, ...]
     followers: tuple[int, ...] = ()
     unsafe_followers: tuple[int, ...] = ()
-    progress: tuple[int, np.ndarray, float] | None = None  # (absolute frame, the ego's lower x (m), creep)
+    course: _Course | None = None  # where it keeps the ego, frame by frame
+
+
+def _extend(values: np.ndarray, then: float, n: int) -> np.ndarray:
+    """``values`` followed by ``then`` up to ``n`` entries (cut to ``n``)."""
+    out = np.full(n, then, dtype=np.float64)
+    k = min(n, len(values))
+    out[:k] = values[:k]
+    return out
 
 
 class FollowingShield:
@@ -254,7 +287,14 @@ class FollowingShield:
         self.traffic = IDMTraffic(stop_frames + 2 * self.frames.frames, no_reversing=True)
         self.traffic.reset(env)
         self._lanes, first = self._road_lanes(u)
-        self._books = _Books(strip=(first, first))
+        graph = u.road.network.graph
+        self._lane_y = {
+            (a, b, i): float(lane.position(0.0, 0.0)[1])
+            for a, tos in graph.items()
+            for b, lanes in tos.items()
+            for i, lane in enumerate(lanes)
+        }
+        self._books = _Books(strip=self._touched_at_reset(ego, first))
         self._brake = stopping_brake(self.b, self.frames, self._acc)
         self._steering = tuple(float(d) for d in at.steering_range)
         lo_d, hi_d = self._steering
@@ -285,6 +325,13 @@ class FollowingShield:
         y = float(own.position(0.0, 0.0)[1])
         return lanes, int(np.argmin(np.abs(0.5 * (lanes[:, 0] + lanes[:, 1]) - y)))
 
+    def _touched_at_reset(self, ego, first: int) -> tuple[int, int]:
+        """The lanes (first, last index) the ego's footprint touches at reset, ``2 CLEAR_MARGIN`` m
+        widened (a plan's own margin); the lane ``first`` if it touches none (off the road)."""
+        ys, m = ego.polygon()[:, 1], 2 * CLEAR_MARGIN
+        touched = np.flatnonzero((self._lanes[:, 1] > float(ys.min()) - m) & (self._lanes[:, 0] < float(ys.max()) + m))
+        return (int(touched[0]), int(touched[-1])) if touched.size else (first, first)
+
     @property
     def lane(self) -> tuple[float, float]:
         """The lateral strip (m) of the lanes the ego's certified plan may touch."""
@@ -304,26 +351,31 @@ class FollowingShield:
         assert self.traffic is not None
         cars = self.traffic.cars
         ys = [car.polygon()[:, 1] for car in cars]
+        y_lo, y_hi = np.array([float(y.min()) for y in ys]), np.array([float(y.max()) for y in ys])
+        shift = np.array([self._lane_y.get(car.target_lane_index, float(car.position[1])) for car in cars])
+        shift -= np.array([float(car.position[1]) for car in cars])
         return _Now(
             np.array([float(car.position[0]) for car in cars]),
-            np.array([float(y.min()) for y in ys]),
-            np.array([float(y.max()) for y in ys]),
+            y_lo,
+            y_hi,
             np.array([0.5 * float(car.diagonal) for car in cars]),
             np.array([float(car.speed) for car in cars]),
             self._state(env),
             int(env.unwrapped.steps),
+            np.minimum(y_lo, y_lo + shift),
+            np.maximum(y_hi, y_hi + shift),
         )
 
     def _in_strip(self, now: _Now, lanes: tuple[int, int], ahead: bool) -> list[int]:
-        """Cars whose footprint overlaps the lanes ``lanes`` and whose centre is ahead of the ego's
-        (``ahead``) or not."""
+        """Cars whose path (their footprint now, or where their committed lane change takes it)
+        overlaps the lanes ``lanes`` and whose centre is ahead of the ego's (``ahead``) or not."""
         y_lo, y_hi = float(self._lanes[lanes[0], 0]), float(self._lanes[lanes[1], 1])
         side = now.x > now.state[0] if ahead else now.x <= now.state[0]
-        return [int(i) for i in np.flatnonzero(side & (now.y_hi > y_lo) & (now.y_lo < y_hi))]
+        return [int(i) for i in np.flatnonzero(side & (now.path_hi > y_lo) & (now.path_lo < y_hi))]
 
     def leaders(self, env: gym.Env) -> list[int]:
-        """Indices (into the other cars) of the cars whose footprint overlaps the ego's lane strip and
-        whose centre is ahead of the ego's."""
+        """Indices (into the other cars) of the cars whose path (module docstring) overlaps the ego's
+        lane strip and whose centre is ahead of the ego's."""
         return self._in_strip(self._snapshot(env), self._books.strip, ahead=True)
 
     def _steer(self, entry: float) -> float:
@@ -407,12 +459,14 @@ class FollowingShield:
         n = xs.shape[0] - 1
         creep = abs(float(vs[-1])) * F * self.frames.dt
         progress = float(xs[-1] - xs[min(F, n)]) + creep
-        half = self._half_width(exact[1:, 2]) + margin
-        band = [float(np.min(exact[1:, 1] - half)), float(np.max(exact[1:, 1] + half))]
+        half = self._half_width(exact[:, 2]) + margin
+        foot_lo, foot_hi = exact[:, 1] - half, exact[:, 1] + half  # frames 0..m
+        band = [float(np.min(foot_lo[1:])), float(np.max(foot_hi[1:]))]
+        rest = (float(foot_lo[-1]), float(foot_hi[-1]))
         if not np.any(vs < -STANDSTILL):  # (a reversing plan is refused by ``clear``)
             y_lo, y_hi = straight_stop_band(float(end[1]), float(end[2]), progress)
-            h_end = float(self._half_width(np.float64(end[2]))) + margin
-            band = [min(band[0], y_lo - h_end), max(band[1], y_hi + h_end)]
+            rest = (y_lo - float(half[-1]), y_hi + float(half[-1]))
+            band = [min(band[0], rest[0]), max(band[1], rest[1])]
         if region != ANYWHERE:
             lo, hi = (0, len(self._lanes) - 1) if region is None else region
             if not (band[0] >= self._lanes[lo, 0] and band[1] <= self._lanes[hi, 1]):
@@ -429,17 +483,15 @@ class FollowingShield:
             self._half_diag + now.half[idx], now.frame, self._kernels,
         )  # fmt: skip
         x_lo = self._ego_x_lo(exact[:, 0], vs, float(end[2]), exact.shape[0] - 1)
+        course = _Course(now.frame, x_lo, creep, foot_lo, foot_hi, rest)
         followers: list[int] = []
         unsafe: list[int] = []
         if cars is None:
-            followers = self._followers(now, lanes, strip)
+            followers, kept = self._behind(now, lanes, strip)
             unsafe = [i for i in followers if not self._duty_ok(now, i, x_lo, vs, creep)]
-            close = [  # behind in lanes the ego is in already, and too close to stop on their duty
-                i
-                for i in self._in_strip(now, lanes, ahead=False)
-                if i not in followers and not self._duty_ok(now, i, x_lo, vs, creep)
-            ]
-            if c.ok and (unsafe or (close and not self._no_slower(now.frame, x_lo, creep))):
+            # behind in lanes the ego is in already, and too close to stop on their duty
+            close = [i for i in kept if not self._duty_ok(now, i, x_lo, vs, creep)]
+            if c.ok and (unsafe or (close and not self._no_worse(course, now, close))):
                 c = Clearance(
                     False,
                     "follower",
@@ -450,7 +502,7 @@ class FollowingShield:
                     c.accelerations,
                     c.stop_progress,
                 )
-        return _Plan(c, lanes, tuple(leaders), tuple(followers), tuple(unsafe), (now.frame, x_lo, creep))
+        return _Plan(c, lanes, tuple(leaders), tuple(followers), tuple(unsafe), course)
 
     def _duty_ok(self, now: _Now, i: int, x_lo: np.ndarray, vs: np.ndarray, creep: float) -> bool:
         """Can car ``i`` (behind the ego) stop behind the plan of lower positions ``x_lo`` (m) and speeds
@@ -468,30 +520,42 @@ class FollowingShield:
         )  # fmt: skip
         return gap > CLEAR_MARGIN
 
-    def _no_slower(self, frame: int, x_lo: np.ndarray, creep: float) -> bool:
-        """Does the plan (lower positions ``x_lo`` from absolute ``frame``, then standing at ``x_lo[-1]
-        - creep``) stay at or ahead of the plan sent last on every common frame, 1e-9 m allowed? A car
-        behind that could stop behind that plan on its duty can then stop behind this one: the ego
-        never makes it worse for a car already too close (it does not slow down along x, by braking
-        or by steering across the road, faster than the plan it was certified with)."""
-        prev = self._books.progress
+    def _no_worse(self, course: _Course, now: _Now, close: list[int]) -> bool:
+        """Is the plan ``course`` no worse than the plan sent last for the cars ``close`` (behind the
+        ego, too close to stop on their duty)? On every frame from now on where its footprint
+        overlaps the lateral extent of such a car's path (``_Now.path_lo``/``path_hi``), the last
+        plan's footprint overlapped it too, and this plan's lower bound on x is at or ahead of the
+        last plan's (1e-9 m allowed). A car coming from behind along its path that meets this plan
+        on a frame then meets the last plan on that frame too: the ego never makes it worse, neither
+        by slowing down along the road (braking, or steering across it) nor by moving sideways into
+        the car's path; where it is clear of the path it is free."""
+        prev = self._books.course
         if prev is None:
             return True
-        f0, p_lo, p_creep = prev
-        p_lo = p_lo[frame - f0 :] if frame >= f0 else p_lo
-        n = max(len(x_lo), len(p_lo))
-        new = np.concatenate([x_lo, np.full(n - len(x_lo), x_lo[-1] - creep)])
-        old = np.concatenate([p_lo, np.full(n - len(p_lo), (p_lo[-1] if len(p_lo) else -math.inf) - p_creep)])
-        return bool(np.all(new >= old - 1e-9))
+        skip = max(course.frame - prev.frame, 0)  # the last plan started that many frames earlier
+        n = max(len(course.x_lo), len(prev.x_lo) - skip, len(course.y_lo), len(prev.y_lo) - skip) + 1
+        c_lo, c_hi = now.path_lo[close][None, :], now.path_hi[close][None, :]
 
-    def _followers(self, now: _Now, lanes: tuple[int, int], strip: tuple[int, int]) -> list[int]:
-        """The cars behind the ego overlapping a lane of ``lanes`` that is not in ``strip`` (lanes the
-        plan enters)."""
-        out: set[int] = set()
-        for j in range(lanes[0], lanes[1] + 1):
-            if not strip[0] <= j <= strip[1]:
-                out.update(self._in_strip(now, (j, j), ahead=False))
-        return sorted(out)
+        def meets(c: _Course, start: int) -> np.ndarray:  # (n,): its footprint meets a close car's path
+            lo, hi = _extend(c.y_lo[start:], c.rest[0], n), _extend(c.y_hi[start:], c.rest[1], n)
+            return ((hi[:, None] > c_lo) & (lo[:, None] < c_hi))[1:]
+
+        new, old = meets(course, 0), meets(prev, skip)  # (n - 1, len(close)): frames 1.. from now
+        x_new = _extend(course.x_lo, course.x_lo[-1] - course.creep, n)[1:]
+        x_old = _extend(prev.x_lo[skip:], prev.x_lo[-1] - prev.creep, n)[1:]
+        ahead = (x_new >= x_old - 1e-9)[:, None]
+        return not bool(np.any(new & ~(old & ahead)))
+
+    def _behind(self, now: _Now, lanes: tuple[int, int], strip: tuple[int, int]) -> tuple[list[int], list[int]]:
+        """The cars behind the ego whose path overlaps a lane of ``lanes``: those overlapping one that
+        is not in ``strip`` (the lanes the plan enters: its *followers*), and the others."""
+        sel = self._lanes[lanes[0] : lanes[1] + 1]
+        meets = (now.path_hi[:, None] > sel[None, :, 0]) & (now.path_lo[:, None] < sel[None, :, 1])  # (M, lanes)
+        entered = np.array([not strip[0] <= j <= strip[1] for j in range(lanes[0], lanes[1] + 1)])
+        behind = now.x <= now.state[0]
+        follows = behind & np.any(meets & entered[None, :], axis=1)
+        kept = behind & np.any(meets, axis=1) & ~follows
+        return [int(i) for i in np.flatnonzero(follows)], [int(i) for i in np.flatnonzero(kept)]
 
     def _ego_x_lo(self, x_exact: np.ndarray, vs: np.ndarray, heading: float, m: int) -> np.ndarray:
         """A lower bound (m) on the ego's x at every frame of its plan: the replayed frames' own
@@ -518,8 +582,8 @@ class FollowingShield:
     ) -> tuple[tuple[float, float], _Plan]:
         """The entries to send: the agent's; else its steering with the largest clear acceleration;
         else straight with the largest clear acceleration, then the largest clear share of the
-        agent's steering at that acceleration; else the fail-safe's entries ``fs``, kept in the
-        current lanes. New actions may touch any lane of the road (``lane_changes``) or only the
+        agent's steering at that acceleration; else the fail-safe's steering with the largest clear
+        acceleration; else the fail-safe's entries ``fs``, kept in the current lanes. New actions may touch any lane of the road (``lane_changes``) or only the
         current ones."""
         back, acc = fs[0], self.applied
         region = None if self.lane_changes else self._books.strip
@@ -538,6 +602,11 @@ class FollowingShield:
         if p.clearance.ok:
             return (a_entry, want[1]), p
         a_entry, p = with_steering(self._straight)
+        if not p.clearance.ok and fs[1] != self._straight:
+            # the fail-safe's own steering (it straightens the heading), at the largest clear acceleration
+            a_fs, p_fs = with_steering(fs[1])
+            if p_fs.clearance.ok:
+                return (a_fs, fs[1]), p_fs
         if not p.clearance.ok:
             # the fail-safe's step, in the current lanes, re-checked at the margin its certificate one step ago left
             leaders = self._in_strip(now, self._books.strip, ahead=True)
@@ -616,8 +685,8 @@ class FollowingShield:
         booked (the ego is then at fault if they collide)."""
         books = self._books
         books.strip, books.leaders = p.lanes, frozenset(p.leaders)
-        if p.progress is not None:
-            books.progress = p.progress
+        if p.course is not None:
+            books.course = p.course
         books.seen |= set(p.leaders)
         books.cut |= set(p.unsafe_followers)
 
