@@ -623,6 +623,20 @@ MUTANTS = (
         "            y_lo,\n            y_hi,\n",
         (T + "test_following.py", "-k", "committed"),
     ),
+    Mutant(
+        "the duty check's shortcut reaches too short (the follower's braking distance dropped)",
+        "rsca_gym/adapters/highway/following.py",
+        "        reach = clearance + v_up * (self._reaction + 1) * dt + v_up**2 / (2 * self.follower_brake)\n",
+        "        reach = clearance + v_up * (self._reaction + 1) * dt\n",
+        (T + "test_following.py", "-k", "early_exit"),
+    ),
+    Mutant(
+        "the plan's lower bound on x without its 1e-9 m for the sums' rounding",
+        "rsca_gym/adapters/highway/following.py",
+        "x_exact[m] + np.cumsum(inc) - 1e-9]",
+        "x_exact[m] + np.cumsum(inc)]",
+        (T + "test_following.py", "-k", "lower_bound_on_x"),
+    ),
 )
 
 

@@ -604,3 +604,89 @@ def test_no_steering_across_the_road_in_front_of_a_car_close_behind():
         if term or trunc:
             break
     env.close()
+
+
+@pytest.mark.parametrize("reaction", [0.0, 0.6])
+def test_the_duty_checks_early_exit_agrees_with_the_full_check(reaction):
+    """``_duty_ok`` skips ``follower_gap`` for a car far enough behind, by a bound on how far its
+    duty can reach. Against the full check on the plans a lane change is certified with, for cars
+    placed all around that bound's edge at speeds from 0 to 40 m/s: the same answer every time
+    (the shortcut never lets through a car the full check would refuse)."""
+    from dataclasses import replace
+
+    from rsca_gym.failsafe import CLEAR_MARGIN, follower_gap
+
+    env, car = _two_lanes_with(-40.0, 30.0)
+    shield = FollowingShield(follower_reaction=reaction)
+    shield.reset(env)
+    seen = []
+    original = shield._duty_ok
+    shield._duty_ok = lambda now, i, x_lo, vs, creep: (
+        seen.append((now, x_lo, vs, creep)) or original(now, i, x_lo, vs, creep)
+    )
+    for _ in range(30):  # until a plan touches lane 1, where the car is
+        env.step(np.array(shield.certify(env, _to_lane_1(env, 1.0)).action))
+        if seen:
+            break
+    assert seen
+    rng = np.random.default_rng(3)
+    checked, outcomes = 0, set()
+    for now, x_lo, vs, creep in seen[:: max(1, len(seen) // 6)]:
+        for v in np.linspace(0.0, 40.0, 9):
+            for back in np.concatenate([np.linspace(0.0, 400.0, 41), rng.uniform(0.0, 400.0, 20)]):
+                probe = replace(now, x=np.array([float(now.state[0]) - back]), v=np.array([v]), half=now.half[:1])
+                full = follower_gap(
+                    x_lo, vs, creep, probe.x[0], v, shield._half_diag + probe.half[0],
+                    shield.frames.dt, shield.follower_brake, shield._reaction, shield._a_up,
+                ) > CLEAR_MARGIN  # fmt: skip
+                assert original(probe, 0, x_lo, vs, creep) == full, (v, back)
+                checked += 1
+                outcomes.add(full)
+    assert checked >= 500 and outcomes == {True, False}
+    env.close()
+
+
+def test_the_plans_lower_bound_on_x_holds_on_highway_envs_own_frames():
+    """The plan's lower bound on the ego's x (``_ego_x_lo``: the replayed frames' own, then the
+    straight rest's steps shrunk by 1e-12 and 1e-9 m off for the sums' rounding) against
+    highway-env's own Vehicle stepping the same step and fail-safe frame by frame, from 300 random
+    states (speeds 0-40 m/s, headings at and below ``HEADING_ZERO``, random accelerations and
+    small steering): never above it, on any frame, by a single ulp."""
+    import copy
+
+    from rsca_gym.adapters.highway.following import ANYWHERE, HEADING_ZERO
+    from rsca_gym.failsafe import CLEAR_MARGIN
+
+    env = _highway(lanes_count=2, vehicles_count=0, policy_frequency=5, duration=1000)
+    env.reset(seed=0)
+    u = env.unwrapped
+    shield = FollowingShield()
+    shield.reset(env)
+    rng = np.random.default_rng(11)
+    F, dt = shield.frames.frames, shield.frames.dt
+    rest_frames = 0
+    for _ in range(300):
+        ego = u.vehicle
+        ego.position = np.array([rng.uniform(0.0, 5000.0), rng.uniform(-1.0, 5.0)])
+        ego.heading = float(
+            rng.choice([0.0, HEADING_ZERO, -HEADING_ZERO, 0.5 * HEADING_ZERO, rng.uniform(-0.05, 0.05)])
+        )
+        ego.speed = float(rng.choice([0.0, 40.0, rng.uniform(0.0, 40.0)]))
+        now = shield._snapshot(env)
+        a_entry, d_entry = float(rng.uniform(-1.0, 1.0)), float(rng.choice([0.0, rng.uniform(-0.02, 0.02)]))
+        p = shield._evaluate(now, shield.applied(a_entry), shield._steer(d_entry), 2 * CLEAR_MARGIN, ANYWHERE)
+        x_lo = p.course.x_lo
+        car = copy.deepcopy(ego)
+        xs, entries = [float(car.position[0])], (a_entry, d_entry)
+        while len(xs) < len(x_lo):
+            car.act({"acceleration": shield.applied(entries[0]), "steering": shield._steer(entries[1])})
+            for _ in range(F):
+                car.step(dt)
+                xs.append(float(car.position[0]))
+            state = np.array([float(car.position[0]), float(car.position[1]), float(car.heading), float(car.speed)])
+            entries = shield.failsafe_action(state)
+        xs = np.array(xs[: len(x_lo)])
+        assert np.all(xs >= x_lo), (np.max(x_lo - xs), ego.speed, ego.heading)
+        rest_frames += len(x_lo) - F
+    assert rest_frames > 10_000
+    env.close()
