@@ -637,6 +637,13 @@ MUTANTS = (
         "x_exact[m] + np.cumsum(inc)]",
         (T + "test_following.py", "-k", "lower_bound_on_x"),
     ),
+    Mutant(
+        "the strip at reset the lane of the ego's centre, though its footprint straddles two",
+        "rsca_gym/adapters/highway/following.py",
+        "        return (int(touched[0]), int(touched[-1])) if touched.size else (first, first)",
+        "        return (first, first)",
+        (T + "test_following.py", "-k", "sideways"),
+    ),
 )
 
 
