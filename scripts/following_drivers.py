@@ -74,9 +74,11 @@ class Driver:
         return np.array([1.0, 1.0 if near.position[1] > ego.position[1] else -1.0])
 
 
-def run(hz: int, kind: str, shielded: bool, episodes: int, seed: int, lane_changes: bool = True) -> dict:
+def run(
+    hz: int, kind: str, shielded: bool, episodes: int, seed: int, lane_changes: bool = True, reaction: float = 0.0
+) -> dict:
     base = gym.make("highway-v0", config={"action": {"type": "ContinuousAction"}, "policy_frequency": hz})
-    env = FollowingWrapper(base, lane_changes=lane_changes)
+    env = FollowingWrapper(base, lane_changes=lane_changes, follower_reaction=reaction)
     out: dict = {
         "steps": 0,
         "off_road": 0,
@@ -132,9 +134,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--lane-changes", choices=("on", "off"), default="on", help="FollowingShield(lane_changes=...)")
     p.add_argument("--shield", choices=("on", "off", "both"), default="both", help="the rows to run (default both)")
+    p.add_argument(
+        "--follower-reaction", type=float, default=0.0, help="FollowingShield(follower_reaction=...), s (default 0)"
+    )
     a = p.parse_args(argv)
     if a.episodes < 1:
         print(f"error: --episodes must be >= 1, got {a.episodes}", file=sys.stderr)
+        return 2
+    if not 0.0 <= a.follower_reaction < float("inf"):
+        print(
+            f"error: --follower-reaction must be a finite number >= 0 (s), got {a.follower_reaction}", file=sys.stderr
+        )
         return 2
     if any(h not in (1, 3, 5, 15) for h in a.hz):
         print(f"error: --hz must divide highway-v0's 15 Hz simulation, got {a.hz}", file=sys.stderr)
@@ -149,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
         for kind in a.drivers:
             for shielded in {"on": (True,), "off": (False,), "both": (True, False)}[a.shield]:
                 t0 = time.perf_counter()
-                o = run(hz, kind, shielded, a.episodes, a.seed, a.lane_changes == "on")
+                o = run(hz, kind, shielded, a.episodes, a.seed, a.lane_changes == "on", a.follower_reaction)
                 others = ", ".join(f"{k} {v}" for k, v in sorted(o["collisions"].items()) if k != "at_fault") or "0"
                 sh = np.array(o["shield_s"]) * 1e3
                 print(
