@@ -286,14 +286,14 @@ class FollowingShield:
         stop_frames = math.ceil(max(abs(speed_min), speed_max) / self.b * sim)
         self.traffic = IDMTraffic(stop_frames + 2 * self.frames.frames, no_reversing=True)
         self.traffic.reset(env)
-        self._lanes, first = self._road_lanes(u)
         graph = u.road.network.graph
-        self._lane_y = {
+        self._lane_y = {  # each lane's centre line (m; highway-v0's lanes are straight, heading 0)
             (a, b, i): float(lane.position(0.0, 0.0)[1])
             for a, tos in graph.items()
             for b, lanes in tos.items()
             for i, lane in enumerate(lanes)
         }
+        self._lanes, first = self._road_lanes(u)
         self._books = _Books(strip=self._touched_at_reset(ego, first))
         self._brake = stopping_brake(self.b, self.frames, self._acc)
         self._steering = tuple(float(d) for d in at.steering_range)
@@ -321,8 +321,7 @@ class FollowingShield:
         lanes = np.array(sorted(set(strips)))
         if np.any(np.abs(lanes[1:, 0] - lanes[:-1, 1]) > 1e-9):
             raise IDMPremiseError(f"the road's lanes are not contiguous: {lanes.tolist()}")
-        own = u.road.network.get_lane(u.vehicle.lane_index)
-        y = float(own.position(0.0, 0.0)[1])
+        y = self._lane_y[tuple(u.vehicle.lane_index)]
         return lanes, int(np.argmin(np.abs(0.5 * (lanes[:, 0] + lanes[:, 1]) - y)))
 
     def _touched_at_reset(self, ego, first: int) -> tuple[int, int]:
@@ -352,10 +351,13 @@ class FollowingShield:
         cars = self.traffic.cars
         ys = [car.polygon()[:, 1] for car in cars]
         y_lo, y_hi = np.array([float(y.min()) for y in ys]), np.array([float(y.max()) for y in ys])
-        shift = np.array([self._lane_y.get(car.target_lane_index, float(car.position[1])) for car in cars])
-        shift -= np.array([float(car.position[1]) for car in cars])
+        pos = np.array([car.position for car in cars], dtype=np.float64).reshape(-1, 2)
+        shift = (
+            np.array([self._lane_y.get(car.target_lane_index, p) for car, p in zip(cars, pos[:, 1], strict=True)])
+            - pos[:, 1]
+        )
         return _Now(
-            np.array([float(car.position[0]) for car in cars]),
+            pos[:, 0].copy(),
             y_lo,
             y_hi,
             np.array([0.5 * float(car.diagonal) for car in cars]),
@@ -438,9 +440,10 @@ class FollowingShield:
         e, state, F, L = self.traffic.envelope, now.state, self.frames.frames, self._ego_size[0]
         strip = self._books.strip
 
-        def refused(reason: str, c: Clearance | None = None) -> _Plan:
-            gap = -math.inf if c is None else c.least_gap
-            return _Plan(Clearance(False, reason, gap, -1, -1, F, (acceleration,)), strip, tuple(self._books.leaders))
+        def refused(reason: str) -> _Plan:
+            return _Plan(
+                Clearance(False, reason, -math.inf, -1, -1, F, (acceleration,)), strip, tuple(self._books.leaders)
+            )
 
         steps = [bicycle_frames(*state, acceleration, steering, self.frames, L)]
         for _ in range(MAX_TURN_STEPS):  # the fail-safe's turning steps, until it goes straight
@@ -489,19 +492,14 @@ class FollowingShield:
         if cars is None:
             followers, kept = self._behind(now, lanes, strip)
             unsafe = [i for i in followers if not self._duty_ok(now, i, x_lo, vs, creep)]
-            # behind in lanes the ego is in already, and too close to stop on their duty
-            close = [i for i in kept if not self._duty_ok(now, i, x_lo, vs, creep)]
-            if c.ok and (unsafe or (close and not self._no_worse(course, now, close))):
-                c = Clearance(
-                    False,
-                    "follower",
-                    c.least_gap,
-                    -1,
-                    (unsafe or close)[0],
-                    c.n_frames,
-                    c.accelerations,
-                    c.stop_progress,
-                )
+            blocker = unsafe[0] if unsafe else None
+            if c.ok and blocker is None:
+                # behind in lanes the ego is in already, and too close to stop on their duty
+                close = [i for i in kept if not self._duty_ok(now, i, x_lo, vs, creep)]
+                if close and not self._no_worse(course, now, close):
+                    blocker = close[0]
+            if c.ok and blocker is not None:
+                c = replace(c, ok=False, reason="follower", frame=-1, vehicle=blocker)
         return _Plan(c, lanes, tuple(leaders), tuple(followers), tuple(unsafe), course)
 
     def _duty_ok(self, now: _Now, i: int, x_lo: np.ndarray, vs: np.ndarray, creep: float) -> bool:
@@ -515,9 +513,8 @@ class FollowingShield:
         if float(x_lo.min()) - creep - float(now.x[i]) > reach + max(float(np.abs(vs).max()), v_up) * dt + 1.0:
             return True
         gap = follower_gap(
-            x_lo, vs, creep, now.x[i], now.v[i], self._half_diag + now.half[i],
-            self.frames.dt, self.follower_brake, self._reaction, self._a_up,
-        )  # fmt: skip
+            x_lo, vs, creep, now.x[i], now.v[i], clearance, dt, self.follower_brake, self._reaction, self._a_up
+        )
         return gap > CLEAR_MARGIN
 
     def _no_worse(self, course: _Course, now: _Now, close: list[int]) -> bool:
