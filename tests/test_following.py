@@ -495,6 +495,15 @@ def test_a_car_committed_to_a_lane_change_into_the_egos_lane_leads_at_once(dx):
     env.close()
 
 
+def _cannot_stop_behind(ego, car, a_entry: float, T: float = 1.0 / 5) -> bool:
+    """An independent reckoning, 3 m to spare: ``car``, behind the ego, braking at 5 m/s² from now,
+    would not stop behind the ego braking at 5 m/s² after a step of ``a_entry`` (5 m/s² per unit)."""
+    v0, v1 = float(ego.speed), min(float(ego.speed) + 5.0 * a_entry * T, 40.0)
+    ego_stop = float(ego.position[0]) + 0.5 * (v0 + v1) * T + v1**2 / 10
+    car_stop = float(car.position[0]) + float(car.speed) ** 2 / 10
+    return car.position[0] < ego.position[0] and car_stop > ego_stop - 0.5 * (ego.diagonal + car.diagonal) + 3.0
+
+
 @pytest.mark.parametrize("dx,v_car", [(-25.0, 32.0), (-15.0, 30.0), (-40.0, 36.0)])
 def test_no_moving_sideways_into_the_path_of_a_car_close_behind(dx, v_car):
     """The ego straddles lanes 0 and 1 (its footprint 0.2 m into lane 1: both are its lanes from
@@ -510,7 +519,6 @@ def test_no_moving_sideways_into_the_path_of_a_car_close_behind(dx, v_car):
         shield = FollowingShield()
         assert shield.reset(env).lanes == (0, 1)
         path_lo = float(car.polygon()[:, 1].min())
-        T = 1.0 / 5
         for k in range(40):
             ego = u.vehicle
             steer = 0.03 * (4.0 - float(ego.position[1])) - 0.3 * float(ego.heading)
@@ -519,13 +527,7 @@ def test_no_moving_sideways_into_the_path_of_a_car_close_behind(dx, v_car):
             sent = r.action if shielded else want
             if not shielded:
                 shield.record_sent(sent)
-            # the car's stop by braking at 5 m/s² from now, against the ego's after its step
-            v0, v1 = float(ego.speed), min(float(ego.speed) + 5.0 * sent[0] * T, 40.0)
-            ego_stop = float(ego.position[0]) + 0.5 * (v0 + v1) * T + v1**2 / 10
-            car_stop = float(car.position[0]) + float(car.speed) ** 2 / 10
-            close = (
-                car.position[0] < ego.position[0] and car_stop > ego_stop - 0.5 * (ego.diagonal + car.diagonal) + 3.0
-            )
+            close = _cannot_stop_behind(ego, car, sent[0])
             env.step(np.array(sent, dtype=np.float64))
             into = float(u.vehicle.polygon()[:, 1].max()) > path_lo
             if close and into:
@@ -538,8 +540,8 @@ def test_no_moving_sideways_into_the_path_of_a_car_close_behind(dx, v_car):
     assert True not in entered and False in entered, entered
 
 
-@pytest.mark.parametrize("dx,per", [(-12.0, 3), (-16.0, 5)])
-def test_no_slowing_down_along_the_road_in_front_of_a_car_close_behind(dx, per):
+@pytest.mark.parametrize("dx,v_car,per", [(-12.0, 30.0, 3), (-30.0, 38.0, 3), (-25.0, 36.0, 5)])
+def test_no_slowing_down_along_the_road_in_front_of_a_car_close_behind(dx, v_car, per):
     """A faster car close behind in lane 1 turning into lane 0, the ego's: its path (lane 1 to
     lane 0) covers nearly the whole road, so the ego cannot get out of it, and full throttle with
     full lock switching sides (every ``per`` steps) would turn the ego across the road and cost it
@@ -549,12 +551,12 @@ def test_no_slowing_down_along_the_road_in_front_of_a_car_close_behind(dx, per):
     step on a copy of the env): it never slows down faster than its last plan; nothing collides."""
     import copy
 
-    env, car = _two_lanes_with(dx, 30.0, v_ego=20.0)
+    env, car = _two_lanes_with(dx, v_car, v_ego=20.0)
     car.target_lane_index = ("0", "1", 0)
     u = env.unwrapped
     shield = FollowingShield()
     shield.reset(env)
-    checked, T = 0, 1.0 / 5
+    checked = 0
     for k in range(40):
         ego = u.vehicle
         ys = car.polygon()[:, 1]
@@ -563,10 +565,7 @@ def test_no_slowing_down_along_the_road_in_front_of_a_car_close_behind(dx, per):
             max(float(ys.max()), float(ys.max()) - float(car.position[1])),
         )
         r = shield.certify(env, [1.0, 1.0 if (k // per) % 2 == 0 else -1.0])
-        v0, v1 = float(ego.speed), min(float(ego.speed) + 5.0 * r.action[0] * T, 40.0)
-        ego_stop = float(ego.position[0]) + 0.5 * (v0 + v1) * T + v1**2 / 10
-        car_stop = float(car.position[0]) + float(car.speed) ** 2 / 10
-        close = car.position[0] < ego.position[0] and car_stop > ego_stop - 0.5 * (ego.diagonal + car.diagonal) + 3.0
+        close = _cannot_stop_behind(ego, car, r.action[0])
         twin = copy.deepcopy(u)
         twin.step(np.array(shield.failsafe_action(FollowingShield._state(env)), dtype=np.float64))
         env.step(np.array(r.action, dtype=np.float64))
