@@ -36,11 +36,21 @@ acceleration_clipped  a component of the action the shield does not certify was 
 design_switched       the filter in force changed to another design at this step (highway-v0's
                       next speed band), whose Supervisor certified the agent's input (from
                       Controller mode: whose Controller plan from this state was verified)
+guard                 only with an adapter's guard (highway-v0's traffic): its report, e.g.
+                      the fail-safe shield's leaders, breaches and collisions by fault
+resumed               only with a guard: the filter restarted at this step after a suspension
 k                     step index within the episode
 episode               only on the last step: steps, interventions, detections,
                       controller_failures, timeouts, assumption_breaches, mode_steps, design_switches,
-                      first_detection_step, first_detection_distance_m, intervention_rate
+                      first_detection_step, first_detection_distance_m, intervention_rate (with a
+                      guard also guard_overrides and resumes)
 ====================  ====================================================================
+
+With a guard, ``mode`` may also be "failsafe": the guard replaced the filter's action (which
+suspends the filter), or the filter is suspended and the guard alone certified the step; the
+filter restarts (``resumed``) once the adapter's ``resume_episode`` gives a design whose
+Supervisor certifies the agent's input, or whose Controller plan from the state is verified, and
+the guard keeps that action. Every action sent has passed the guard.
 
 With ``filter="none"`` the wrapper passes every action through untouched (and reports
 ``mode="operating"``), so trajectories equal the raw env's.
@@ -67,6 +77,7 @@ from . import fast
 from .adapters.base import ShieldAdapter
 from .adapters.lane_keeping import LaneKeepingAdapter
 from .decision import Decision
+from .guarding import GuardedSteps
 from .monitor import AssumptionMonitor
 from .rsca import MODES, RSCA, SCA, InfeasibleStartError, SafetyFilter, SCAx0
 
@@ -88,7 +99,7 @@ def preview_outside_psi(schedule, design, k: int) -> bool:
     return False
 
 
-class SafetyWrapper(gym.Wrapper):
+class SafetyWrapper(GuardedSteps, gym.Wrapper):
     """Shield any env an adapter describes (default: the built-in lane keeping env).
 
     Args:
@@ -154,6 +165,8 @@ class SafetyWrapper(gym.Wrapper):
         # an adapter whose actions carry components the shield does not certify sets them per step
         self._finalizes = type(self.adapter).finalize_action is not ShieldAdapter.finalize_action
         self._switches = type(self.adapter).propose_episode is not ShieldAdapter.propose_episode
+        self._guards = type(self.adapter).guard is not ShieldAdapter.guard  # a second shield in series
+        self._suspended = False  # the guard replaced the filter's action: the filter's plans no longer hold
         self.solver, self.time_budget_s, self.input_policy = solver, time_budget_s, input_policy
         self.intervention_penalty = float(intervention_penalty)
         self.intervention_step_penalty = float(intervention_step_penalty)
@@ -200,6 +213,7 @@ class SafetyWrapper(gym.Wrapper):
         obs, info = self.adapter.on_reset(self.env, obs, info)
         self._k = 0
         self._k0 = 0  # the step the filter in force started its schedule at (a design switch moves it)
+        self._suspended = False
         self.monitor.reset()
         self._ep = {
             "interventions": 0,
@@ -207,11 +221,13 @@ class SafetyWrapper(gym.Wrapper):
             "controller_failures": 0,
             "timeouts": 0,
             "assumption_breaches": 0,
-            "mode_steps": dict.fromkeys(MODES, 0),
+            "mode_steps": dict.fromkeys(MODES + (("failsafe",) if self._guards else ()), 0),
             "design_switches": 0,
             "first_detection_step": None,
             "first_detection_distance_m": None,
         }
+        if self._guards:
+            self._ep.update(guard_overrides=0, resumes=0)
         if self.filter_name != "none":
             redraws = 0
             while True:
@@ -357,8 +373,15 @@ class SafetyWrapper(gym.Wrapper):
         x_k = np.array(self.adapter.state(self.env), dtype=float)  # owned: read once, used after env.step
         # the plans and the tube assume the env did not move between the last reading and this one
         state_gap = self._x_last is not None and not np.array_equal(x_k, self._x_last)
-        dec = self._switch(a, x_k, u_o, k) if self._switches else None
-        switched = dec is not None
+        resumed = False
+        if self._suspended:
+            dec = self._resume(x_k, u_o, k)
+            if dec is None:
+                return self._failsafe_step(a, u_o, x_k, k, None, None, state_gap)
+            resumed, switched, state_gap = True, False, False  # a fresh plan from x_k
+        else:
+            dec = self._switch(a, x_k, u_o, k) if self._switches else None
+            switched = dec is not None
         kf = k - self._k0  # the step in the filter's own schedule
         refreshed = self.adapter.schedule(self.env, k)
         # an obstacle the per-step refresh found outside its prediction is a breach of this step
@@ -396,6 +419,12 @@ class SafetyWrapper(gym.Wrapper):
                 raise RuntimeError(f"the adapter's finalize_action changed the certified input {u_sent}")
             if a_o is not None:
                 a_o = self.adapter.finalize_action(self.env, a_o, a)[0]
+        g = self.adapter.guard(self.env, applied, True) if self._guards else None
+        if g is not None:
+            if not g.keeps_certificate:  # the guard's own action: the filter's plans no longer hold
+                return self._failsafe_step(a, u_o, x_k, k, dec, g, state_gap)
+            acc_clipped = self._kept(g, applied, u_sent) or acc_clipped
+            applied = np.array(g.action, dtype=np.float64)
         obs, reward, term, trunc, info = self.env.step(applied)
         self._x_last = np.array(self.adapter.state(self.env), dtype=float)
         breach = self.monitor.check(
@@ -429,6 +458,13 @@ class SafetyWrapper(gym.Wrapper):
             "design_switched": switched,
             "k": k,
         }
+        if g is not None:
+            breach = breach or g.breach
+            shield["assumption_breach"] = breach
+            shield["guard"] = {**g.info, **self.adapter.guard_after_step(self.env)}
+        if self._guards:
+            shield["resumed"], shield["rsca_certified"] = resumed, True
+            ep["resumes"] += resumed
         ep["assumption_breaches"] += breach
         ep["interventions"] += dec.intervened
         ep["detections"] += dec.detection

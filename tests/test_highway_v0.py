@@ -221,12 +221,18 @@ def test_acceleration_is_clipped_to_the_band_and_steering_is_untouched():
 
 
 def test_refusals_name_what_is_not_covered():
-    """Traffic, a discrete action, and a speed band without a design at 1 Hz are refused with one
-    clear message; the 1 Hz default takes ±0.5 m/s, the widest band with a design."""
-    with pytest.raises(ValueError, match=r"does not shield traffic yet.*vehicles_count"):
+    """Traffic with ``traffic="refuse"``, a discrete action, and a speed band without a design at 1 Hz
+    are refused with one clear message; the 1 Hz default takes ±0.5 m/s, the widest band with a
+    design."""
+    with pytest.raises(ValueError, match=r"traffic='refuse'.*50 other vehicles.*vehicles_count"):
         SafetyWrapper(
-            gym.make("highway-v0", config={"action": {"type": "ContinuousAction"}}), adapter=HighwayEnvAdapter()
+            gym.make("highway-v0", config={"action": {"type": "ContinuousAction"}}),
+            adapter=HighwayEnvAdapter(traffic="refuse"),
         ).reset(seed=0)
+    with pytest.raises(ValueError, match="traffic must be"):
+        HighwayEnvAdapter(traffic="ignore")
+    with pytest.raises(ValueError, match="brake"):
+        HighwayEnvAdapter(following={"brake": -1.0})
     with pytest.raises(ValueError, match="ContinuousAction"):
         SafetyWrapper(gym.make("highway-v0", config={"vehicles_count": 0}), adapter=HighwayEnvAdapter()).reset(seed=0)
     with pytest.raises(DesignEnvelopeError, match=r"1 Hz, v = 25.0 ± 1.0 m/s.*widest band .* is ±0.5 m/s"):

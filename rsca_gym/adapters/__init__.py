@@ -1,6 +1,6 @@
 """Adapters that tell the SafetyWrapper how to read an environment."""
 
-from .base import ShieldAdapter, ShieldEpisode
+from .base import Guarded, ShieldAdapter, ShieldEpisode
 from .lane_keeping import LaneKeepingAdapter
 
-__all__ = ["LaneKeepingAdapter", "ShieldAdapter", "ShieldEpisode"]
+__all__ = ["Guarded", "LaneKeepingAdapter", "ShieldAdapter", "ShieldEpisode"]

@@ -17,7 +17,12 @@ An adapter turns one Gymnasium env into the numpy world of the RSCA core:
   ``schedule(env, k)`` to refine the schedule during the episode (e.g. a preview re-anchored at
   the vehicle's real position, or moving obstacles predicted again), ``assumption_breach(env, k)``
   (an obstacle seen outside its prediction) and ``obstacle_distance(env)`` (m) for the episode
-  statistics.
+  statistics;
+- optionally a *guard*, a second shield in series after the filter (highway-v0's traffic):
+  ``guard(env, action, certified)`` checks every action before it is sent and may replace it
+  with its own certified one (``Guarded``); the filter then adopts it or is suspended, and
+  ``resume_episode(env, k, action)`` names the design it may restart from (``rsca_gym.guarding``);
+  ``guard_after_step(env)`` reports after the env stepped (e.g. collisions by fault).
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ import numpy as np
 from ..design import RSCADesign
 from ..schedule import ConstraintSchedule
 
-__all__ = ["ShieldAdapter", "ShieldEpisode"]
+__all__ = ["Guarded", "ShieldAdapter", "ShieldEpisode"]
 
 
 @dataclass(frozen=True)
@@ -46,6 +51,23 @@ class ShieldEpisode:
     design: RSCADesign
     schedule: ConstraintSchedule | tuple[ConstraintSchedule, ...]
     key: object = None
+
+
+@dataclass(frozen=True)
+class Guarded:
+    """What the guard (``ShieldAdapter.guard``) lets the wrapper send at one step.
+
+    ``action``: the action to send (a new float64 array). ``keeps_certificate``: the filter's
+    certificate covers it (the input the filter certified, every other component within the
+    adapter's assumptions); if False the action is the guard's own and the filter is suspended
+    from this step. ``breach``: the guard's own assumptions did not hold at this step (reported
+    as an assumption breach). ``info``: the guard's report, ``info["shield"]["guard"]``.
+    """
+
+    action: np.ndarray
+    keeps_certificate: bool
+    breach: bool
+    info: dict
 
 
 class ShieldAdapter(ABC):
@@ -96,6 +118,31 @@ class ShieldAdapter(ABC):
     def accept_episode(self, episode: ShieldEpisode) -> None:
         """The wrapper switched to ``episode`` (one ``propose_episode`` returned) at this step."""
         raise NotImplementedError(f"{type(self).__name__} proposes no episodes")
+
+    def guard(self, env: gym.Env, action: np.ndarray, certified: bool) -> Guarded | None:
+        """A second shield in series after the filter, called once per step with the action about to
+        be sent: the filter's (``certified``; after ``finalize_action``) or, while the filter is
+        suspended, the agent's. ``None`` (default): no guard this episode, the action is sent. A
+        guard that replaces a certified action must say so (``keeps_certificate=False``): the
+        wrapper then reports the step as ``mode="failsafe"`` and suspends the filter."""
+        return None
+
+    def guard_after_step(self, env: gym.Env) -> dict:
+        """The guard's report after the env stepped (merged into ``info["shield"]["guard"]``)."""
+        return {}
+
+    def resume_episode(self, env: gym.Env, k: int, action: np.ndarray | None = None) -> ShieldEpisode | None:
+        """The design to restart a suspended filter with at step ``k`` (a guard replaced its action),
+        its schedule indexed from that step, or ``None`` (stay suspended). ``action``: the guard's
+        action about to be sent, for the filter to adopt: the design must then hold its components
+        the filter does not certify (highway-v0: a band that holds the speed on every frame under
+        its acceleration); ``None``: the agent's, to which ``finalize_action`` is applied. The wrapper
+        resets a filter of it at the current state; if that filter's Supervisor certifies the input
+        (for the agent's: or its Controller plan from the state is verified), it calls
+        ``accept_episode`` (before ``finalize_action``, which may depend on it) and resumes (for the
+        agent's: unless the guard replaces the result, which suspends the filter again). Must not
+        change the adapter."""
+        return None
 
     def on_reset(self, env: gym.Env, obs, info: dict):
         """Hook after ``env.reset``; returns ``(obs, info)`` (default: unchanged)."""

@@ -16,9 +16,13 @@ leave the band in force and its speed lies in both bands, the wrapper tries the 
 band's design from the current state and switches only if its Supervisor certifies the agent's
 input, or, from Controller mode, its Controller plan from that state is verified
 (``propose_episode`` / ``accept_episode``; ``info["shield"]["design_switched"]``): a fresh
-verified plan of the new design restarts the guarantee, exactly as a certified hand-back does. Other vehicles are not shielded yet (the design note
-``docs/highway_v0_design.md``, steps 3-5): an env with traffic is refused at reset, never driven
-blind.
+verified plan of the new design restarts the guarantee, exactly as a certified hand-back does.
+
+**Traffic** (highway-v0's default 50 IDM/MOBIL cars): with ``traffic="following"`` (the default)
+every action the RSCA sends passes the fail-safe shield of ``following.py`` as the RSCA's *guard*
+(``highway_v0_traffic``: what it lets through keeps the RSCA's certificate; what it replaces
+suspends the RSCA until it can restart from the state); ``traffic="refuse"`` refuses an env with
+other vehicles at reset, as before.
 
 **The model** (``highway_v0_proof``): ``x = [e_y, e_psi]`` (the offset from the road's centre
 line and the heading, m and rad) and the input ``u = beta = atan(tan(delta) / 2)`` (the kinematic
@@ -50,10 +54,11 @@ from ...failsafe import entry_for, lmap_entry
 from ...model import LinearModel
 from ...schedule import ConstraintSchedule
 from ...sets import Box, EmptySetError
-from ..base import ShieldEpisode
+from ..base import Guarded, ShieldEpisode
 from .common import HighwayAdapter, wrap_angle
 from .highway_v0_proof import StraightRoadPhysics, proven_disturbance
 from .highway_v0_road import StraightRoad, straight_road
+from .highway_v0_traffic import TrafficGuard
 
 __all__ = ["SPEED_BANDS", "HighwayEnvAdapter", "HighwayEnvExploration"]
 
@@ -81,6 +86,10 @@ class HighwayEnvAdapter(HighwayAdapter):
         horizon: MPC horizon N in policy steps (default: 2 s of steps, at least 10).
         R: LQR input weight (Q = I).
         terminal_band: width (m) of the terminal sets' bands around the lane centres.
+        traffic: "following" (default): other vehicles are met by the fail-safe shield as the RSCA's
+            guard (``highway_v0_traffic``); "refuse": an env with other vehicles is refused at reset.
+        following: keyword arguments of its ``FollowingShield`` (``brake``, ``follower_reaction``,
+            ``lane_changes``, ...).
     """
 
     def __init__(
@@ -93,8 +102,16 @@ class HighwayEnvAdapter(HighwayAdapter):
         horizon: int | None = None,
         R: float = 1.0,
         terminal_band: float = 1.0,
+        traffic: str = "following",
+        following: dict | None = None,
     ) -> None:
         super().__init__()
+        if traffic not in ("following", "refuse"):
+            raise ValueError(f"traffic must be 'following' or 'refuse', got {traffic!r}")
+        self.traffic, self.following = traffic, dict(following or {})
+        self._guard: TrafficGuard | None = None
+        if self.traffic == "following":
+            TrafficGuard(self, **self.following)  # bad options are refused here, not at the first reset
         for name, value in (("max_heading_error", max_heading_error), ("R", R), ("terminal_band", terminal_band)):
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
@@ -135,10 +152,10 @@ class HighwayEnvAdapter(HighwayAdapter):
                 f"HighwayEnvAdapter models highway-env's kinematic Vehicle, got {type(u.vehicle).__name__}"
             )
         others = len(u.road.vehicles) - 1
-        if others:
+        if others and self.traffic == "refuse":
             raise ValueError(
-                f"HighwayEnvAdapter does not shield traffic yet (docs/highway_v0_design.md, steps 3-5): the env has "
-                f"{others} other vehicles; make it with config={{..., 'vehicles_count': 0}}"
+                f"HighwayEnvAdapter(traffic='refuse') does not drive in traffic: the env has {others} other "
+                "vehicles; make it with config={..., 'vehicles_count': 0}, or use traffic='following'"
             )
         net = u.road.network
         key = repr(sorted(repr(lane.to_config()) for ts in net.graph.values() for ls in ts.values() for lane in ls))
@@ -404,7 +421,37 @@ class HighwayEnvAdapter(HighwayAdapter):
     def on_reset(self, env: gym.Env, obs, info: dict):
         self.bind(env)
         self._band, self._j, self._episode = None, 0, None
+        self._guard = None
+        if self.traffic == "following" and len(env.unwrapped.road.vehicles) > 1:
+            self._guard = TrafficGuard(self, **self.following)
+            self._guard.reset(env)
         return obs, info
+
+    # ------------------------------------------------------------ traffic: the guard
+    def guard(self, env: gym.Env, action: np.ndarray, certified: bool) -> Guarded | None:
+        """The fail-safe shield's check of the action about to be sent (``highway_v0_traffic``);
+        ``None`` without other vehicles."""
+        return None if self._guard is None else self._guard.check(env, action, certified)
+
+    def guard_after_step(self, env: gym.Env) -> dict:
+        return {} if self._guard is None else self._guard.after_step(env)
+
+    def resume_episode(self, env: gym.Env, k: int, action: np.ndarray | None = None) -> ShieldEpisode | None:
+        """The band of the ladder to restart the suspended RSCA with: the one nearest the ego's speed
+        that holds it (and, for ``action``, the speed of every frame under its acceleration entry);
+        ``None`` where no band does or it has no design."""
+        if self._guard is None or self._band is None:
+            return None
+        v, band = float(env.unwrapped.vehicle.speed), self._band
+        a0 = None if action is None else float(np.asarray(action, dtype=np.float64).reshape(-1)[0])
+        held = [(abs(c - v), j, c) for j, c in self.ladder() if self._holds(env, a0, c - band, c + band)]
+        if not held:
+            return None
+        _, j, c = min(held)
+        try:
+            return self._episode_of(self._try_design(env, band, c), j)
+        except EmptySetError:
+            return None
 
     def _episode_of(self, design: RSCADesign, j: int) -> ShieldEpisode:
         n = self.max_steps + 1
@@ -464,12 +511,29 @@ class HighwayEnvAdapter(HighwayAdapter):
         c = self.centre()
         return c - self._band, c + self._band
 
+    def recovery_input(self, env: gym.Env) -> np.ndarray | None:
+        """The slip beta (rad, (1,)) the suspended RSCA steers with (``highway_v0_traffic``): the
+        terminal law ``u = K (x - x_sr)`` of the ladder's band nearest the ego's speed, towards the
+        safe reference nearest in e_y, clipped to that band's U; ``None`` where it has no design."""
+        if self._band is None:
+            return None
+        v = float(env.unwrapped.vehicle.speed)
+        _, c = min(self.ladder(), key=lambda jc: abs(jc[1] - v))
+        try:
+            design = self._try_design(env, self._band, c)
+        except EmptySetError:
+            return None
+        x = self.state(env)
+        ref = min(design.safe_references.values(), key=lambda r: abs(float(r[0]) - float(x[0])))
+        return np.clip(design.K @ (x - ref), design.U.lb, design.U.ub)
+
     def assumption_breach(self, env: gym.Env, k: int) -> bool:
-        """The speed outside the band the proven D holds for, or another vehicle on the road (only an
-        env changed behind the shield's back: both are checked at reset)."""
+        """The speed outside the band the proven D holds for, or, without a guard, another vehicle on
+        the road (only an env changed behind the shield's back: both are checked at reset; the
+        guard reports its own breaches)."""
         lo, hi = self.speed_range()
         u = env.unwrapped
-        return not (lo <= float(u.vehicle.speed) <= hi) or len(u.road.vehicles) > 1
+        return not (lo <= float(u.vehicle.speed) <= hi) or (self._guard is None and len(u.road.vehicles) > 1)
 
     # ------------------------------------------------------------ actions
     def steering(self, action: np.ndarray) -> np.ndarray:
@@ -507,21 +571,15 @@ class HighwayEnvAdapter(HighwayAdapter):
         out = np.array(action, dtype=np.float64)
         want = float(np.clip(np.asarray(requested, dtype=np.float64).reshape(-1)[0], -1.0, 1.0))
         lo_a, hi_a = self._acc_range
-        acc = self.acceleration
         v_lo, v_hi = self.speed_range()
         v, F, dt = float(env.unwrapped.vehicle.speed), self.frames(env), self._dt(env)
 
         def keeps(a0: float) -> bool:
-            s, a = v, acc(a0)
-            for _ in range(F):
-                s += a * dt
-                if not v_lo <= s <= v_hi:
-                    return False
-            return True
+            return self.keeps_band(env, a0)
 
         a0 = want
         if not keeps(a0):  # the nearest acceleration that reaches the band's edge at the step's end
-            target = min(max(acc(want), (v_lo - v) / (F * dt)), (v_hi - v) / (F * dt))
+            target = min(max(self.acceleration(want), (v_lo - v) / (F * dt)), (v_hi - v) / (F * dt))
             a0 = entry_for(target, lo_a, hi_a)
             for i in range(53):  # its rounding: towards 0 by 2^(i - 52) of itself, the last step to exactly 0
                 if keeps(a0):
@@ -529,6 +587,27 @@ class HighwayEnvAdapter(HighwayAdapter):
                 a0 *= 1.0 - 2.0 ** (i - 52)  # (no acceleration keeps the speed where it is, inside the band)
         out[0] = a0
         return out, a0 != want
+
+    def keeps_band(self, env: gym.Env, a0: float) -> bool:
+        """The acceleration entry ``a0`` keeps the ego's speed in the band in force on every frame of
+        the step."""
+        return self._holds(env, a0, *self.speed_range())
+
+    def _holds(self, env: gym.Env, a0: float | None, v_lo: float, v_hi: float) -> bool:
+        """The ego's speed lies in ``[v_lo, v_hi]`` (m/s) now and, under the acceleration entry ``a0``
+        (``None``: not checked), on every frame of the step: the env's own float sums ``v += a dt``,
+        checked one by one."""
+        s = float(env.unwrapped.vehicle.speed)
+        if not v_lo <= s <= v_hi:
+            return False
+        if a0 is None:
+            return True
+        a, dt = self.acceleration(a0), self._dt(env)
+        for _ in range(self.frames(env)):
+            s += a * dt
+            if not v_lo <= s <= v_hi:
+                return False
+        return True
 
     # ------------------------------------------------------------ exploration
     def exploration_policy(self, env: gym.Env, seed: int) -> HighwayEnvExploration:
