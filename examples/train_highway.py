@@ -9,8 +9,9 @@ rate, breaches, acceleration clips, mean return and speed) and ``summary.json`` 
 missing value is null) into ``--out``, and prints one line per rollout while it learns. The envs:
 racetrack-v1 as it comes (``--policy-frequency`` 5, one IDM car; 15 Hz works too, a fit is
 shipped for both, see the README) under ``HighwayRacetrackAdapter``; highway-v0 with
-``ContinuousAction`` (acceleration and steering) and no other vehicles (``HighwayEnvAdapter``
-does not shield traffic yet), 1, 5 or 15 Hz. Both with 40 s episodes. Ctrl-C stops the
+``ContinuousAction`` (acceleration and steering), 1, 5 or 15 Hz, with ``--vehicles`` other vehicles
+(default 0; with traffic ``HighwayEnvAdapter`` runs the RSCA with the fail-safe shield as its
+guard, ``--filter following`` the fail-safe shield alone). Both with 40 s episodes. Ctrl-C stops the
 run and keeps the model and the log so far. One torch thread per process by default: with
 SubprocVecEnv workers, torch's own threads fight them for the cores (6x slower measured on 2).
 """
@@ -127,6 +128,7 @@ def rollout_stats():
                     c["intervened"] += sh["intervened"]
                     c["breaches"] += sh["assumption_breach"]
                     c["acc_clipped"] += sh["acceleration_clipped"]
+                    c["at_fault"] += sum(col.ego_at_fault for col in sh.get("guard", {}).get("collisions", []))
                 if "episode" in info:
                     c["returns"].append(float(info["episode"]["r"]))
             return True
@@ -231,8 +233,6 @@ def parse(argv: list[str] | None = None, default_env: str = "racetrack-v1") -> a
         a.vehicles = 50 if a.filter == "following" else 0
     if a.vehicles < 0:
         p.error(f"--vehicles must be >= 0, got {a.vehicles}")
-    if a.filter == "rsca" and a.vehicles:
-        p.error("--filter rsca shields highway-v0 without traffic only: use --filter following with --vehicles")
     if a.scale_steering and a.filter == "following":
         p.error("--scale-steering is for --filter rsca")
     if a.out is None:

@@ -427,8 +427,8 @@ MUTANTS = (
     Mutant(
         "the speed band checked a metre per second wide",
         "rsca_gym/adapters/highway/highway_v0.py",
-        "                if not v_lo <= s <= v_hi:",
-        "                if not v_lo - 1.0 <= s <= v_hi + 1.0:",
+        "            if not v_lo <= s <= v_hi:",
+        "            if not v_lo - 1.0 <= s <= v_hi + 1.0:",
         (T + "test_highway_v0.py",),
     ),
     Mutant(
@@ -439,10 +439,10 @@ MUTANTS = (
         (T + "test_highway_v0.py",),
     ),
     Mutant(
-        "an env with traffic accepted",
+        "an env with traffic accepted though traffic='refuse'",
         "rsca_gym/adapters/highway/highway_v0.py",
-        "        if others:\n",
-        "        if others > 1000:\n",
+        '        if others and self.traffic == "refuse":\n',
+        '        if others > 1000 and self.traffic == "refuse":\n',
         (T + "test_highway_v0.py",),
     ),
     Mutant(
@@ -643,6 +643,49 @@ MUTANTS = (
         "        return (int(touched[0]), int(touched[-1])) if touched.size else (first, first)",
         "        return (first, first)",
         (T + "test_following.py", "-k", "sideways"),
+    ),
+    # the RSCA with its guard in highway-v0's traffic (issue 26)
+    Mutant(
+        "the guard's smaller acceleration keeps the RSCA's certificate without the band check",
+        "rsca_gym/adapters/highway/highway_v0_traffic.py",
+        "(r.action[1] == float(a[1]) and self.adapter.keeps_band(env, r.action[0]))",
+        "(r.action[1] == float(a[1]))",
+        (T + "test_highway_v0_traffic.py",),
+    ),
+    Mutant(
+        "the guard keeps the RSCA's certificate whatever it sends",
+        "rsca_gym/adapters/highway/highway_v0_traffic.py",
+        "        keeps = certified and (same or",
+        "        keeps = certified or (same or",
+        (T + "test_highway_v0_traffic.py",),
+    ),
+    Mutant(
+        "a restarted RSCA adopts the guard's action in a band that holds the speed now, not on every frame",
+        "rsca_gym/adapters/highway/highway_v0.py",
+        "if self._holds(env, a0, c - band, c + band)]",
+        "if self._holds(env, None, c - band, c + band)]",
+        (T + "test_highway_v0_traffic.py",),
+    ),
+    Mutant(
+        "the RSCA adopts the guard's action though its Supervisor certified another input",
+        "rsca_gym/guarding.py",
+        "        if found is None or found[1].clipped or not np.array_equal(found[1].u_applied, u):",
+        "        if found is None:",
+        (T + "test_highway_v0_traffic.py",),
+    ),
+    Mutant(
+        "the wrapper sends the RSCA's action though its guard lowered the acceleration",
+        "rsca_gym/wrappers.py",
+        "            applied = np.array(g.action, dtype=np.float64)",
+        "            applied = np.array(applied, dtype=np.float64)",
+        (T + "test_highway_v0_traffic.py",),
+    ),
+    Mutant(
+        "while the RSCA is suspended the agent's action is sent unguarded",
+        "rsca_gym/guarding.py",
+        "        sent = np.array(g.action, dtype=np.float64)",
+        "        sent = np.array(a if dec is None else g.action, dtype=np.float64)",
+        (T + "test_highway_v0_traffic.py",),
     ),
 )
 

@@ -185,7 +185,6 @@ def test_train_racetrack_refuses_bad_flags_before_any_work(tmp_path):
         (["--out", str(tmp_path / "run")], "--overwrite"),
         (["--filter", "following"], "--filter following"),  # racetrack-v1's default env has no such shield
         (["--env", "highway-v0", "--vehicles", "-1", "--filter", "following"], "--vehicles"),
-        (["--env", "highway-v0", "--vehicles", "50"], "--filter following"),  # the RSCA shield has no traffic
     ]
     for args, flag in cases:
         p = _run([sys.executable, RACETRACK, *args], timeout=120)

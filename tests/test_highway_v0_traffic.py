@@ -240,3 +240,34 @@ def test_the_same_seed_gives_the_same_trajectory_in_traffic():
 
     a, b = actions(), actions()
     assert len(a) == len(b) == 25 and all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+
+
+def test_the_rsca_adopts_only_a_guard_input_its_supervisor_certifies_exactly():
+    """``_adopt`` (rsca_gym/guarding.py) on a fresh episode: straight ahead is certified and adopted
+    (a restarted filter in force, not suspended); full lock, outside the RSCA's U, is not (the
+    Supervisor certifies its clipped input at most, not the one sent); a full-throttle entry that
+    takes the speed out of every band of the ladder within the step is not either."""
+    from rsca_gym.adapters.base import Guarded
+
+    raw = _make(5, vehicles_count=5)
+    env = SafetyWrapper(raw, adapter=HighwayEnvAdapter())
+    env.reset(seed=0)
+    ad = env.adapter
+    x = np.array(ad.state(raw), dtype=float)
+    straight = float(ad.to_action(np.array([0.0]))[-1])
+    assert env._adopt(x, Guarded(np.array([1.0, 1.0]), False, False, {}), 0) is None  # full lock: clipped to U
+    assert env._suspended is False and env.filter is not None
+    raw.unwrapped.vehicle.speed = 29.9  # a full-throttle step leaves the ladder's top (30 m/s) on its way
+    assert env._adopt(x, Guarded(np.array([1.0, straight]), False, False, {}), 0) is None
+    raw.unwrapped.vehicle.speed = 25.0
+    env._suspended = True
+    dec = env._adopt(x, Guarded(np.array([0.0, straight]), False, False, {}), 0)
+    assert dec is not None and dec.mode == "operating" and not env._suspended
+    assert np.array_equal(dec.u_applied, ad.to_input(np.array([0.0, straight])))
+    # with a small slip cap the Supervisor certifies full lock clipped to U: still not adopted
+    env = SafetyWrapper(_make(5, vehicles_count=5), adapter=HighwayEnvAdapter(max_slip=0.01))
+    env.reset(seed=0)
+    x = np.array(env.adapter.state(env.env), dtype=float)
+    filt = env.filter
+    assert filt.certify(x, env.adapter.to_input(np.array([0.0, 1.0])), 0).mode == "operating"  # clipped, certified
+    assert env._adopt(x, Guarded(np.array([0.0, 1.0]), False, False, {}), 0) is None

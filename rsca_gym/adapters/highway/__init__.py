@@ -4,10 +4,12 @@
 - ``HighwayRacetrackAdapter``: ``racetrack-v0`` (a kinematic car on a closed two-lane track, with
   IDM traffic predicted as moving obstacles);
 - ``HighwayEnvAdapter``: ``highway-v0`` with ``ContinuousAction`` (steering certified, the speed
-  kept in a band by clipping the acceleration, D proven; no traffic yet);
+  kept in a band by clipping the acceleration, D proven); in traffic the fail-safe shield below is
+  the RSCA's guard (``highway_v0_traffic``);
 - ``FollowingWrapper`` / ``FollowingShield``: ``highway-v0`` *with* its traffic, a fail-safe shield
-  of its own (not the RSCA): the ego keeps its lane and can always brake to a stop behind the IDM
-  cars ahead, certified by replaying the ego exactly and the cars as envelopes (``following``);
+  of its own: the ego changes lanes only where the cars behind can stop and can always brake to a
+  stop behind the IDM cars ahead, certified by replaying the ego exactly and the cars as envelopes
+  (``following``);
 - ``estimate_disturbance_box``: D measured from one-step residuals of an exploration driver;
 - ``fit_racetrack_model``: the racetrack's model fitted minimax, D from held-out episodes.
 
