@@ -271,3 +271,26 @@ def test_the_rsca_adopts_only_a_guard_input_its_supervisor_certifies_exactly():
     filt = env.filter
     assert filt.certify(x, env.adapter.to_input(np.array([0.0, 1.0])), 0).mode == "operating"  # clipped, certified
     assert env._adopt(x, Guarded(np.array([0.0, 1.0]), False, False, {}), 0) is None
+
+
+def test_what_changes_behind_the_shields_back_in_traffic_is_refused_or_reported():
+    """A car put on the road mid-episode: the next step raises (no envelope for it) before anything
+    is sent; the ego moved sideways between two steps: reported as a breach (the RSCA's state gap
+    and the fail-safe shield's ego breach)."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    from rsca_gym.adapters.highway.idm_envelope import IDMPremiseError
+
+    raw = _make(5, vehicles_count=5)
+    env = SafetyWrapper(raw, adapter=HighwayEnvAdapter())
+    env.reset(seed=0)
+    env.step(np.array([0.0, 0.0]))
+    u = raw.unwrapped
+    u.vehicle.position = u.vehicle.position + np.array([0.0, 0.3])
+    _, _, _, _, info = env.step(np.array([0.0, 0.0]))
+    assert info["shield"]["assumption_breach"] and info["shield"]["guard"]["ego_breach"]
+    u.road.vehicles.append(IDMVehicle(u.road, u.vehicle.position + np.array([30.0, 0.0]), 0.0, 20.0))
+    before = u.vehicle.position.copy()
+    with pytest.raises(IDMPremiseError, match="other vehicles changed"):
+        env.step(np.array([0.0, 0.0]))
+    assert np.array_equal(u.vehicle.position, before)  # nothing was sent
