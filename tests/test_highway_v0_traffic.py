@@ -294,3 +294,24 @@ def test_what_changes_behind_the_shields_back_in_traffic_is_refused_or_reported(
     with pytest.raises(IDMPremiseError, match="other vehicles changed"):
         env.step(np.array([0.0, 0.0]))
     assert np.array_equal(u.vehicle.position, before)  # nothing was sent
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("hz,steps", [(1, 40), (5, 200)])
+@pytest.mark.parametrize("kind", ["random", "into_car"])
+def test_campaign_at_highway_v0s_default_density(hz, steps, kind):
+    """highway-v0's own 50 cars, whole 40 s episodes (3 seeds): no frame off the road, no collision
+    at fault, and every step the RSCA's certificate is claimed for inside its proof's domain."""
+    raw = _make(hz)
+    env = SafetyWrapper(raw, adapter=HighwayEnvAdapter())
+    total: dict = {}
+    for seed in range(3):
+        env.reset(seed=seed)
+        rec = _Recorder(raw)
+        out = _episode(env, rec, kind, seed, steps)
+        assert rec.off_road_frames() == 0, (kind, seed)
+        for key, v in out.items():
+            total[key] = total.get(key, 0) + v
+        del raw.step
+    assert total["steps"] >= 2 * steps  # an episode ends early only if another car hits the ego
+    assert total["at_fault"] == 0 and total["outside_domain"] == 0 and total["band_frames"] == 0, total
