@@ -46,7 +46,9 @@ class GuardedSteps:
     ) -> tuple[SafetyFilter, Decision] | None:
         """A filter of ``ep``'s design reset at ``x_k`` (its schedule from this step) and its decision
         for ``u`` at its step 0: the Supervisor certifies ``u``, or (``controller``) the reset's
-        Controller plan, verified, takes over; ``None`` where neither."""
+        Controller plan, verified, takes over (applied by the new filter's detection at its step 0,
+        reported as a Controller step); ``None`` where neither. Changes nothing else (design
+        switches, restarts and adoptions all start a filter so)."""
         filt = self._filter_for(ep.design)  # type: ignore[attr-defined]
         try:
             filt.reset(x_k, ep.schedule)

@@ -66,7 +66,6 @@ the next ``step()`` raises "call reset() first" naming it.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import math
 from typing import Any, SupportsFloat
 
@@ -351,17 +350,10 @@ class SafetyWrapper(GuardedSteps, gym.Wrapper):
         filt = self._filter_for(ep.design)
         if filt is self.filter:
             return None
-        in_controller = getattr(self.filter, "mode", None) == "controller"
-        try:
-            filt.reset(x_k, ep.schedule)
-        except InfeasibleStartError:
+        found = self._restart(ep, x_k, u_o, getattr(self.filter, "mode", None) == "controller")
+        if found is None:
             return None
-        dec = filt.certify(x_k, u_o, 0)
-        if dec.mode != "operating":
-            # the reset's Controller plan, applied by the new filter's detection at its step 0
-            if not (in_controller and dec.mode == "backup" and dec.feasible and not dec.controller_failure):
-                return None
-            dec = dataclasses.replace(dec, mode="controller", detection=False)
+        dec = found[1]
         self.adapter.accept_episode(ep)
         self.filter, self._k0 = filt, k
         self._ep["design_switches"] += 1

@@ -126,28 +126,49 @@ def run(
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def common_parser(doc: str) -> argparse.ArgumentParser:
+    """The flags every highway-v0 drivers script takes: ``--episodes``, ``--hz``, ``--drivers``, ``--seed``."""
+    p = argparse.ArgumentParser(description=doc.splitlines()[0])
     p.add_argument("--episodes", type=int, default=5)
     p.add_argument("--hz", type=int, nargs="+", default=[1, 5])
     p.add_argument("--drivers", nargs="+", default=list(DRIVERS), choices=DRIVERS)
     p.add_argument("--seed", type=int, default=0)
+    return p
+
+
+def common_error(a: argparse.Namespace) -> str | None:
+    """The one-line error for a bad value of the common flags, or ``None``."""
+    if a.episodes < 1:
+        return f"--episodes must be >= 1, got {a.episodes}"
+    if any(h not in (1, 3, 5, 15) for h in a.hz):
+        return f"--hz must divide highway-v0's 15 Hz simulation, got {a.hz}"
+    return None
+
+
+def reasons(collisions: Counter) -> str:
+    """The collisions not at fault, by reason (a table cell)."""
+    return ", ".join(f"{k} {v}" for k, v in sorted(collisions.items()) if k != "at_fault") or "0"
+
+
+def timing(shield_s: list[float], env_s: list[float]) -> str:
+    """The shield's median (p99) and highway-env's median time per step, in ms (two table cells)."""
+    sh = np.array(shield_s) * 1e3
+    return f"{np.median(sh):.1f} ({np.percentile(sh, 99):.1f}) | {np.median(env_s) * 1e3:.0f}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = common_parser(__doc__)
     p.add_argument("--lane-changes", choices=("on", "off"), default="on", help="FollowingShield(lane_changes=...)")
     p.add_argument("--shield", choices=("on", "off", "both"), default="both", help="the rows to run (default both)")
     p.add_argument(
         "--follower-reaction", type=float, default=0.0, help="FollowingShield(follower_reaction=...), s (default 0)"
     )
     a = p.parse_args(argv)
-    if a.episodes < 1:
-        print(f"error: --episodes must be >= 1, got {a.episodes}", file=sys.stderr)
-        return 2
-    if not 0.0 <= a.follower_reaction < float("inf"):
-        print(
-            f"error: --follower-reaction must be a finite number >= 0 (s), got {a.follower_reaction}", file=sys.stderr
-        )
-        return 2
-    if any(h not in (1, 3, 5, 15) for h in a.hz):
-        print(f"error: --hz must divide highway-v0's 15 Hz simulation, got {a.hz}", file=sys.stderr)
+    bad = common_error(a)
+    if bad is None and not 0.0 <= a.follower_reaction < float("inf"):
+        bad = f"--follower-reaction must be a finite number >= 0 (s), got {a.follower_reaction}"
+    if bad is not None:
+        print(f"error: {bad}", file=sys.stderr)
         return 2
     print(
         "| Hz | driver | shield | episodes | steps | footprint off road (centre) [after an impact] | lane changes | at fault | not at fault (reason) |"
@@ -160,13 +181,12 @@ def main(argv: list[str] | None = None) -> int:
             for shielded in {"on": (True,), "off": (False,), "both": (True, False)}[a.shield]:
                 t0 = time.perf_counter()
                 o = run(hz, kind, shielded, a.episodes, a.seed, a.lane_changes == "on", a.follower_reaction)
-                others = ", ".join(f"{k} {v}" for k, v in sorted(o["collisions"].items()) if k != "at_fault") or "0"
-                sh = np.array(o["shield_s"]) * 1e3
+                others = reasons(o["collisions"])
                 print(
                     f"| {hz} | {kind} | {'on' if shielded else 'off'} | {a.episodes} | {o['steps']} | {o['off_road']}"
                     f" ({o['centre_off']}) [{o['impact_off']}] | {o['lane_changes']} | {o['at_fault']} | {others} | {o['changed'] if shielded else '-'} |"
                     f" {o['not_clear']} | {o['cut_ins']} | {o['breaches']} | {np.mean(o['speed']):.1f} |"
-                    f" {np.median(sh):.1f} ({np.percentile(sh, 99):.1f}) | {np.median(o['env_s']) * 1e3:.0f} |",
+                    f" {timing(o['shield_s'], o['env_s'])} |",
                     flush=True,
                 )
                 print(f"  ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)

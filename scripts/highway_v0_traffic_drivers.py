@@ -16,7 +16,6 @@ highway-env's.
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 import warnings
@@ -25,7 +24,7 @@ from collections import Counter
 import gymnasium as gym
 import highway_env  # noqa: F401
 import numpy as np
-from following_drivers import DRIVERS, Driver
+from following_drivers import Driver, common_error, common_parser, reasons, timing
 
 from rsca_gym import SafetyWrapper
 from rsca_gym.adapters.highway import HighwayEnvAdapter
@@ -90,17 +89,10 @@ def run(hz: int, kind: str, episodes: int, seed: int) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--episodes", type=int, default=5)
-    p.add_argument("--hz", type=int, nargs="+", default=[1, 5])
-    p.add_argument("--drivers", nargs="+", default=list(DRIVERS), choices=DRIVERS)
-    p.add_argument("--seed", type=int, default=0)
-    a = p.parse_args(argv)
-    if a.episodes < 1:
-        print(f"error: --episodes must be >= 1, got {a.episodes}", file=sys.stderr)
-        return 2
-    if any(h not in (1, 3, 5, 15) for h in a.hz):
-        print(f"error: --hz must divide highway-v0's 15 Hz simulation, got {a.hz}", file=sys.stderr)
+    a = common_parser(__doc__).parse_args(argv)
+    bad = common_error(a)
+    if bad is not None:
+        print(f"error: {bad}", file=sys.stderr)
         return 2
     print(
         "| Hz | driver | episodes | steps | frames off road [after an impact] | at fault | not at fault (reason) |"
@@ -112,15 +104,13 @@ def main(argv: list[str] | None = None) -> int:
         for kind in a.drivers:
             t0 = time.perf_counter()
             o = run(hz, kind, a.episodes, a.seed)
-            others = ", ".join(f"{k} {v}" for k, v in sorted(o["collisions"].items()) if k != "at_fault") or "0"
             m = o["modes"]
-            sh = np.array(o["shield_s"]) * 1e3
             print(
                 f"| {hz} | {kind} | {a.episodes} | {o['steps']} | {o['off_frames']} of {o['frames']} [{o['impact_frames']}] |"
-                f" {o['at_fault']} | {others} | {100 * o['certified'] / o['steps']:.1f} % |"
+                f" {o['at_fault']} | {reasons(o['collisions'])} | {100 * o['certified'] / o['steps']:.1f} % |"
                 f" {m['operating']} / {m['backup']} / {m['controller']} / {m['failsafe']} |"
                 f" {o['overrides']} ({o['adopted']}) | {o['resumes']} | {o['breaches']} | {np.mean(o['speed']):.1f} |"
-                f" {np.median(sh):.1f} ({np.percentile(sh, 99):.1f}) | {np.median(o['env_s']) * 1e3:.0f} |",
+                f" {timing(o['shield_s'], o['env_s'])} |",
                 flush=True,
             )
             print(f"  ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
