@@ -39,6 +39,8 @@ design_switched       the filter in force changed to another design at this step
 guard                 only with an adapter's guard (highway-v0's traffic): its report, e.g.
                       the fail-safe shield's leaders, breaches and collisions by fault
 resumed               only with a guard: the filter restarted at this step after a suspension
+rsca_certified        only with a guard: the filter's certificate covers this step (every step
+                      of its own; a "failsafe" step only where a restarted filter adopted it)
 k                     step index within the episode
 episode               only on the last step: steps, interventions, detections,
                       controller_failures, timeouts, assumption_breaches, mode_steps, design_switches,

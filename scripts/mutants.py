@@ -446,11 +446,11 @@ MUTANTS = (
         (T + "test_highway_v0.py",),
     ),
     Mutant(
-        "a design switch committed whether or not the new band's Supervisor certified the agent",
-        "rsca_gym/wrappers.py",
-        '        if dec.mode != "operating":\n            # the reset',
-        "        if False:\n            # the reset",
-        (T + "test_highway_v0.py",),
+        "a design switch (or a restart) committed whether or not the new filter's Supervisor certified the input",
+        "rsca_gym/guarding.py",
+        '        if dec.mode != "operating":\n            if not (controller',
+        "        if False:\n            if not (controller",
+        (T + "test_highway_v0.py", T + "test_highway_v0_traffic.py"),
     ),
     Mutant(
         "the next band proposed though the speed is not in it",
