@@ -356,8 +356,7 @@ class SafetyWrapper(GuardedSteps, gym.Wrapper):
         if found is None:
             return None
         dec = found[1]
-        self.adapter.accept_episode(ep)
-        self.filter, self._k0 = filt, k
+        self._take(ep, filt, k)
         self._ep["design_switches"] += 1
         return dec
 

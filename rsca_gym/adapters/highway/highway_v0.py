@@ -109,9 +109,9 @@ class HighwayEnvAdapter(HighwayAdapter):
         if traffic not in ("following", "refuse"):
             raise ValueError(f"traffic must be 'following' or 'refuse', got {traffic!r}")
         self.traffic, self.following = traffic, dict(following or {})
-        self._guard: TrafficGuard | None = None
-        if self.traffic == "following":
-            TrafficGuard(self, **self.following)  # bad options are refused here, not at the first reset
+        # built once (bad options are refused here, not at the first reset), reset every episode
+        self._traffic_guard = TrafficGuard(self, **self.following) if traffic == "following" else None
+        self._guard: TrafficGuard | None = None  # the guard in force: only in an episode with traffic
         for name, value in (("max_heading_error", max_heading_error), ("R", R), ("terminal_band", terminal_band)):
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
@@ -421,9 +421,8 @@ class HighwayEnvAdapter(HighwayAdapter):
     def on_reset(self, env: gym.Env, obs, info: dict):
         self.bind(env)
         self._band, self._j, self._episode = None, 0, None
-        self._guard = None
-        if self.traffic == "following" and len(env.unwrapped.road.vehicles) > 1:
-            self._guard = TrafficGuard(self, **self.following)
+        self._guard = self._traffic_guard if len(env.unwrapped.road.vehicles) > 1 else None
+        if self._guard is not None:
             self._guard.reset(env)
         return obs, info
 
@@ -434,6 +433,7 @@ class HighwayEnvAdapter(HighwayAdapter):
         return None if self._guard is None else self._guard.check(env, action, certified)
 
     def guard_after_step(self, env: gym.Env) -> dict:
+        """The ego's collisions in the step just taken, by fault (``{}`` without other vehicles)."""
         return {} if self._guard is None else self._guard.after_step(env)
 
     def resume_episode(self, env: gym.Env, k: int, action: np.ndarray | None = None) -> ShieldEpisode | None:
@@ -573,16 +573,12 @@ class HighwayEnvAdapter(HighwayAdapter):
         lo_a, hi_a = self._acc_range
         v_lo, v_hi = self.speed_range()
         v, F, dt = float(env.unwrapped.vehicle.speed), self.frames(env), self._dt(env)
-
-        def keeps(a0: float) -> bool:
-            return self.keeps_band(env, a0)
-
         a0 = want
-        if not keeps(a0):  # the nearest acceleration that reaches the band's edge at the step's end
+        if not self.keeps_band(env, a0):  # the nearest acceleration that reaches the band's edge at the step's end
             target = min(max(self.acceleration(want), (v_lo - v) / (F * dt)), (v_hi - v) / (F * dt))
             a0 = entry_for(target, lo_a, hi_a)
             for i in range(53):  # its rounding: towards 0 by 2^(i - 52) of itself, the last step to exactly 0
-                if keeps(a0):
+                if self.keeps_band(env, a0):
                     break
                 a0 *= 1.0 - 2.0 ** (i - 52)  # (no acceleration keeps the speed where it is, inside the band)
         out[0] = a0
